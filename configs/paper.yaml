@@ -1,0 +1,13 @@
+# The paper's setting (Shen et al., IJCAI 2026): 128 px frames (16x16x4 SD-VAE latents),
+# random-trajectory sampling, 500 trajectories per scene.
+robot:
+  image_size: 128
+  fov_deg: 90.0
+collect:
+  trajectories: 500
+  max_steps: 120
+data:
+  context: 1
+  horizon: 11
+  sampling: random
+  max_offset: 20

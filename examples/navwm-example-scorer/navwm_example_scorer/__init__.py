@@ -1,0 +1,38 @@
+"""A minimal third-party navwm plugin registering one image-goal scorer."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from navwm_cli import hookimpl
+
+
+class ColourHistogramScorer:
+    """Cost = L1 distance between colour histograms of the last frame and the goal image."""
+
+    scorer_id = "colour-hist"
+    goal_kind = "image"
+
+    def __init__(self, bins: int = 8) -> None:
+        self.bins = bins
+
+    def _hist(self, images: np.ndarray) -> np.ndarray:
+        """(N, H, W, 3) uint8 -> (N, 3 * bins) normalised histograms."""
+        q = (images.astype(np.int64) * self.bins) // 256  # (N, H, W, 3)
+        hists = [np.stack([np.bincount(img[..., c].ravel(), minlength=self.bins) for c in range(3)]).ravel()
+                 for img in q]
+        h = np.stack(hists).astype(np.float64)  # (N, 3 * bins)
+        return h / h.sum(axis=1, keepdims=True)
+
+    def encode_goal(self, goal: np.ndarray) -> np.ndarray:
+        return self._hist(goal[None])[0]
+
+    def score(self, frames: np.ndarray, goal_state: np.ndarray) -> np.ndarray:
+        """``frames`` (N, T, H, W, 3) uint8 -> costs (N,), lower is better."""
+        return np.abs(self._hist(frames[:, -1]) - goal_state[None]).sum(axis=1)
+
+
+@hookimpl
+def register_scorers(register: Callable[[type], None]) -> None:
+    register(ColourHistogramScorer)

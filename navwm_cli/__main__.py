@@ -1,0 +1,3 @@
+from navwm_cli.cli.app import main
+
+main()

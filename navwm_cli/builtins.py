@@ -1,0 +1,19 @@
+"""navwm's own plugin: the parts that ship with the package, on the public hooks."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from navwm_cli.hookspecs import hookimpl
+
+
+def _apartment(name: str, **options: Any) -> Any:
+    from navwm_cli.sim.env import make_env  # imported on use: no GL context at plugin load
+
+    return make_env(name, **options)
+
+
+@hookimpl
+def register_envs(register: Callable[[str, Callable[..., Any]], None]) -> None:
+    register("apartment", _apartment)

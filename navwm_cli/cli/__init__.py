@@ -1,0 +1,1 @@
+"""The ``navwm`` command line: the only place that reads argv, prints or exits."""

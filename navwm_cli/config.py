@@ -1,0 +1,246 @@
+"""Typed configuration: YAML files plus ``--set a.b=c`` overrides.
+
+Every section is a dataclass with a comment per field. ``load_config`` starts
+from the defaults, applies a YAML file, then each override in order, and checks
+every value against the field's type. An unknown key names its full path and
+the closest valid key; a wrong type names the key, the value and the type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from navwm_cli.errors import ConfigError
+
+# configs/ ships inside the wheel as navwm_cli/configs; a source checkout has it at the top.
+_HERE = Path(__file__).resolve().parent
+CONFIG_DIR = _HERE / "configs" if (_HERE / "configs").is_dir() else _HERE.parent / "configs"
+
+
+@dataclass
+class RobotSection:
+    radius: float = 0.18  # robot disk radius, metres
+    camera_height: float = 0.5  # camera height above the floor, metres
+    fov_deg: float = 90.0  # horizontal field of view, degrees
+    image_size: int = 64  # square image side in pixels (64 on CPU, 128 in the paper)
+    fps: float = 4.0  # control and frame rate, Hz (the GNM convention)
+    max_v: float = 0.5  # linear velocity limit, m/s
+    max_w: float = 1.0  # angular velocity limit, rad/s
+
+
+@dataclass
+class CollectSection:
+    scene: str = "apartment-7"  # scene to collect when --scene/--scenes is not given
+    trajectories: int = 40  # trajectories per scene
+    min_steps: int = 24  # shortest trajectory kept, in frames
+    max_steps: int = 80  # the expert is cut off after this many frames
+    min_goal_distance: float = 2.0  # geodesic start-goal distance range, metres
+    max_goal_distance: float = 9.0
+    noise_v: float = 0.08  # std of Gaussian noise on the expert's v (m/s), for action diversity
+    noise_w: float = 0.35  # std of Gaussian noise on the expert's w (rad/s)
+    test_fraction: float = 0.1  # share of trajectories in the test split
+    jpeg_quality: int = 95  # JPEG quality of the saved frames
+    workers: int = 2  # worker processes (0 = in this process)
+    seed: int = 0  # collection seed; trajectory i of a scene is a pure function of (scene, seed, i)
+
+
+@dataclass
+class DataSection:
+    context: int = 1  # context frames before (and including) the current frame
+    horizon: int = 11  # future frames predicted per window
+    sampling: Literal["uniform", "random"] = "uniform"  # window sampling (random = the paper's)
+    stride: int = 1  # frame stride between future frames for uniform sampling
+    max_offset: int = 20  # random sampling: largest offset of the final frame
+    normalize: bool = False  # divide positions by the dataset's metric_waypoint_spacing
+
+
+@dataclass
+class Config:
+    robot: RobotSection = field(default_factory=RobotSection)
+    collect: CollectSection = field(default_factory=CollectSection)
+    data: DataSection = field(default_factory=DataSection)
+    seed: int = 0  # global seed
+
+
+# --------------------------------------------------------------------------- type checking
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is not None:
+        return f"{origin.__name__}[{', '.join(_type_name(a) for a in typing.get_args(tp))}]"
+    return "null" if tp is type(None) else getattr(tp, "__name__", str(tp))
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    """Return ``value`` checked (and widened, int -> float) against ``tp``."""
+    origin = typing.get_origin(tp)
+    bad = ConfigError(f"{key}: got {value!r} ({type(value).__name__}), expected {_type_name(tp)}")
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise bad
+        return _build(tp, value, key)
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise bad
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            try:
+                return _coerce(key, value, arg)
+            except ConfigError:
+                continue
+        raise bad
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        (item_tp, *_rest) = typing.get_args(tp) or (Any,)
+        items = [_coerce(f"{key}[{i}]", v, item_tp) for i, v in enumerate(value)]
+        return items if origin is list else tuple(items)
+    if tp is Any:
+        return value
+    if tp is type(None):
+        if value is not None:
+            raise bad
+        return None
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        return value
+    raise ConfigError(f"{key}: unsupported field type {_type_name(tp)}")
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _unknown(prefix: str, key: str, valid: list[str]) -> ConfigError:
+    path = f"{prefix}.{key}" if prefix else key
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.6)
+    hint = f"; did you mean {(prefix + '.' if prefix else '') + close[0]!r}?" if close else ""
+    return ConfigError(f"unknown config key {path!r}{hint} (valid keys: {', '.join(valid)})")
+
+
+def _build(cls: type, values: dict[str, Any], prefix: str = "", base: Any = None) -> Any:
+    """Build dataclass ``cls`` from ``values`` over ``base`` (or the defaults)."""
+    types_ = _field_types(cls)
+    obj = base if base is not None else cls()
+    for key, value in values.items():
+        if key not in types_:
+            raise _unknown(prefix, str(key), list(types_))
+        path = f"{prefix}.{key}" if prefix else key
+        tp = types_[key]
+        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+            _build(tp, value, path, getattr(obj, key))
+        else:
+            setattr(obj, key, _coerce(path, value, tp))
+    return obj
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``a.b=value`` into its key path and its YAML-parsed value."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, for example collect.trajectories=500")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {text!r}: empty key component in {key!r}")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text!r}: value is not valid YAML ({exc.__class__.__name__})") from None
+    return parts, value
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """A config path as given, or a bare name (``cpu-tiny``) from ``configs/``."""
+    p = Path(path)
+    if p.exists():
+        return p
+    named = CONFIG_DIR / f"{p.name}.yaml" if p.suffix == "" else CONFIG_DIR / p.name
+    if named.exists():
+        return named
+    raise ConfigError(f"config file {str(path)!r} not found (nor {named})")
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Defaults, then the YAML file at ``path``, then each ``a.b=c`` override."""
+    config = Config()
+    if path is not None:
+        p = resolve_config_path(path)
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {str(p)!r}: top level must be a mapping, got {type(data).__name__}")
+        try:
+            _build(Config, data, "", config)
+        except ConfigError as exc:
+            raise ConfigError(f"{p}: {exc}") from None
+    for text in overrides:
+        parts, value = parse_override(text)
+        nested: Any = value
+        for part in reversed(parts):
+            nested = {part: nested}
+        _build(Config, nested, "", config)
+    check_config(config)
+    return config
+
+
+def _require(ok: bool, key: str, value: Any, what: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: got {value!r}, expected {what}")
+
+
+def check_config(config: Config) -> None:
+    """Range checks that types alone cannot express."""
+    r, c, d = config.robot, config.collect, config.data
+    _require(8 <= r.image_size <= 1024, "robot.image_size", r.image_size, "an integer in [8, 1024]")
+    _require(10.0 <= r.fov_deg <= 170.0, "robot.fov_deg", r.fov_deg, "degrees in [10, 170]")
+    _require(r.fps > 0, "robot.fps", r.fps, "a positive rate")
+    _require(r.max_v > 0 and r.max_w > 0, "robot.max_v/max_w", (r.max_v, r.max_w), "positive limits")
+    _require(c.trajectories >= 1, "collect.trajectories", c.trajectories, "at least 1")
+    _require(2 <= c.min_steps <= c.max_steps, "collect.min_steps", c.min_steps, f"in [2, collect.max_steps={c.max_steps}]")
+    _require(0 < c.min_goal_distance <= c.max_goal_distance, "collect.min_goal_distance", c.min_goal_distance,
+             f"positive and at most collect.max_goal_distance={c.max_goal_distance}")
+    _require(0.0 <= c.test_fraction < 1.0, "collect.test_fraction", c.test_fraction, "a fraction in [0, 1)")
+    _require(1 <= c.jpeg_quality <= 100, "collect.jpeg_quality", c.jpeg_quality, "in [1, 100]")
+    _require(c.workers >= 0, "collect.workers", c.workers, "0 or more")
+    _require(d.context >= 1, "data.context", d.context, "at least 1")
+    _require(d.horizon >= 1, "data.horizon", d.horizon, "at least 1")
+    _require(d.stride >= 1, "data.stride", d.stride, "at least 1")
+    _require(d.max_offset >= d.horizon, "data.max_offset", d.max_offset, f"at least data.horizon={d.horizon}")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """Plain-data form of a config (for checkpoints, ``dataset.yaml`` and ``--json``)."""
+    return dataclasses.asdict(config)

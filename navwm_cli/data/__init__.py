@@ -1,0 +1,1 @@
+"""Trajectory datasets: the GNM-compatible on-disk format, checks, windows, collection."""

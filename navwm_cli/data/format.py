@@ -1,0 +1,244 @@
+"""The on-disk trajectory format (GNM / NoMaD / NWM compatible).
+
+```
+<dataset>/<trajectory>/0.jpg 1.jpg ... (T-1).jpg
+<dataset>/<trajectory>/traj_data.pkl   {"position": (T, 2) metres, "yaw": (T,) radians}
+<dataset>/<trajectory>/depth.npz       optional, "depth": (T, H, W) float16 metres (navwm's own)
+<dataset>/<trajectory>/meta.json       optional, per-trajectory metadata (navwm's own)
+<dataset>/splits/{train,test}/traj_names.txt
+<dataset>/dataset.yaml                 fps, metric_waypoint_spacing, image_size, source, scene
+```
+
+A trajectory directory appears by one atomic rename of a fully written
+temporary directory, so a reader never sees half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from PIL import Image
+
+from navwm_cli.data.safepickle import safe_load
+from navwm_cli.errors import DataError
+
+TRAJ_DATA = "traj_data.pkl"
+DEPTH_FILE = "depth.npz"
+META_FILE = "meta.json"
+DATASET_YAML = "dataset.yaml"
+SPLITS = ("train", "test")
+TMP_PREFIX = ".tmp-"
+
+
+@dataclass
+class DatasetInfo:
+    """The contents of ``dataset.yaml``; every field optional for public datasets."""
+
+    fps: float | None = None  # frame rate of the trajectories
+    metric_waypoint_spacing: float | None = None  # mean metres between consecutive frames
+    image_size: list[int] | None = None  # [height, width]
+    source: str | None = None  # "navwm-sim", "recon", ...
+    scene: str | None = None  # scene name, for simulated data
+    extra: dict[str, Any] = field(default_factory=dict)  # any other keys, kept as they were
+
+    @classmethod
+    def read(cls, root: str | Path) -> DatasetInfo:
+        path = Path(root) / DATASET_YAML
+        if not path.exists():
+            return cls()
+        try:
+            raw = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise DataError(f"{path}: not valid YAML ({exc})") from None
+        if not isinstance(raw, dict):
+            raise DataError(f"{path}: expected a mapping, got {type(raw).__name__}")
+        known = {k: raw.pop(k) for k in ("fps", "metric_waypoint_spacing", "image_size", "source", "scene") if k in raw}
+        return cls(**known, extra=raw)
+
+    def write(self, root: str | Path) -> None:
+        data = {k: v for k, v in asdict(self).items() if k != "extra" and v is not None}
+        data.update(self.extra)
+        atomic_write_text(Path(root) / DATASET_YAML, yaml.safe_dump(data, sort_keys=False))
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def frame_path(traj_dir: Path, index: int) -> Path:
+    return traj_dir / f"{index}.jpg"
+
+
+def write_trajectory(
+    root: str | Path,
+    name: str,
+    rgb: np.ndarray,
+    poses: np.ndarray,
+    depth: np.ndarray | None = None,
+    meta: dict[str, Any] | None = None,
+    jpeg_quality: int = 95,
+) -> Path:
+    """Write one trajectory atomically; ``rgb`` (T, H, W, 3) uint8, ``poses`` (T, 3) x, y, yaw."""
+    root = Path(root)
+    if rgb.ndim != 4 or rgb.shape[-1] != 3 or rgb.dtype != np.uint8:
+        raise DataError(f"trajectory {name}: rgb must be (T, H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    if poses.shape != (len(rgb), 3):
+        raise DataError(f"trajectory {name}: poses must be ({len(rgb)}, 3), got {poses.shape}")
+    final = root / name
+    tmp = root / f"{TMP_PREFIX}{name}.{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    for i, frame in enumerate(rgb):
+        Image.fromarray(frame).save(frame_path(tmp, i), quality=jpeg_quality)
+    traj_data = {"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}
+    with open(tmp / TRAJ_DATA, "wb") as f:
+        pickle.dump(traj_data, f, protocol=4)
+    if depth is not None:
+        if depth.shape != rgb.shape[:3]:
+            raise DataError(f"trajectory {name}: depth must be {rgb.shape[:3]}, got {depth.shape}")
+        np.savez_compressed(tmp / DEPTH_FILE, depth=depth.astype(np.float16))
+    if meta is not None:
+        (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return final
+
+
+def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (T, 2) and yaws (T,) of a trajectory, through the restricted unpickler."""
+    path = Path(traj_dir) / TRAJ_DATA
+    if not path.exists():
+        raise DataError(f"{path}: missing")
+    data = safe_load(path)
+    if not isinstance(data, dict) or "position" not in data or "yaw" not in data:
+        keys = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise DataError(f"{path}: expected a dict with 'position' and 'yaw', got {keys}")
+    try:
+        position = np.asarray(data["position"], dtype=np.float64)
+        yaw = np.asarray(data["yaw"], dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{path}: position/yaw are not numeric arrays ({exc})") from None
+    if yaw.ndim == 2 and yaw.shape[1] == 1:
+        yaw = yaw[:, 0]
+    if position.ndim != 2 or position.shape[1] < 2:
+        raise DataError(f"{path}: position must be (T, 2), got {position.shape}")
+    position = position[:, :2]
+    if yaw.shape != (len(position),):
+        raise DataError(f"{path}: yaw must be ({len(position)},) to match position, got {yaw.shape}")
+    return position, yaw
+
+
+def read_poses(traj_dir: str | Path) -> np.ndarray:
+    """Poses (T, 3) = x, y, yaw."""
+    position, yaw = read_traj_data(traj_dir)
+    return np.concatenate([position, yaw[:, None]], axis=1)
+
+
+def read_depth(traj_dir: str | Path) -> np.ndarray | None:
+    """Depth (T, H, W) float32 metres, or None when the trajectory has none."""
+    path = Path(traj_dir) / DEPTH_FILE
+    if not path.exists():
+        return None
+    with np.load(path) as z:
+        return z["depth"].astype(np.float32)
+
+
+def load_frame(traj_dir: str | Path, index: int, size: int | None = None) -> np.ndarray:
+    """Frame ``index`` as (H, W, 3) uint8, resized to ``size`` x ``size`` when given."""
+    path = frame_path(Path(traj_dir), index)
+    try:
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            if size is not None and im.size != (size, size):
+                im = im.resize((size, size), Image.BICUBIC)
+            return np.asarray(im)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read image ({exc})") from None
+
+
+def list_trajectories(root: str | Path) -> list[str]:
+    """Names of the trajectory directories in a dataset, in natural order."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: not a directory")
+    names = [
+        p.name
+        for p in root.iterdir()
+        if p.is_dir() and not p.name.startswith(".") and p.name != "splits" and (p / TRAJ_DATA).exists()
+    ]
+    return sorted(names, key=natural_key)
+
+
+def natural_key(name: str) -> list[Any]:
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def count_frames(traj_dir: Path) -> int:
+    """The number of consecutively numbered frames 0.jpg, 1.jpg, ... present."""
+    n = 0
+    while frame_path(traj_dir, n).exists():
+        n += 1
+    return n
+
+
+def splits_dir(root: str | Path) -> Path:
+    return Path(root) / "splits"
+
+
+def read_split(root: str | Path, split: str, splits_root: str | Path | None = None) -> list[str]:
+    """Trajectory names of ``split``; from ``<root>/splits`` unless ``splits_root`` is given."""
+    base = Path(splits_root) if splits_root is not None else splits_dir(root)
+    path = base / split / "traj_names.txt"
+    if not path.exists():
+        raise DataError(f"{path}: split file missing (run `navwm data split {root}`)")
+    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+
+
+def write_splits(root: str | Path, splits: dict[str, Iterable[str]]) -> None:
+    for split, names in splits.items():
+        d = splits_dir(root) / split
+        d.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(d / "traj_names.txt", "".join(f"{n}\n" for n in names))
+
+
+def assign_splits(names: list[str], test_fraction: float, seed: int = 0) -> dict[str, list[str]]:
+    """A deterministic train/test split: a name's split depends only on the name and seed."""
+    import hashlib
+
+    def u(name: str) -> float:
+        h = hashlib.sha256(f"{seed}:{name}".encode()).digest()
+        return int.from_bytes(h[:8], "big") / 2**64
+
+    test = [n for n in names if u(n) < test_fraction]
+    if test_fraction > 0 and not test and len(names) > 1:
+        test = [min(names, key=u)]
+    train = [n for n in names if n not in set(test)]
+    return {"train": train, "test": test}
+
+
+def clean_partial(root: str | Path) -> list[str]:
+    """Remove temporary leftovers of an interrupted write; returns what was removed."""
+    root = Path(root)
+    removed = []
+    if root.is_dir():
+        for p in root.iterdir():
+            if p.name.startswith(TMP_PREFIX):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+                removed.append(p.name)
+    return removed

@@ -1,0 +1,215 @@
+"""Navigation episodes: image-goal, point-goal and language-goal tasks.
+
+Success rules (used by evaluation through ``goal_distance``):
+
+- ``image`` and ``point``: the robot's centre comes within ``success_radius`` = 0.5 m of the
+  goal pose's xy.
+- ``language``: the robot's centre comes within ``success_radius`` = 1.0 m of the target
+  object's nearest footprint point (the distance to its axis-aligned floor box, 0 inside).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navwm_cli.errors import DataError, SimError
+from navwm_cli.sim.env import NavEnv, RobotConfig, disk_hits_boxes
+from navwm_cli.sim.expert import geodesic_distance, planning_grid
+from navwm_cli.sim.scene import ApartmentSpec, SceneObject
+
+TASKS = ("image", "point", "language")
+SUCCESS_RADIUS = {"image": 0.5, "point": 0.5, "language": 1.0}
+
+INSTRUCTIONS = (
+    "go to the {name} in the {room}",
+    "find the {name}",
+    "navigate to the {name}",
+    "walk over to the {name} in the {room}",
+    "head to the {room} and stop by the {name}",
+    "the {name} is in the {room}. go there",
+    "take me to the {name}",
+)
+
+
+@dataclass
+class Episode:
+    """One navigation episode. Poses are world (x, y, yaw); see the module doc for success."""
+
+    episode_id: str
+    scene: str  # e.g. "apartment-7"
+    task: str  # "image" | "point" | "language"
+    seed: int  # the seed passed to make_episodes
+    start_pose: list[float]  # [x, y, yaw]
+    goal_pose: list[float]  # [x, y, yaw]; for language, a free pose near the target facing it
+    goal_point: list[float]  # goal xy in the robot's start frame: x forward, y left
+    target: str | None  # object name for language episodes, else None
+    instruction: str  # the sentence for language episodes, else ""
+    geodesic_distance: float  # shortest-path length start -> goal pose, metres
+    success_radius: float  # metres; 0.5 (image, point) or 1.0 (language)
+
+
+def to_start_frame(start_pose: Any, xy: Any) -> np.ndarray:
+    """World point ``xy`` in the frame of ``start_pose``: x forward, y left."""
+    x0, y0, yaw = (float(v) for v in start_pose[:3])
+    dx, dy = float(xy[0]) - x0, float(xy[1]) - y0
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * dx + s * dy, -s * dx + c * dy])
+
+
+def distance_to_object(obj: SceneObject, xy: Any) -> float:
+    """Distance from ``xy`` to the object's floor footprint (0 inside it)."""
+    hx, hy = obj.half_xy
+    dx = max(abs(float(xy[0]) - obj.center[0]) - hx, 0.0)
+    dy = max(abs(float(xy[1]) - obj.center[1]) - hy, 0.0)
+    return math.hypot(dx, dy)
+
+
+def goal_distance(episode: Episode, xy: Any, spec: ApartmentSpec | None = None) -> float:
+    """The distance that the success rule compares with ``episode.success_radius``."""
+    if episode.task == "language":
+        if spec is None or episode.target is None:
+            raise SimError(f"episode {episode.episode_id}: language success needs the scene spec")
+        return distance_to_object(spec.object_named(episode.target), xy)
+    return float(np.hypot(xy[0] - episode.goal_pose[0], xy[1] - episode.goal_pose[1]))
+
+
+def _free_pose(spec: ApartmentSpec, rng: np.random.Generator, clearance: float) -> np.ndarray:
+    """A random (x, y, yaw) whose robot disk is clear of everything by ``clearance``."""
+    grid = planning_grid(spec)
+    boxes = spec.obstacle_boxes()
+    for _ in range(200):
+        xy = grid.sample_free(rng)
+        if not disk_hits_boxes(boxes, xy, clearance):
+            return np.array([xy[0], xy[1], rng.uniform(-math.pi, math.pi)])
+    raise SimError(f"no free pose with clearance {clearance} m in {spec.name}")
+
+
+def _pose_near(spec: ApartmentSpec, obj: SceneObject, rng: np.random.Generator) -> np.ndarray | None:
+    """A free pose in the object's room 0.35-0.7 m from its footprint, facing its centre."""
+    grid = planning_grid(spec)
+    hx, hy = obj.half_xy
+    for _ in range(100):
+        angle = rng.uniform(-math.pi, math.pi)
+        gap = rng.uniform(0.35, 0.7)
+        # Walk out from the centre along `angle` until we are `gap` beyond the footprint.
+        c, s = math.cos(angle), math.sin(angle)
+        to_edge = min(hx / abs(c) if abs(c) > 1e-9 else math.inf, hy / abs(s) if abs(s) > 1e-9 else math.inf)
+        xy = np.array(obj.center) + (to_edge + gap) * np.array([c, s])
+        room = spec.room_at(xy)
+        if grid.is_free(xy) and room is not None and room.name == obj.room:
+            yaw = math.atan2(obj.center[1] - xy[1], obj.center[0] - xy[0])
+            return np.array([xy[0], xy[1], yaw])
+    return None
+
+
+def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesic: float = 1.0,
+                  max_geodesic: float | None = None) -> list[Episode]:
+    """``n`` episodes of ``task`` in ``spec``; the same (scene, task, seed) gives the same list."""
+    if task not in TASKS:
+        raise SimError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
+    if n < 0:
+        raise SimError(f"number of episodes must be >= 0, got {n}")
+    if max_geodesic is not None and max_geodesic < min_geodesic:
+        raise SimError(f"max_geodesic {max_geodesic} is below min_geodesic {min_geodesic}")
+    rng = np.random.default_rng([spec.seed, TASKS.index(task), int(seed)])
+    clearance = RobotConfig().radius + 0.12
+    episodes: list[Episode] = []
+    attempts = 0
+    while len(episodes) < n:
+        attempts += 1
+        if attempts > 50 * max(n, 1) + 100:
+            raise SimError(
+                f"could only make {len(episodes)} of {n} {task} episodes in {spec.name} with "
+                f"geodesic distance in [{min_geodesic}, {max_geodesic}] m"
+            )
+        start = _free_pose(spec, rng, clearance)
+        target: SceneObject | None = None
+        if task == "language":
+            target = spec.objects[int(rng.integers(len(spec.objects)))]
+            goal = _pose_near(spec, target, rng)
+            if goal is None:
+                continue
+        else:
+            goal = _free_pose(spec, rng, clearance)
+        try:
+            distance = geodesic_distance(spec, start[:2], goal[:2])
+        except SimError:
+            continue
+        if distance < min_geodesic or (max_geodesic is not None and distance > max_geodesic):
+            continue
+        instruction = ""
+        if target is not None:
+            template = INSTRUCTIONS[int(rng.integers(len(INSTRUCTIONS)))]
+            instruction = template.format(name=target.name, room=target.room)
+        episodes.append(Episode(
+            episode_id=f"{spec.name}-{task}-{seed}-{len(episodes):04d}",
+            scene=spec.name,
+            task=task,
+            seed=int(seed),
+            start_pose=[float(v) for v in start],
+            goal_pose=[float(v) for v in goal],
+            goal_point=[float(v) for v in to_start_frame(start, goal[:2])],
+            target=target.name if target is not None else None,
+            instruction=instruction,
+            geodesic_distance=float(distance),
+            success_radius=SUCCESS_RADIUS[task],
+        ))
+    return episodes
+
+
+def save_episodes(path: str | Path, episodes: list[Episode]) -> Path:
+    """Write episodes as JSON lines, one episode per line."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", encoding="utf-8") as f:
+        for episode in episodes:
+            f.write(json.dumps(asdict(episode)) + "\n")
+    return path
+
+
+def load_episodes(path: str | Path) -> list[Episode]:
+    """Read episodes written by ``save_episodes``; ``DataError`` names a bad line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"episode file {path} does not exist")
+    names = {f.name for f in fields(Episode)}
+    episodes = []
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{path}:{number}: not valid JSON ({exc.msg})") from exc
+        if not isinstance(record, dict) or set(record) != names:
+            got = sorted(record) if isinstance(record, dict) else type(record).__name__
+            raise DataError(f"{path}:{number}: expected episode fields {sorted(names)}, got {got}")
+        if record["task"] not in TASKS:
+            raise DataError(f"{path}:{number}: unknown task {record['task']!r}")
+        episodes.append(Episode(**record))
+    return episodes
+
+
+def render_goal_images(env: NavEnv, episodes: list[Episode], out_dir: str | Path) -> list[Path]:
+    """Write ``<episode_id>.png``, the camera frame at each episode's goal pose."""
+    from PIL import Image
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for episode in episodes:
+        if episode.scene != env.spec.name:
+            raise SimError(
+                f"episode {episode.episode_id} is in {episode.scene}, but the env is {env.spec.name}"
+            )
+        frame = env.render_at(episode.goal_pose).rgb
+        target = out_dir / f"{episode.episode_id}.png"
+        Image.fromarray(frame).save(target)
+        written.append(target)
+    return written

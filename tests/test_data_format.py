@@ -1,0 +1,109 @@
+import os
+import pickle
+
+import numpy as np
+import pytest
+
+from navwm_cli.data import format as fmt
+from navwm_cli.data.safepickle import safe_load, safe_loads
+from navwm_cli.errors import DataError, UnsafePickleError
+
+from .conftest import make_poses
+
+
+def test_trajectory_round_trip(tmp_path):
+    rng = np.random.default_rng(1)
+    ramp = np.linspace(0, 200, 16)
+    rgb = np.stack([np.stack(np.broadcast_arrays(ramp[:, None] + k, ramp[None, :], 100 + 0 * ramp[:, None]), -1)
+                    for k in range(12)]).astype(np.uint8)  # (12, 16, 16, 3) smooth, so JPEG keeps it
+    poses = make_poses(12)
+    depth = rng.uniform(0.5, 4, (12, 16, 16)).astype(np.float32)
+    fmt.write_trajectory(tmp_path, "t0", rgb, poses, depth, {"scene": "x"}, jpeg_quality=100)
+    d = tmp_path / "t0"
+    assert sorted(p.name for p in d.iterdir()) == sorted(
+        [f"{i}.jpg" for i in range(12)] + ["traj_data.pkl", "depth.npz", "meta.json"]
+    )
+    np.testing.assert_allclose(fmt.read_poses(d), poses)
+    np.testing.assert_allclose(fmt.read_depth(d), depth, rtol=1e-3)  # stored as float16
+    frame = fmt.load_frame(d, 3)
+    assert frame.shape == (16, 16, 3) and np.abs(frame.astype(int) - rgb[3]).mean() < 3
+    assert fmt.load_frame(d, 3, size=8).shape == (8, 8, 3)
+    # GNM layout: a plain pickle of a dict of arrays that stock pickle reads too
+    with open(d / "traj_data.pkl", "rb") as f:
+        raw = pickle.load(f)
+    assert raw["position"].shape == (12, 2) and raw["yaw"].shape == (12,)
+    assert fmt.list_trajectories(tmp_path) == ["t0"]
+
+
+def test_write_is_atomic_and_leftovers_are_cleaned(tmp_path):
+    (tmp_path / ".tmp-traj_00001.123").mkdir()
+    (tmp_path / ".tmp-traj_00001.123" / "0.jpg").write_bytes(b"half")
+    assert fmt.list_trajectories(tmp_path) == []  # a temporary directory is never a trajectory
+    assert fmt.clean_partial(tmp_path) == [".tmp-traj_00001.123"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_rejects_bad_shapes(tmp_path):
+    with pytest.raises(DataError, match="poses must be"):
+        fmt.write_trajectory(tmp_path, "t", np.zeros((3, 8, 8, 3), np.uint8), np.zeros((4, 3)))
+    assert not any(tmp_path.iterdir())
+
+
+def test_gnm_variants_read(tmp_path):
+    """Public GNM pickles: yaw as (T, 1), lists instead of arrays, protocol 2."""
+    d = tmp_path / "traj"
+    d.mkdir()
+    with open(d / "traj_data.pkl", "wb") as f:
+        pickle.dump({"position": [[0, 0], [1, 0.5]], "yaw": np.zeros((2, 1))}, f, protocol=2)
+    pos, yaw = fmt.read_traj_data(d)
+    assert pos.shape == (2, 2) and yaw.shape == (2,)
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("touch PWNED",))
+
+
+def test_restricted_unpickler_refuses_code(tmp_path):
+    path = tmp_path / "traj_data.pkl"
+    path.write_bytes(pickle.dumps({"position": _Evil(), "yaw": np.zeros(3)}))
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        with pytest.raises(UnsafePickleError) as exc:
+            safe_load(path)
+    finally:
+        os.chdir(cwd)
+    assert str(path) in str(exc.value) and "system" in str(exc.value)
+    assert not (tmp_path / "PWNED").exists()  # it never executed
+
+
+@pytest.mark.parametrize("proto", range(pickle.HIGHEST_PROTOCOL + 1))
+def test_restricted_unpickler_admits_plain_data(proto):
+    data = {"position": np.arange(6.0).reshape(3, 2), "yaw": np.float32([1, 2, 3]), "n": [1, 2.5, "a"]}
+    back = safe_loads(pickle.dumps(data, protocol=proto))
+    np.testing.assert_array_equal(back["position"], data["position"])
+    assert back["n"] == [1, 2.5, "a"]
+
+
+def test_restricted_unpickler_refuses_arbitrary_classes():
+    import collections
+
+    with pytest.raises(UnsafePickleError, match=r"collections.deque"):
+        safe_loads(pickle.dumps(collections.deque([1])))
+    with pytest.raises(DataError, match="not a readable pickle"):
+        safe_loads(b"\x80\x04garbage")
+
+
+def test_splits_are_stable_when_the_dataset_grows():
+    a = fmt.assign_splits([f"t{i}" for i in range(50)], 0.2)
+    b = fmt.assign_splits([f"t{i}" for i in range(100)], 0.2)
+    assert set(a["test"]) <= set(b["test"]) and set(a["train"]) <= set(b["train"])
+    assert 5 <= len(b["test"]) <= 35
+    assert fmt.assign_splits(["only"], 0.5)["train"] == ["only"] or fmt.assign_splits(["only"], 0.5)["test"]
+
+
+def test_dataset_info_keeps_unknown_keys(tmp_path):
+    fmt.DatasetInfo(fps=4.0, source="x", extra={"robot": {"radius": 0.2}}).write(tmp_path)
+    info = fmt.DatasetInfo.read(tmp_path)
+    assert info.fps == 4.0 and info.extra["robot"] == {"radius": 0.2}

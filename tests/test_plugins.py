@@ -1,0 +1,169 @@
+"""Plugin loading: built-ins, entry points, NAVWM_LOAD_PLUGINS, and failures named by plugin."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from navwm_cli import hookspecs, plugins
+from navwm_cli.errors import PluginError
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def install_fake(site: Path, dist: str, module: str, body: str, ep_name: str | None = None) -> None:
+    """Install a one-module distribution the way ``pip install --target`` lays it out."""
+    (site / f"{module}.py").write_text(textwrap.dedent(body))
+    info = site / f"{dist.replace('-', '_')}-0.3.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.3\n")
+    (info / "entry_points.txt").write_text(f"[navwm]\n{ep_name or module} = {module}\n")
+
+
+@pytest.fixture
+def site(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv("NAVWM_LOAD_PLUGINS", raising=False)
+    return tmp_path
+
+
+SCORER = """
+from navwm_cli import hookimpl
+
+class S:
+    scorer_id = "{sid}"
+    goal_kind = "image"
+
+@hookimpl
+def register_scorers(register):
+    register(S)
+"""
+
+
+def test_builtins_register_the_apartment_env():
+    reg = plugins.get_registry()
+    assert "apartment" in reg.envs
+    builtin = next(p for p in reg.plugins if p.builtin)
+    assert builtin.ids["envs"] == ["apartment"] and builtin.hooks == ["register_envs"]
+
+
+def test_entry_point_plugin_is_loaded(site):
+    install_fake(site, "navwm-fake", "navwm_fake", SCORER.format(sid="fake"))
+    reg = plugins.get_registry()
+    assert reg.scorers["fake"].__name__ == "S"
+    info = next(p for p in reg.plugins if p.name == "navwm_fake")
+    assert (info.distribution, info.version, info.builtin) == ("navwm-fake", "0.3", False)
+    assert info.ids == {"scorers": ["fake"]}
+
+
+def test_load_plugins_env_restricts(site, monkeypatch):
+    install_fake(site, "navwm-fake", "navwm_fake", SCORER.format(sid="fake"))
+    monkeypatch.setenv("NAVWM_LOAD_PLUGINS", "")
+    reg = plugins.get_registry()
+    assert "fake" not in reg.scorers and "apartment" in reg.envs  # built-ins always load
+    plugins.reset()
+    monkeypatch.setenv("NAVWM_LOAD_PLUGINS", "navwm-fake")  # a distribution name works too
+    assert "fake" in plugins.get_registry().scorers
+
+
+def test_duplicate_id_names_both_plugins(site):
+    install_fake(site, "navwm-a", "navwm_a", SCORER.format(sid="same"))
+    install_fake(site, "navwm-b", "navwm_b", SCORER.format(sid="same"))
+    with pytest.raises(PluginError, match=r"scorer id 'same' is registered by both 'navwm_a' and 'navwm_b'"):
+        plugins.get_registry()
+
+
+def test_plugin_raising_at_import_is_named(site):
+    install_fake(site, "navwm-broken", "navwm_broken", "raise RuntimeError('boom')\n")
+    with pytest.raises(PluginError, match=r"plugin 'navwm_broken' \(distribution navwm-broken 0.3\) failed to import: RuntimeError: boom"):
+        plugins.get_registry()
+
+
+def test_plugin_raising_in_a_hook_is_named(site):
+    body = "from navwm_cli import hookimpl\n@hookimpl\ndef register_envs(register):\n    raise ValueError('bad env')\n"
+    install_fake(site, "navwm-hooky", "navwm_hooky", body)
+    with pytest.raises(PluginError, match=r"plugin 'navwm_hooky' raised in register_envs: ValueError: bad env"):
+        plugins.get_registry()
+
+
+def test_misspelled_hook_is_caught(site):
+    body = "from navwm_cli import hookimpl\n@hookimpl\ndef register_scorer(register):\n    pass\n"
+    install_fake(site, "navwm-typo", "navwm_typo", body)
+    with pytest.raises(PluginError, match="navwm_typo"):
+        plugins.get_plugin_manager()
+
+
+def test_register_without_id_is_an_error(site):
+    body = "from navwm_cli import hookimpl\nclass X: pass\n@hookimpl\ndef register_codecs(register):\n    register(X)\n"
+    install_fake(site, "navwm-noid", "navwm_noid", body)
+    with pytest.raises(PluginError, match="without a string codec_id"):
+        plugins.get_registry()
+
+
+def test_unknown_scene_family_lists_the_known_ones():
+    with pytest.raises(PluginError, match=r"unknown scene 'habitat-3'; registered scene families: apartment-<...>"):
+        plugins.make_env("habitat-3")
+
+
+def test_every_hook_is_documented():
+    """Meta-test (datasette style): every hookspec has a docstring and appears in docs/plugins.md."""
+    doc = (REPO / "docs" / "plugins.md").read_text()
+    names = [n for n in dir(hookspecs) if n.startswith("register_")]
+    assert set(names) == {"register_scorers", "register_envs", "register_codecs", "register_commands"}
+    for name in names:
+        assert getattr(hookspecs, name).__doc__, name
+        assert f"{name}(" in doc, f"{name} missing from docs/plugins.md"
+
+
+def test_register_commands_hook_adds_a_command(site):
+    body = """
+    from navwm_cli import hookimpl
+
+    @hookimpl
+    def register_commands(cli):
+        @cli.command("hello")
+        def hello(name: str = "world"):
+            print(f"hello {name}")
+    """
+    install_fake(site, "navwm-hello", "navwm_hello", body)
+    env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}
+    r = subprocess.run([sys.executable, "-m", "navwm_cli", "hello", "--name", "you"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "hello you"
+
+
+def test_example_plugin_installs_and_is_listed(tmp_path):
+    """The plugin in examples/ installed by pip, seen by the real `navwm plugins`."""
+    target = tmp_path / "site"
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target),
+         str(REPO / "examples" / "navwm-example-scorer")],
+        capture_output=True, text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"}
+    r = subprocess.run([sys.executable, "-m", "navwm_cli", "plugins", "--json"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    rows = {row["name"]: row for row in json.loads(r.stdout)}
+    ex = rows["example_scorer"]
+    assert ex["distribution"] == "navwm-example-scorer" and ex["version"] == "0.1.0"
+    assert ex["ids"] == {"scorers": ["colour-hist"]} and ex["hooks"] == ["register_scorers"]
+    assert rows["navwm_builtins"]["builtin"] is True
+    # and the scorer itself does its job: the goal costs less than another image
+    sys.path.insert(0, str(target))
+    try:
+        import numpy as np
+        from navwm_example_scorer import ColourHistogramScorer
+
+        s = ColourHistogramScorer()
+        goal = np.zeros((8, 8, 3), np.uint8)
+        frames = np.stack([np.zeros((2, 8, 8, 3), np.uint8), np.full((2, 8, 8, 3), 255, np.uint8)])
+        costs = s.score(frames, s.encode_goal(goal))
+        assert costs.shape == (2,) and costs[0] < costs[1]
+    finally:
+        sys.path.remove(str(target))
