@@ -174,11 +174,16 @@ def reset() -> None:
     _pm, _registry, _infos = None, None, []
 
 
-def make_env(name: str, **options: Any) -> Any:
-    """Build the environment for a scene name such as ``apartment-7``."""
+def env_factory(name: str) -> Callable[..., Any]:
+    """The registered factory for a scene name such as ``apartment-7`` (longest prefix wins)."""
     envs = get_registry().envs
     matches = [p for p in envs if name == p or name.startswith(p + "-")]
     if not matches:
         known = ", ".join(f"{p}-<...>" for p in sorted(envs)) or "none"
         raise PluginError(f"unknown scene {name!r}; registered scene families: {known}")
-    return envs[max(matches, key=len)](name, **options)
+    return envs[max(matches, key=len)]
+
+
+def make_env(name: str, **options: Any) -> Any:
+    """Build the environment for a scene name such as ``apartment-7``."""
+    return env_factory(name)(name, **options)

@@ -29,6 +29,7 @@ def collect(
     from navwm_cli.config import load_config
     from navwm_cli.data.collect import collect as run_collect
     from navwm_cli.data.collect import parse_scenes
+    from navwm_cli.plugins import env_factory
 
     overrides = list(set_ or [])
     if trajectories is not None:
@@ -41,6 +42,8 @@ def collect(
     if scene and scenes:
         raise typer.BadParameter("give --scene or --scenes, not both")
     names = parse_scenes(scenes) if scenes else [scene or cfg.collect.scene]
+    for name in names:
+        env_factory(name)  # unknown scenes fail before the progress bar starts
     with progress_bar() as bar:
         tasks = {s: bar.add_task(s, total=cfg.collect.trajectories) for s in names}
         results = run_collect(names, out_dir, cfg, progress=lambda s, done, total: bar.update(tasks[s], completed=done))

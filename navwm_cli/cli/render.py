@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 out = Console(highlight=False, soft_wrap=True)  # results
-err = Console(stderr=True, highlight=False)  # progress, logs, errors
+err = Console(stderr=True, highlight=False, soft_wrap=True)  # progress, logs, errors
 
 
 def print_json(data: Any) -> None:

@@ -245,6 +245,10 @@ def collect(
 
     A single scene is written to ``out`` itself, several to ``out/<scene>``.
     """
+    from navwm_cli.plugins import env_factory
+
+    for scene in scenes:
+        env_factory(scene)  # an unknown scene fails here, before anything is written
     out = Path(out)
     n = config.collect.trajectories
     outs = {s: (out if len(scenes) == 1 else out / s) for s in scenes}

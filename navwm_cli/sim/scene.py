@@ -640,3 +640,12 @@ def to_mjcf(spec: ApartmentSpec, image_size: int = 64, fovy_deg: float = 90.0,
   </worldbody>
 </mujoco>
 """
+
+
+def empty_room(width: float = 4.0, depth: float = 4.0, name: str = "empty-room") -> ApartmentSpec:
+    """A single furniture-free room with corner (0, 0): for tests and sensor calibration."""
+    if width < 1.0 or depth < 1.0:
+        raise SimError(f"an empty room needs at least 1 x 1 m, got {width} x {depth}")
+    room = Room("hall", (0.0, 0.0, float(width), float(depth)), "tile", (0.85, 0.85, 0.85),
+                (0.8, 0.8, 0.75))
+    return ApartmentSpec(name, 0, room.rect, [room], _room_walls(room, []), [], [])

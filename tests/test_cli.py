@@ -1,0 +1,137 @@
+"""The real `navwm` entry point, run as a subprocess on tiny inputs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navwm_cli.data import format as fmt
+from navwm_cli.data.collect import parse_scenes
+from navwm_cli.errors import DataError
+
+SMALL = ["--set", "robot.image_size=32", "--set", "collect.max_steps=30"]
+
+
+def navwm(*args: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    r = subprocess.run([sys.executable, "-m", "navwm_cli", *args], capture_output=True, text=True, env=env, **kw)
+    if check:
+        assert r.returncode == 0, f"navwm {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}"
+    return r
+
+
+def test_version_and_help():
+    assert navwm("--version").stdout.strip().startswith("navwm 0.")
+    helptext = navwm("--help").stdout
+    for word in ("collect", "data", "episodes", "demo", "plugins", "Data", "Use", "Plugins"):
+        assert word in helptext
+    assert "Usage" in navwm("-h").stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["collect", "--out", "x", "--set", "collect.trajectoris=3"], "did you mean 'collect.trajectories'?"),
+        (["collect", "--out", "x", "--set", "robot.image_size=big"], "robot.image_size: got 'big' (str), expected int"),
+        (["collect", "--out", "x", "--scene", "kitchen-3"], "unknown scene 'kitchen-3'"),
+        (["collect", "--out", "x", "-c", "nonexistent.yaml"], "config file 'nonexistent.yaml' not found"),
+        (["data", "check", "/nonexistent/dataset"], "dataset directory does not exist"),
+        (["episodes", "--out", "x", "--task", "dance"], "--task 'dance': expected image, point or language"),
+    ],
+)
+def test_user_errors_are_one_line_and_exit_1(args, message, tmp_path):
+    r = navwm(*args, check=False, cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_collect_then_check(tmp_path):
+    out = tmp_path / "apt"
+    r = navwm("collect", "--scene", "apartment-3", "-n", "3", "-j", "0", "--out", str(out), "--json", *SMALL)
+    [result] = json.loads(r.stdout)
+    assert result["trajectories"] == 3 and 0.05 < result["metric_waypoint_spacing"] < 0.2
+    for f in ("dataset.yaml", "preview.png", "contact_sheet.png", "splits/train/traj_names.txt"):
+        assert (out / f).exists(), f
+    names = fmt.list_trajectories(out)
+    assert names == ["traj_00000", "traj_00001", "traj_00002"]
+    T = len(fmt.read_poses(out / names[0]))
+    assert fmt.read_depth(out / names[0]).shape == (T, 32, 32)
+    assert fmt.load_frame(out / names[0], T - 1).shape == (32, 32, 3)
+    meta = json.loads((out / names[0] / "meta.json").read_text())
+    assert meta["collisions"] == 0 and meta["frames"] == T
+    check = json.loads(navwm("data", "check", str(out), "--json").stdout)
+    assert check["ok"] and check["trajectories"] == 3
+    # a broken copy is reported trajectory by trajectory, exit 1
+    (out / names[1] / "2.jpg").unlink()
+    r = navwm("data", "check", str(out), check=False)
+    assert r.returncode == 1 and "traj_00001" in r.stdout and "missing" in r.stdout
+    # resuming with different settings is refused
+    r = navwm("collect", "--scene", "apartment-3", "-n", "4", "--out", str(out), "--set", "robot.image_size=48", check=False)
+    assert r.returncode == 1 and "robot.image_size=32" in r.stderr
+
+
+def test_killed_collect_resumes_to_the_same_dataset(tmp_path):
+    """Kill a collection mid-way, rerun it: nothing partial, and identical to an uninterrupted run."""
+    killed, fresh = tmp_path / "killed", tmp_path / "fresh"
+    args = ["collect", "--scene", "apartment-5", "-n", "12", "-j", "0", *SMALL]
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "navwm_cli", *args, "--out", str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(killed.glob("traj_*"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = fmt.list_trajectories(killed)
+    assert 3 <= len(done) < 12
+    for name in done:  # everything visible is complete
+        assert fmt.count_frames(killed / name) == len(fmt.read_poses(killed / name))
+    navwm(*args, "--out", str(killed))
+    navwm(*args, "--out", str(fresh))
+    assert not [p for p in killed.iterdir() if p.name.startswith(".tmp-")]
+    assert fmt.list_trajectories(killed) == fmt.list_trajectories(fresh) == [f"traj_{i:05d}" for i in range(12)]
+    for name in fmt.list_trajectories(fresh):
+        np.testing.assert_array_equal(fmt.read_poses(killed / name), fmt.read_poses(fresh / name))
+    assert (killed / "splits/test/traj_names.txt").read_text() == (fresh / "splits/test/traj_names.txt").read_text()
+
+
+def test_multi_scene_parallel_collect(tmp_path):
+    out = tmp_path / "corpus"
+    r = navwm("collect", "--scenes", "0-1", "-n", "2", "-j", "2", "--out", str(out), "--json", *SMALL)
+    assert [x["scene"] for x in json.loads(r.stdout)] == ["apartment-0", "apartment-1"]
+    for scene in ("apartment-0", "apartment-1"):
+        assert fmt.list_trajectories(out / scene) == ["traj_00000", "traj_00001"]
+        assert fmt.DatasetInfo.read(out / scene).scene == scene
+
+
+def test_parse_scenes():
+    assert parse_scenes("0-2,7,apartment-9") == ["apartment-0", "apartment-1", "apartment-2", "apartment-7", "apartment-9"]
+    with pytest.raises(DataError, match="runs backwards"):
+        parse_scenes("5-2")
+
+
+def test_episodes_command(tmp_path):
+    out = tmp_path / "eps"
+    r = navwm("episodes", "--scene", "apartment-2", "--task", "image", "-n", "3", "--out", str(out), "--json", *SMALL[:2])
+    eps = json.loads(r.stdout)
+    assert len(eps) == 3 and all(e["task"] == "image" for e in eps)
+    assert sorted(p.name for p in (out / "goals").iterdir()) == sorted(f"{e['episode_id']}.png" for e in eps)
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert [json.loads(line)["episode_id"] for line in lines] == [e["episode_id"] for e in eps]
+    again = json.loads(navwm("episodes", "--scene", "apartment-2", "--task", "image", "-n", "3", "--out", str(out), "--json", *SMALL[:2]).stdout)
+    assert again == eps  # seeded: the same list twice
+
+
+def test_demo_quick(tmp_path):
+    r = navwm("demo", "--quick", "--out", str(tmp_path / "demo"))
+    assert "data check: ok" in r.stdout
+    assert (tmp_path / "demo" / "data" / "apartment-7" / "preview.png").exists()
