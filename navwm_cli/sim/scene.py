@@ -545,7 +545,8 @@ def _floor_texture(room: Room, index: int) -> tuple[str, str]:
         m = f'<material name="{mat}" texture="{tex}" texrepeat="0.5 4" texuniform="true" specular="0.3"/>'
     elif room.floor_style in ("tile", "small tile"):
         repeat = "2 2" if room.floor_style == "tile" else "4 4"
-        t = (f'<texture name="{tex}" type="2d" builtin="checker" rgb1="{base}" rgb2="{_fmt(r * 0.92, g * 0.92, b * 0.92)}" '
+        grout = _fmt(r * 0.92, g * 0.92, b * 0.92)
+        t = (f'<texture name="{tex}" type="2d" builtin="checker" rgb1="{base}" rgb2="{grout}" '
              f'mark="edge" markrgb="{_fmt(r * 0.55, g * 0.55, b * 0.55)}" width="256" height="256"/>')
         m = f'<material name="{mat}" texture="{tex}" texrepeat="{repeat}" texuniform="true" specular="0.5"/>'
     elif room.floor_style == "stone":
@@ -600,7 +601,10 @@ def to_mjcf(spec: ApartmentSpec, image_size: int = 64, fovy_deg: float = 90.0,
                      f'pos="{_fmt(*wall.center, WALL_HEIGHT / 2)}" material="wall_mat{room_index[wall.room]}"/>')
     for k, door in enumerate(spec.doors):
         half_h = (WALL_HEIGHT - DOOR_HEIGHT) / 2
-        size = (door.width / 2, WALL_HALF_THICKNESS, half_h) if door.axis == "x" else (WALL_HALF_THICKNESS, door.width / 2, half_h)
+        if door.axis == "x":
+            size = (door.width / 2, WALL_HALF_THICKNESS, half_h)
+        else:
+            size = (WALL_HALF_THICKNESS, door.width / 2, half_h)
         geoms.append(f'<geom name="lintel{k}" type="box" size="{_fmt(*size)}" '
                      f'pos="{_fmt(*door.center, DOOR_HEIGHT + half_h)}" material="lintel"/>')
     if ceiling:
@@ -610,11 +614,13 @@ def to_mjcf(spec: ApartmentSpec, image_size: int = 64, fovy_deg: float = 90.0,
         r, g, b = obj.rgb
         assets.append(f'<material name="obj{k}" rgba="{_fmt(r, g, b)} 1" specular="0.15"/>')
         assets.append(f'<material name="obj{k}_dark" rgba="{_fmt(r * 0.55, g * 0.55, b * 0.55)} 1" specular="0.1"/>')
-        assets.append(f'<material name="obj{k}_light" rgba="{_fmt(0.5 + r / 2, 0.5 + g / 2, 0.5 + b / 2)} 1" specular="0.1"/>')
+        pale = _fmt(0.5 + r / 2, 0.5 + g / 2, 0.5 + b / 2)
+        assets.append(f'<material name="obj{k}_light" rgba="{pale} 1" specular="0.1"/>')
         parts = []
         for j, (kind, size, pos, mat) in enumerate(_furniture_geoms(obj)):
             material = {"obj": f"obj{k}", "dark": f"obj{k}_dark", "light": f"obj{k}_light"}.get(mat, mat)
-            parts.append(f'<geom name="obj{k}_{j}" type="{kind}" size="{_fmt(*size)}" pos="{_fmt(*pos)}" material="{material}"/>')
+            parts.append(f'<geom name="obj{k}_{j}" type="{kind}" size="{_fmt(*size)}" '
+                         f'pos="{_fmt(*pos)}" material="{material}"/>')
         geoms.append(f'<body name="obj{k}" pos="{_fmt(*obj.center, 0)}" euler="0 0 {obj.yaw:.6f}">'
                      + "".join(parts) + "</body>")
     buffer = max(int(image_size), 64)

@@ -1,0 +1,124 @@
+"""Checkpoints: safetensors weights, the config that built them, and training state.
+
+A checkpoint is a directory ``<run>/checkpoints/step_<N>/`` holding
+
+```
+model.safetensors   the online weights
+ema.safetensors     the EMA weights (what generation and planning use)
+config.json         the full navwm config, the model config and the codec config
+state.pt            optimiser, scheduler, step, RNG states (for resuming)
+```
+
+It is written to a temporary directory and renamed into place, so a kill at
+any moment leaves either the old set of checkpoints or the new one. ``latest``
+names the newest complete checkpoint; only the newest ``keep_last`` are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from navwm_cli.errors import NavwmError
+
+CKPT_DIR = "checkpoints"
+TMP_PREFIX = ".tmp-"
+
+
+class CheckpointError(NavwmError):
+    """A checkpoint is missing, incomplete, or does not fit the model asked for."""
+
+
+@dataclass
+class Checkpoint:
+    path: Path
+    config: dict[str, Any]  # config.json
+    step: int
+
+    def weights(self, ema: bool = True) -> dict[str, torch.Tensor]:
+        name = "ema.safetensors" if ema and (self.path / "ema.safetensors").exists() else "model.safetensors"
+        return load_file(self.path / name)
+
+    def state(self) -> dict[str, Any]:
+        return torch.load(self.path / "state.pt", map_location="cpu", weights_only=False)
+
+
+def _state_dict(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    module = getattr(module, "module", module)  # unwrap DDP
+    return {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+
+
+def save_checkpoint(
+    run_dir: str | Path,
+    step: int,
+    model: torch.nn.Module,
+    ema: torch.nn.Module | None,
+    config: dict[str, Any],
+    state: dict[str, Any],
+    keep_last: int = 3,
+) -> Path:
+    """Write checkpoint ``step`` atomically, point ``latest`` at it, prune old ones."""
+    root = Path(run_dir) / CKPT_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    name = f"step_{step:08d}"
+    tmp = root / f"{TMP_PREFIX}{name}.{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    save_file(_state_dict(model), tmp / "model.safetensors")
+    if ema is not None:
+        save_file(_state_dict(ema), tmp / "ema.safetensors")
+    (tmp / "config.json").write_text(json.dumps({**config, "step": step}, indent=1, default=str))
+    torch.save({**state, "step": step}, tmp / "state.pt")
+    final = root / name
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    latest_tmp = root / f"{TMP_PREFIX}latest.{os.getpid()}"
+    latest_tmp.write_text(name + "\n")
+    os.replace(latest_tmp, root / "latest")
+    steps = sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    for old in steps[:-keep_last] if keep_last > 0 else []:
+        shutil.rmtree(old)
+    return final
+
+
+def find_checkpoint(path: str | Path) -> Path | None:
+    """A checkpoint directory from itself, a run directory, or its checkpoints/ folder."""
+    p = Path(path)
+    if (p / "config.json").exists() and (p / "model.safetensors").exists():
+        return p
+    for root in (p / CKPT_DIR, p):
+        latest = root / "latest"
+        if latest.exists():
+            cand = root / latest.read_text().strip()
+            if (cand / "config.json").exists():
+                return cand
+        steps = sorted(q for q in root.glob("step_*") if (q / "config.json").exists()) if root.is_dir() else []
+        if steps:
+            return steps[-1]
+    return None
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Load the checkpoint at ``path`` (a checkpoint, run or checkpoints directory)."""
+    found = find_checkpoint(path)
+    if found is None:
+        raise CheckpointError(f"{path}: no checkpoint there (expected config.json + model.safetensors, or a run directory)")
+    config = json.loads((found / "config.json").read_text())
+    return Checkpoint(found, config, int(config.get("step", 0)))
+
+
+def clean_partial(run_dir: str | Path) -> None:
+    root = Path(run_dir) / CKPT_DIR
+    if root.is_dir():
+        for p in root.iterdir():
+            if p.name.startswith(TMP_PREFIX):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
