@@ -18,12 +18,12 @@ import numpy as np
 from navwm_cli.sim.env import make_env
 
 
-def _poses(env, n: int, seed: int) -> list[np.ndarray]:  # noqa: ANN001 - a script
+def _poses(env, n: int, seed: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     return [env.sample_free_pose(rng) for _ in range(n)]
 
 
-def bench_navenv(env, poses) -> float:  # noqa: ANN001
+def bench_navenv(env, poses) -> float:
     env.render_at(poses[0])  # warm up
     start = time.perf_counter()
     for pose in poses:
@@ -31,7 +31,7 @@ def bench_navenv(env, poses) -> float:  # noqa: ANN001
     return len(poses) / (time.perf_counter() - start)
 
 
-def bench_two_pass(env, poses) -> float:  # noqa: ANN001
+def bench_two_pass(env, poses) -> float:
     import mujoco
 
     size = env.robot.image_size

@@ -19,21 +19,11 @@ from typing import Any, Literal
 import yaml
 
 from navwm_cli.errors import ConfigError
+from navwm_cli.sim.robot import RobotConfig as RobotSection  # the robot section is the simulator's own
 
 # configs/ ships inside the wheel as navwm_cli/configs; a source checkout has it at the top.
 _HERE = Path(__file__).resolve().parent
 CONFIG_DIR = _HERE / "configs" if (_HERE / "configs").is_dir() else _HERE.parent / "configs"
-
-
-@dataclass
-class RobotSection:
-    radius: float = 0.18  # robot disk radius, metres
-    camera_height: float = 0.5  # camera height above the floor, metres
-    fov_deg: float = 90.0  # horizontal field of view, degrees
-    image_size: int = 64  # square image side in pixels (64 on CPU, 128 in the paper)
-    fps: float = 4.0  # control and frame rate, Hz (the GNM convention)
-    max_v: float = 0.5  # linear velocity limit, m/s
-    max_w: float = 1.0  # angular velocity limit, rad/s
 
 
 @dataclass
@@ -224,10 +214,7 @@ def _require(ok: bool, key: str, value: Any, what: str) -> None:
 def check_config(config: Config) -> None:
     """Range checks that types alone cannot express."""
     r, c, d = config.robot, config.collect, config.data
-    _require(8 <= r.image_size <= 1024, "robot.image_size", r.image_size, "an integer in [8, 1024]")
-    _require(10.0 <= r.fov_deg <= 170.0, "robot.fov_deg", r.fov_deg, "degrees in [10, 170]")
-    _require(r.fps > 0, "robot.fps", r.fps, "a positive rate")
-    _require(r.max_v > 0 and r.max_w > 0, "robot.max_v/max_w", (r.max_v, r.max_w), "positive limits")
+    r.validate()
     _require(c.trajectories >= 1, "collect.trajectories", c.trajectories, "at least 1")
     _require(2 <= c.min_steps <= c.max_steps, "collect.min_steps", c.min_steps, f"in [2, collect.max_steps={c.max_steps}]")
     _require(0 < c.min_goal_distance <= c.max_goal_distance, "collect.min_goal_distance", c.min_goal_distance,

@@ -26,8 +26,9 @@ def test_overrides_are_typed_and_applied_in_order():
         ("collect.trajectories=2.5", "collect.trajectories: got 2.5 (float), expected int"),
         ("data.sampling=sideways", "data.sampling: got 'sideways' (str), expected 'uniform' | 'random'"),
         ("data.normalize=3", "data.normalize: got 3 (int), expected bool"),
-        ("robot.image_size=0", "robot.image_size: got 0, expected an integer in [8, 1024]"),
-        ("robot=5", "robot: got 5 (int), expected RobotSection"),
+        ("robot.image_size=0", "robot.image_size: got 0, must be between 8 and 2048 pixels"),
+        ("robot.fov_deg=200", "robot.fov_deg: got 200.0, must lie strictly between 0 and 180 degrees"),
+        ("robot=5", "robot: got 5 (int), expected RobotConfig"),
         ("collect.trajectories", "expected KEY=VALUE"),
     ],
 )

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from navwm_cli.errors import RenderBackendError, SimError
+from navwm_cli.errors import ConfigError, RenderBackendError, SimError
 from navwm_cli.sim import gl
 from navwm_cli.sim.env import NavEnv, RobotConfig, make_env
 from navwm_cli.sim.scene import WALL_HALF_THICKNESS, empty_room
@@ -37,7 +37,7 @@ def test_observation_shapes_and_types(env: NavEnv) -> None:
     assert obs.rgb.shape == (64, 64, 3) and obs.rgb.dtype == np.uint8
     assert obs.depth.shape == (64, 64) and obs.depth.dtype == np.float32
     assert obs.rgb.std() > 5  # not a blank frame
-    assert 0.02 < obs.depth.min() and obs.depth.max() < 20.0
+    assert obs.depth.min() > 0.02 and obs.depth.max() < 20.0
 
 
 def test_same_scene_renders_identically_and_scenes_differ() -> None:
@@ -142,7 +142,7 @@ def test_step_clips_and_integrates_unicycle(room: NavEnv) -> None:
 
 
 def test_robot_config_validation_and_overrides() -> None:
-    with pytest.raises(SimError, match="fov_deg"):
+    with pytest.raises(ConfigError, match=r"robot\.fov_deg"):
         RobotConfig(fov_deg=200)
     with pytest.raises(SimError, match="unknown robot option"):
         make_env("apartment-1", colour="red")

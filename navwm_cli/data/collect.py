@@ -268,4 +268,4 @@ def collect(
     return [_finish(d, scene, config, n) for scene, d in outs.items()]
 
 
-__all__ = ["collect", "collect_one", "parse_scenes", "RobotSection"]
+__all__ = ["RobotSection", "collect", "collect_one", "parse_scenes"]
