@@ -31,7 +31,7 @@ class CollectSection:
     scene: str = "apartment-7"  # scene to collect when --scene/--scenes is not given
     trajectories: int = 40  # trajectories per scene
     min_steps: int = 24  # shortest trajectory kept, in frames
-    max_steps: int = 80  # the expert is cut off after this many frames
+    max_steps: int = 80  # the expert is cut off after this many steps (at most max_steps + 1 frames)
     min_goal_distance: float = 2.0  # geodesic start-goal distance range, metres
     max_goal_distance: float = 9.0
     noise_v: float = 0.08  # std of Gaussian noise on the expert's v (m/s), for action diversity

@@ -1,0 +1,396 @@
+"""The one-step video world model: a 3D U-Net that predicts all future frames in one pass.
+
+Re-implements the world model of "An Efficient and Multi-Modal Navigation System with One-Step
+World Model" (Shen et al., 2026; robotnav-bot/NOW), with two changes the issue tracker asked for:
+
+* every frame's spatial tokens cross-attend to the WHOLE sequence of action tokens (NOW gives
+  each frame only its own waypoint as a single key, which reduces cross-attention to a bias),
+  with a query-side embedding of the frame's own offset so it can find its own waypoint;
+* the last context latent is concatenated along channels to every frame's input (as Stable
+  Video Diffusion does), so future frames see the current frame from the first step of
+  training instead of only through the zero-initialised temporal attention.
+
+Layout (NOW's, which is diffusers' UNet3D with SD-style transformer blocks): each level is
+``layers_per_block`` x (ResNet block -> spatial transformer -> temporal transformer), then a
+2x spatial downsample (frames are never downsampled); a middle block; and the mirrored up path
+with ``layers_per_block + 1`` ResNet blocks per level fed by skip connections.
+
+Read top-down: small blocks, the model, the presets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange, repeat
+from torch import nn
+
+from navwm_cli.models.common import (
+    ActionEncoder,
+    Attention,
+    GEGLUFeedForward,
+    ModelConfig,
+    ModelError,
+    ScalarEmbedder,
+    check_inputs,
+    sinusoidal_embedding,
+)
+
+# --------------------------------------------------------------------------------------------
+# Config
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class UNet3DConfig(ModelConfig):
+    arch: ClassVar[str] = "unet3d"
+
+    in_channels: int = 4  # latent channels of x_t and context; the output has as many
+    channels: tuple[int, ...] = (128, 256, 512, 512)  # feature channels per U-Net level
+    attention_levels: tuple[bool, ...] = (True, True, True, False)  # spatial+temporal attention at each level
+    layers_per_block: int = 2  # ResNet(+attention) layers per down level; up levels have one more
+    heads: int = 8  # attention heads at every level (head width = channels / heads)
+    cross_attention_dim: int = 512  # width of the action tokens
+    temporal_window: int = 4  # temporal attention runs in m x m spatial windows over all frames
+    context_frames: int = 1  # Tc: context latents prepended on the frame axis
+    horizon: int = 11  # L: future frames predicted in one pass
+    concat_context: bool = True  # concatenate the last context latent to every frame's input channels
+    scale_shift: bool = True  # FiLM (scale and shift) time conditioning in ResNet blocks; False adds a bias (NOW)
+    norm_groups: int = 32  # GroupNorm groups; must divide every level's channels
+    dropout: float = 0.0  # dropout inside ResNet blocks and attention
+
+    def validate(self) -> None:
+        if len(self.channels) != len(self.attention_levels):
+            raise ModelError(
+                f"got {len(self.channels)} channel levels and {len(self.attention_levels)} attention flags"
+            )
+        for name in ("in_channels", "layers_per_block", "heads", "cross_attention_dim", "temporal_window",
+                     "context_frames", "horizon", "norm_groups"):
+            if int(getattr(self, name)) < 1:
+                raise ModelError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.channels:
+            raise ModelError("channels must name at least one level, got ()")
+        for c in self.channels:
+            if c % self.norm_groups:
+                raise ModelError(f"norm_groups={self.norm_groups} does not divide level channels {c}")
+        attn_channels = [c for c, a in zip(self.channels, self.attention_levels) if a] + [self.channels[-1]]
+        for c in attn_channels:
+            if c % self.heads:
+                raise ModelError(f"heads={self.heads} does not divide attention channels {c}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ModelError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+# --------------------------------------------------------------------------------------------
+# Small blocks
+# --------------------------------------------------------------------------------------------
+
+
+class FrameConv(nn.Conv2d):
+    """A 2D convolution applied to every frame of a (B, C, T, H, W) video independently."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        T = x.shape[2]
+        x = rearrange(x, "b c t h w -> (b t) c h w")  # (B*T, C, H, W)
+        x = super().forward(x)  # (B*T, C', H', W')
+        return rearrange(x, "(b t) c h w -> b c t h w", t=T)  # (B, C', T, H', W')
+
+
+class ResBlock(nn.Module):
+    """GroupNorm -> SiLU -> conv3x3 -> time conditioning -> GroupNorm -> SiLU -> dropout -> conv3x3, plus skip."""
+
+    def __init__(self, cin: int, cout: int, temb_dim: int, groups: int, dropout: float, scale_shift: bool) -> None:
+        super().__init__()
+        self.scale_shift = scale_shift
+        self.norm1 = nn.GroupNorm(groups, cin, eps=1e-5)
+        self.conv1 = FrameConv(cin, cout, 3, padding=1)
+        self.time_proj = nn.Linear(temb_dim, cout * (2 if scale_shift else 1))
+        self.norm2 = nn.GroupNorm(groups, cout, eps=1e-5)
+        self.dropout = nn.Dropout(dropout)
+        self.conv2 = FrameConv(cout, cout, 3, padding=1)
+        self.skip = FrameConv(cin, cout, 1) if cin != cout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        h = self.conv1(F.silu(self.norm1(x)))  # (B, Cout, T, H, W)
+        cond = self.time_proj(F.silu(emb))[:, :, None, None, None]  # (B, Cout or 2*Cout, 1, 1, 1)
+        if self.scale_shift:
+            scale, shift = cond.chunk(2, dim=1)  # (B, Cout, 1, 1, 1) each
+            h = self.norm2(h) * (1 + scale) + shift
+        else:
+            h = self.norm2(h + cond)
+        h = self.conv2(self.dropout(F.silu(h)))  # (B, Cout, T, H, W)
+        return self.skip(x) + h
+
+
+class Downsample(nn.Module):
+    """Strided 3x3 conv: halves H and W, keeps T."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv = FrameConv(channels, channels, 3, stride=2, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x)  # (B, C, T, H/2, W/2)
+
+
+class Upsample(nn.Module):
+    """Nearest 2x in space (not time), then a 3x3 conv."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv = FrameConv(channels, channels, 3, padding=1)
+
+    def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        x = F.interpolate(x, size=(x.shape[2], *size), mode="nearest")  # (B, C, T, 2H, 2W)
+        return self.conv(x)
+
+
+class SpatialTransformer(nn.Module):
+    """Per frame: self-attention over H*W, cross-attention to all L action tokens, GEGLU MLP.
+
+    Queries of the cross-attention get a projection of the frame's own offset embedding added,
+    so a frame can pick out its own waypoint among the L keys (which carry the same offsets)
+    while still seeing the whole action sequence.
+    """
+
+    def __init__(self, channels: int, heads: int, context_dim: int, frame_dim: int, groups: int, dropout: float) -> None:
+        super().__init__()
+        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
+        self.proj_in = nn.Linear(channels, channels)
+        self.norm1 = nn.LayerNorm(channels)
+        self.self_attn = Attention(channels, heads, dropout=dropout)
+        self.norm2 = nn.LayerNorm(channels)
+        self.frame_query = nn.Linear(frame_dim, channels, bias=False)
+        self.cross_attn = Attention(channels, heads, context_dim=context_dim, dropout=dropout)
+        self.norm3 = nn.LayerNorm(channels)
+        self.ff = GEGLUFeedForward(channels, dropout=dropout)
+        self.proj_out = nn.Linear(channels, channels)  # zero-initialised: the block starts as identity
+
+    def forward(self, x: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor) -> torch.Tensor:
+        """x (B, C, T, H, W), tokens (B, L, Dc) action tokens, frame_emb (B, T, Df) offset features."""
+        B, C, T, H, W = x.shape
+        h = rearrange(self.norm(x), "b c t h w -> (b t) (h w) c")  # (B*T, H*W, C)
+        h = self.proj_in(h)
+        h = h + self.self_attn(self.norm1(h))
+        ctx = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc)
+        q_bias = rearrange(self.frame_query(frame_emb), "b t c -> (b t) 1 c")  # (B*T, 1, C)
+        h = h + self.cross_attn(self.norm2(h), context=ctx, q_bias=q_bias)
+        h = h + self.ff(self.norm3(h))
+        h = self.proj_out(h)
+        return x + rearrange(h, "(b t) (h w) c -> b c t h w", b=B, h=H)  # (B, C, T, H, W)
+
+
+class TemporalTransformer(nn.Module):
+    """Attention across all frames within m x m spatial windows (global over space when H, W <= m).
+
+    Keys and queries carry rotary embeddings of the frames' time offsets (context at 0 and below,
+    future frames at their offsets), so attention knows how far apart two frames are in time.
+    """
+
+    def __init__(self, channels: int, heads: int, window: int, groups: int, dropout: float) -> None:
+        super().__init__()
+        self.window = window
+        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
+        self.proj_in = nn.Linear(channels, channels)
+        self.norm1 = nn.LayerNorm(channels)
+        self.attn = Attention(channels, heads, dropout=dropout)
+        self.norm2 = nn.LayerNorm(channels)
+        self.ff = GEGLUFeedForward(channels, dropout=dropout)
+        self.proj_out = nn.Linear(channels, channels)  # zero-initialised: the block starts as identity
+
+    def forward(self, x: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+        """x (B, C, T, H, W), times (B, T) frame offsets."""
+        B, C, T, H, W = x.shape
+        mh, mw = min(self.window, H), min(self.window, W)
+        if H % mh or W % mw:
+            raise ModelError(f"temporal_window={self.window} does not divide a {H}x{W} feature map")
+        h = rearrange(self.norm(x), "b c t (nh mh) (nw mw) -> (b nh nw) (t mh mw) c", mh=mh, mw=mw)  # (B*nW, T*m*m, C)
+        nwin = h.shape[0] // B
+        pos = repeat(times, "b t -> (b n) (t m)", n=nwin, m=mh * mw)  # (B*nW, T*m*m)
+        h = self.proj_in(h)
+        h = h + self.attn(self.norm1(h), positions=pos)
+        h = h + self.ff(self.norm2(h))
+        h = self.proj_out(h)
+        h = rearrange(h, "(b nh nw) (t mh mw) c -> b c t (nh mh) (nw mw)", b=B, nh=H // mh, t=T, mh=mh)
+        return x + h  # (B, C, T, H, W)
+
+
+class Layer(nn.Module):
+    """One U-Net layer: a ResNet block, then (optionally) spatial and temporal transformers."""
+
+    def __init__(self, cin: int, cout: int, attention: bool, cfg: UNet3DConfig, temb_dim: int, frame_dim: int) -> None:
+        super().__init__()
+        g, p = cfg.norm_groups, cfg.dropout
+        self.res = ResBlock(cin, cout, temb_dim, g, p, cfg.scale_shift)
+        self.spatial = SpatialTransformer(cout, cfg.heads, cfg.cross_attention_dim, frame_dim, g, p) if attention else None
+        self.temporal = TemporalTransformer(cout, cfg.heads, cfg.temporal_window, g, p) if attention else None
+
+    def forward(self, x: torch.Tensor, emb: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor,
+                times: torch.Tensor) -> torch.Tensor:
+        x = self.res(x, emb)  # (B, Cout, T, H, W)
+        if self.spatial is not None:
+            x = self.spatial(x, tokens, frame_emb)
+            x = self.temporal(x, times)
+        return x
+
+
+# --------------------------------------------------------------------------------------------
+# The model
+# --------------------------------------------------------------------------------------------
+
+
+class UNet3D(nn.Module):
+    """forward(x_t, t, d, context, actions, offsets=None) -> (B, C, L, H, W), all L frames in one pass."""
+
+    kind: ClassVar[str] = "one-step-video"
+
+    def __init__(self, config: UNet3DConfig) -> None:
+        super().__init__()
+        self.config = config
+        cfg = config
+        ch = cfg.channels
+        temb_dim = 4 * ch[0]
+        self.frame_dim = ch[0]  # width of the sinusoidal frame-offset features fed to every frame query
+
+        # conditioning: flow time t and step size d (half the embedding each, as NOW), action tokens
+        self.t_embed = ScalarEmbedder(temb_dim // 2, freq_dim=ch[0], scale=1000.0)
+        self.d_embed = ScalarEmbedder(temb_dim - temb_dim // 2, freq_dim=ch[0], scale=1000.0)
+        self.action_embed = ActionEncoder(cfg.cross_attention_dim)
+        self.offset_embed = ScalarEmbedder(cfg.cross_attention_dim, freq_dim=self.frame_dim)
+
+        cin = cfg.in_channels * (2 if cfg.concat_context else 1)
+        self.conv_in = FrameConv(cin, ch[0], 3, padding=1)
+
+        self.down = nn.ModuleList()
+        self.downsamplers = nn.ModuleList()
+        skip_channels = [ch[0]]
+        c_prev = ch[0]
+        for i, (c, attn) in enumerate(zip(ch, cfg.attention_levels)):
+            layers = nn.ModuleList()
+            for j in range(cfg.layers_per_block):
+                layers.append(Layer(c_prev if j == 0 else c, c, attn, cfg, temb_dim, self.frame_dim))
+                skip_channels.append(c)
+            self.down.append(layers)
+            last = i == len(ch) - 1
+            self.downsamplers.append(nn.Identity() if last else Downsample(c))
+            if not last:
+                skip_channels.append(c)
+            c_prev = c
+
+        self.mid = nn.ModuleList([
+            Layer(ch[-1], ch[-1], True, cfg, temb_dim, self.frame_dim),
+            Layer(ch[-1], ch[-1], False, cfg, temb_dim, self.frame_dim),
+        ])
+
+        self.up = nn.ModuleList()
+        self.upsamplers = nn.ModuleList()
+        for i, (c, attn) in reversed(list(enumerate(zip(ch, cfg.attention_levels)))):
+            layers = nn.ModuleList()
+            for _ in range(cfg.layers_per_block + 1):
+                layers.append(Layer(c_prev + skip_channels.pop(), c, attn, cfg, temb_dim, self.frame_dim))
+                c_prev = c
+            self.up.append(layers)
+            self.upsamplers.append(Upsample(c) if i > 0 else nn.Identity())
+
+        self.norm_out = nn.GroupNorm(cfg.norm_groups, ch[0], eps=1e-5)
+        self.conv_out = FrameConv(ch[0], cfg.in_channels, 3, padding=1)
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        """All initialisation in one place.
+
+        PyTorch's default init for convs and linears (as diffusers' UNets use), unit/zero
+        norms, and zero-initialised out-projections of every spatial and temporal transformer,
+        so each starts as the identity. The output conv is NOT zeroed: with the concat path the
+        freshly built network already maps the context frame into every future frame, and its
+        outputs depend on t, d and the context from step one.
+        """
+        for m in self.modules():
+            if isinstance(m, nn.Linear | nn.Conv2d):
+                m.reset_parameters()
+            elif isinstance(m, nn.GroupNorm | nn.LayerNorm):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+        for m in self.modules():
+            if isinstance(m, SpatialTransformer | TemporalTransformer):
+                nn.init.zeros_(m.proj_out.weight)
+                nn.init.zeros_(m.proj_out.bias)
+
+    def forward(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        d: torch.Tensor,
+        context: torch.Tensor,
+        actions: torch.Tensor,
+        offsets: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """x_t (B, C, L, H, W) noisy futures, t d (B,), context (B, C, Tc, H, W), actions (B, L, 4), offsets (B, L)."""
+        cfg = self.config
+        offsets = check_inputs(x_t, t, d, context, actions, offsets, in_channels=cfg.in_channels,
+                               context_frames=cfg.context_frames, horizon=cfg.horizon)
+        B, C, L, H, W = x_t.shape
+        Tc = context.shape[2]
+        ctx_times = torch.arange(1 - Tc, 1, device=x_t.device).expand(B, Tc)  # (B, Tc): last context at 0
+        times = torch.cat([ctx_times.to(offsets.dtype), offsets], dim=1).float()  # (B, Tc+L)
+
+        emb = torch.cat([self.t_embed(t), self.d_embed(d)], dim=1)  # (B, 4*C0)
+        tokens = self.action_embed(actions) + self.offset_embed(offsets.float())  # (B, L, Dc)
+        frame_emb = sinusoidal_embedding(times, self.frame_dim).to(tokens.dtype)  # (B, Tc+L, C0)
+
+        x = torch.cat([context, x_t], dim=2)  # (B, C, Tc+L, H, W)
+        if cfg.concat_context:
+            last = repeat(context[:, :, -1], "b c h w -> b c t h w", t=Tc + L)  # (B, C, Tc+L, H, W)
+            x = torch.cat([x, last], dim=1)  # (B, 2C, Tc+L, H, W)
+        x = self.conv_in(x)  # (B, C0, Tc+L, H, W)
+
+        skips = [x]
+        for layers, downsample in zip(self.down, self.downsamplers):
+            for layer in layers:
+                x = layer(x, emb, tokens, frame_emb, times)
+                skips.append(x)
+            if not isinstance(downsample, nn.Identity):
+                x = downsample(x)  # (B, Ci, Tc+L, H/2, W/2)
+                skips.append(x)
+
+        for layer in self.mid:
+            x = layer(x, emb, tokens, frame_emb, times)
+
+        for layers, upsample in zip(self.up, self.upsamplers):
+            for layer in layers:
+                skip = skips.pop()
+                x = torch.cat([x, skip], dim=1)  # (B, Ci + Cskip, Tc+L, h, w)
+                x = layer(x, emb, tokens, frame_emb, times)
+            if not isinstance(upsample, nn.Identity):
+                x = upsample(x, size=tuple(skips[-1].shape[-2:]))  # (B, Ci, Tc+L, 2h, 2w)
+
+        x = self.conv_out(F.silu(self.norm_out(x)))  # (B, C, Tc+L, H, W)
+        return x[:, :, Tc:]  # (B, C, L, H, W)
+
+
+# --------------------------------------------------------------------------------------------
+# Presets
+# --------------------------------------------------------------------------------------------
+
+PRESETS: dict[str, UNet3DConfig] = {
+    # CPU-trainable: 64 px RGB+depth through the pixel codec (space-to-depth 4 -> 64 ch at 16x16)
+    # is built with in_channels=64; the default 4 matches SD-VAE latents.
+    "unet3d-tiny": UNet3DConfig(
+        channels=(32, 64, 128), attention_levels=(True, True, True), layers_per_block=1, heads=4,
+        cross_attention_dim=128, norm_groups=8,
+    ),
+    "unet3d-small": UNet3DConfig(
+        channels=(64, 128, 256, 256), attention_levels=(True, True, True, False), layers_per_block=2, heads=8,
+        cross_attention_dim=256, norm_groups=32,
+    ),
+    # NOW's config/model.json: 128/256/512/512, 2 layers, 8 heads, 512-wide action tokens,
+    # 16x16x4 SD-VAE latents from 128 px. Time conditioning is additive as in NOW (FiLM would add
+    # 4.1M parameters and miss the paper's 175.7M count).
+    "unet3d-paper": UNet3DConfig(
+        channels=(128, 256, 512, 512), attention_levels=(True, True, True, False), layers_per_block=2, heads=8,
+        cross_attention_dim=512, norm_groups=32, scale_shift=False,
+    ),
+}
