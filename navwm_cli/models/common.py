@@ -152,9 +152,9 @@ def check_inputs(
     if x_t.ndim != 5:
         raise ModelError(f"x_t must be (B, C, L, H, W), got shape {tuple(x_t.shape)}")
     B, C, L, H, W = x_t.shape
-    if C != in_channels:
+    if in_channels != C:
         raise ModelError(f"x_t has {C} channels but the model was built for in_channels={in_channels}")
-    if L != horizon:
+    if horizon != L:
         raise ModelError(f"x_t has {L} frames but the model was built for horizon={horizon}")
     if context.ndim != 5 or context.shape[0] != B or context.shape[1] != C or context.shape[3:] != (H, W):
         raise ModelError(f"context must be (B, C, Tc, H, W) = ({B}, {C}, Tc, {H}, {W}), got {tuple(context.shape)}")

@@ -76,7 +76,7 @@ class UNet3DConfig(ModelConfig):
         for c in self.channels:
             if c % self.norm_groups:
                 raise ModelError(f"norm_groups={self.norm_groups} does not divide level channels {c}")
-        attn_channels = [c for c, a in zip(self.channels, self.attention_levels) if a] + [self.channels[-1]]
+        attn_channels = [c for c, a in zip(self.channels, self.attention_levels, strict=True) if a] + [self.channels[-1]]
         for c in attn_channels:
             if c % self.heads:
                 raise ModelError(f"heads={self.heads} does not divide attention channels {c}")
@@ -99,16 +99,25 @@ class FrameConv(nn.Conv2d):
         return rearrange(x, "(b t) c h w -> b c t h w", t=T)  # (B, C', T, H', W')
 
 
+class FrameGroupNorm(nn.GroupNorm):
+    """GroupNorm with statistics per frame, so normalisation never mixes frames (diffusers' UNet3D does the same)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        T = x.shape[2]
+        x = rearrange(x, "b c t h w -> (b t) c h w")  # (B*T, C, H, W)
+        return rearrange(super().forward(x), "(b t) c h w -> b c t h w", t=T)  # (B, C, T, H, W)
+
+
 class ResBlock(nn.Module):
     """GroupNorm -> SiLU -> conv3x3 -> time conditioning -> GroupNorm -> SiLU -> dropout -> conv3x3, plus skip."""
 
     def __init__(self, cin: int, cout: int, temb_dim: int, groups: int, dropout: float, scale_shift: bool) -> None:
         super().__init__()
         self.scale_shift = scale_shift
-        self.norm1 = nn.GroupNorm(groups, cin, eps=1e-5)
+        self.norm1 = FrameGroupNorm(groups, cin, eps=1e-5)
         self.conv1 = FrameConv(cin, cout, 3, padding=1)
         self.time_proj = nn.Linear(temb_dim, cout * (2 if scale_shift else 1))
-        self.norm2 = nn.GroupNorm(groups, cout, eps=1e-5)
+        self.norm2 = FrameGroupNorm(groups, cout, eps=1e-5)
         self.dropout = nn.Dropout(dropout)
         self.conv2 = FrameConv(cout, cout, 3, padding=1)
         self.skip = FrameConv(cin, cout, 1) if cin != cout else nn.Identity()
@@ -158,7 +167,7 @@ class SpatialTransformer(nn.Module):
 
     def __init__(self, channels: int, heads: int, context_dim: int, frame_dim: int, groups: int, dropout: float) -> None:
         super().__init__()
-        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
+        self.norm = FrameGroupNorm(groups, channels, eps=1e-6)
         self.proj_in = nn.Linear(channels, channels)
         self.norm1 = nn.LayerNorm(channels)
         self.self_attn = Attention(channels, heads, dropout=dropout)
@@ -171,7 +180,7 @@ class SpatialTransformer(nn.Module):
 
     def forward(self, x: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor) -> torch.Tensor:
         """x (B, C, T, H, W), tokens (B, L, Dc) action tokens, frame_emb (B, T, Df) offset features."""
-        B, C, T, H, W = x.shape
+        B, _, T, H, _ = x.shape
         h = rearrange(self.norm(x), "b c t h w -> (b t) (h w) c")  # (B*T, H*W, C)
         h = self.proj_in(h)
         h = h + self.self_attn(self.norm1(h))
@@ -193,7 +202,7 @@ class TemporalTransformer(nn.Module):
     def __init__(self, channels: int, heads: int, window: int, groups: int, dropout: float) -> None:
         super().__init__()
         self.window = window
-        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
+        self.norm = FrameGroupNorm(groups, channels, eps=1e-6)
         self.proj_in = nn.Linear(channels, channels)
         self.norm1 = nn.LayerNorm(channels)
         self.attn = Attention(channels, heads, dropout=dropout)
@@ -203,7 +212,7 @@ class TemporalTransformer(nn.Module):
 
     def forward(self, x: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
         """x (B, C, T, H, W), times (B, T) frame offsets."""
-        B, C, T, H, W = x.shape
+        B, _, T, H, W = x.shape
         mh, mw = min(self.window, H), min(self.window, W)
         if H % mh or W % mw:
             raise ModelError(f"temporal_window={self.window} does not divide a {H}x{W} feature map")
@@ -268,7 +277,7 @@ class UNet3D(nn.Module):
         self.downsamplers = nn.ModuleList()
         skip_channels = [ch[0]]
         c_prev = ch[0]
-        for i, (c, attn) in enumerate(zip(ch, cfg.attention_levels)):
+        for i, (c, attn) in enumerate(zip(ch, cfg.attention_levels, strict=True)):
             layers = nn.ModuleList()
             for j in range(cfg.layers_per_block):
                 layers.append(Layer(c_prev if j == 0 else c, c, attn, cfg, temb_dim, self.frame_dim))
@@ -287,7 +296,7 @@ class UNet3D(nn.Module):
 
         self.up = nn.ModuleList()
         self.upsamplers = nn.ModuleList()
-        for i, (c, attn) in reversed(list(enumerate(zip(ch, cfg.attention_levels)))):
+        for i, (c, attn) in reversed(list(enumerate(zip(ch, cfg.attention_levels, strict=True)))):
             layers = nn.ModuleList()
             for _ in range(cfg.layers_per_block + 1):
                 layers.append(Layer(c_prev + skip_channels.pop(), c, attn, cfg, temb_dim, self.frame_dim))
@@ -295,7 +304,7 @@ class UNet3D(nn.Module):
             self.up.append(layers)
             self.upsamplers.append(Upsample(c) if i > 0 else nn.Identity())
 
-        self.norm_out = nn.GroupNorm(cfg.norm_groups, ch[0], eps=1e-5)
+        self.norm_out = FrameGroupNorm(cfg.norm_groups, ch[0], eps=1e-5)
         self.conv_out = FrameConv(ch[0], cfg.in_channels, 3, padding=1)
         self.initialize_weights()
 
@@ -332,7 +341,7 @@ class UNet3D(nn.Module):
         cfg = self.config
         offsets = check_inputs(x_t, t, d, context, actions, offsets, in_channels=cfg.in_channels,
                                context_frames=cfg.context_frames, horizon=cfg.horizon)
-        B, C, L, H, W = x_t.shape
+        B, L = x_t.shape[0], x_t.shape[2]
         Tc = context.shape[2]
         ctx_times = torch.arange(1 - Tc, 1, device=x_t.device).expand(B, Tc)  # (B, Tc): last context at 0
         times = torch.cat([ctx_times.to(offsets.dtype), offsets], dim=1).float()  # (B, Tc+L)
@@ -348,7 +357,7 @@ class UNet3D(nn.Module):
         x = self.conv_in(x)  # (B, C0, Tc+L, H, W)
 
         skips = [x]
-        for layers, downsample in zip(self.down, self.downsamplers):
+        for layers, downsample in zip(self.down, self.downsamplers, strict=True):
             for layer in layers:
                 x = layer(x, emb, tokens, frame_emb, times)
                 skips.append(x)
@@ -359,7 +368,7 @@ class UNet3D(nn.Module):
         for layer in self.mid:
             x = layer(x, emb, tokens, frame_emb, times)
 
-        for layers, upsample in zip(self.up, self.upsamplers):
+        for layers, upsample in zip(self.up, self.upsamplers, strict=True):
             for layer in layers:
                 skip = skips.pop()
                 x = torch.cat([x, skip], dim=1)  # (B, Ci + Cskip, Tc+L, h, w)
@@ -379,11 +388,11 @@ PRESETS: dict[str, UNet3DConfig] = {
     # CPU-trainable: 64 px RGB+depth through the pixel codec (space-to-depth 4 -> 64 ch at 16x16)
     # is built with in_channels=64; the default 4 matches SD-VAE latents.
     "unet3d-tiny": UNet3DConfig(
-        channels=(32, 64, 128), attention_levels=(True, True, True), layers_per_block=1, heads=4,
+        channels=(32, 48, 64), attention_levels=(True, True, True), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=8,
     ),
     "unet3d-small": UNet3DConfig(
-        channels=(64, 128, 256, 256), attention_levels=(True, True, True, False), layers_per_block=2, heads=8,
+        channels=(64, 128, 192, 192), attention_levels=(True, True, True, False), layers_per_block=1, heads=8,
         cross_attention_dim=256, norm_groups=32,
     ),
     # NOW's config/model.json: 128/256/512/512, 2 layers, 8 heads, 512-wide action tokens,
