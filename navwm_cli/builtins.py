@@ -17,3 +17,11 @@ def _apartment(name: str, **options: Any) -> Any:
 @hookimpl
 def register_envs(register: Callable[[str, Callable[..., Any]], None]) -> None:
     register("apartment", _apartment)
+
+
+@hookimpl
+def register_codecs(register: Callable[[type], None]) -> None:
+    from navwm_cli.codecs import CODECS  # diffusers is imported only when an autoencoder loads
+
+    for codec in CODECS:
+        register(codec)

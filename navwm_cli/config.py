@@ -53,10 +53,51 @@ class DataSection:
 
 
 @dataclass
+class ModelSection:
+    name: str = "unet3d-tiny"  # a preset of navwm_cli.models.WORLD_MODELS (unet3d-*, cdit-*)
+    overrides: dict[str, Any] = field(default_factory=dict)  # preset fields to change, e.g. {heads: 2}
+    codec: str = "pixel"  # image <-> latent codec id (pixel, sd-vae, taesd, or a plugin's)
+    codec_options: dict[str, Any] = field(default_factory=lambda: {"factor": 4, "with_depth": True})
+    predict_delta: bool = True  # the model's data are the change from the current frame's latent
+
+
+@dataclass
+class ObjectiveSection:
+    name: Literal["shortcut", "flow"] = "shortcut"  # shortcut (one-step) or plain flow matching (ablation)
+    bootstrap_fraction: float = 0.25  # share of the batch with self-consistency targets (NOW 1/4, official 1/8)
+    d_min: float = 1.0 / 128  # smallest shortcut step
+    teacher: Literal["ema", "online"] = "online"  # bootstrap targets from the EMA or a stop-gradient copy
+    parameterization: Literal["velocity", "data"] = "data"  # what the network outputs
+    loss_space: Literal["velocity", "data"] = "velocity"  # where the squared error is taken
+    clip: float = 4.0  # clip of bootstrap targets
+
+
+@dataclass
+class TrainSection:
+    steps: int = 2000  # optimiser steps in total (a resumed run stops here too)
+    batch_size: int = 16  # global batch, split across DDP ranks
+    lr: float = 3e-4  # peak learning rate (AdamW)
+    weight_decay: float = 0.01
+    warmup: int = 100  # linear warm-up steps, then cosine decay
+    min_lr_ratio: float = 0.1  # the cosine ends at lr * min_lr_ratio
+    grad_clip: float = 1.0  # max global gradient norm (0 = off)
+    ema_decay: float = 0.999  # EMA of the weights
+    log_every: int = 10  # steps between metrics.jsonl lines
+    ckpt_every: int = 200  # steps between checkpoints (and one at the end)
+    keep_last: int = 3  # checkpoints kept
+    bf16: Literal["auto", "on", "off"] = "auto"  # auto: CUDA, or a CPU with AMX / AVX512-BF16
+    latent_cache: bool = True  # encode each dataset once into a memory-mapped latent store
+    seed: int = 0  # batches and noise of step s are a pure function of (seed, s, rank)
+
+
+@dataclass
 class Config:
     robot: RobotSection = field(default_factory=RobotSection)
     collect: CollectSection = field(default_factory=CollectSection)
     data: DataSection = field(default_factory=DataSection)
+    model: ModelSection = field(default_factory=ModelSection)
+    objective: ObjectiveSection = field(default_factory=ObjectiveSection)
+    train: TrainSection = field(default_factory=TrainSection)
     seed: int = 0  # global seed
 
 
@@ -93,6 +134,11 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
             except ConfigError:
                 continue
         raise bad
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise bad
+        _k_tp, v_tp = typing.get_args(tp) or (str, Any)
+        return {str(k): _coerce(f"{key}.{k}", v, v_tp) for k, v in value.items()}
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
             raise bad
@@ -147,6 +193,8 @@ def _build(cls: type, values: dict[str, Any], prefix: str = "", base: Any = None
         tp = types_[key]
         if dataclasses.is_dataclass(tp) and isinstance(value, dict):
             _build(tp, value, path, getattr(obj, key))
+        elif typing.get_origin(tp) is dict and isinstance(value, dict):
+            setattr(obj, key, {**getattr(obj, key), **_coerce(path, value, tp)})  # dicts merge key by key
         else:
             setattr(obj, key, _coerce(path, value, tp))
     return obj
@@ -226,8 +274,24 @@ def check_config(config: Config) -> None:
     _require(d.horizon >= 1, "data.horizon", d.horizon, "at least 1")
     _require(d.stride >= 1, "data.stride", d.stride, "at least 1")
     _require(d.max_offset >= d.horizon, "data.max_offset", d.max_offset, f"at least data.horizon={d.horizon}")
+    t = config.train
+    _require(t.steps >= 1, "train.steps", t.steps, "at least 1")
+    _require(t.batch_size >= 1, "train.batch_size", t.batch_size, "at least 1")
+    _require(t.lr > 0, "train.lr", t.lr, "a positive learning rate")
+    _require(0.0 <= t.ema_decay < 1.0, "train.ema_decay", t.ema_decay, "in [0, 1)")
+    _require(t.log_every >= 1 and t.ckpt_every >= 1, "train.log_every/ckpt_every", (t.log_every, t.ckpt_every), "at least 1")
+    o = config.objective
+    _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
     """Plain-data form of a config (for checkpoints, ``dataset.yaml`` and ``--json``)."""
     return dataclasses.asdict(config)
+
+
+def load_config_dict(data: dict[str, Any]) -> Config:
+    """A config from its plain-data form (as stored in checkpoints), checked like a file."""
+    config = Config()
+    _build(Config, data, "", config)
+    check_config(config)
+    return config

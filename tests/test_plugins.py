@@ -49,7 +49,9 @@ def test_builtins_register_the_apartment_env():
     reg = plugins.get_registry()
     assert "apartment" in reg.envs
     builtin = next(p for p in reg.plugins if p.builtin)
-    assert builtin.ids["envs"] == ["apartment"] and builtin.hooks == ["register_envs"]
+    assert builtin.ids["envs"] == ["apartment"]
+    assert set(builtin.ids["codecs"]) == {"pixel", "sd-vae", "taesd"}
+    assert builtin.hooks == ["register_codecs", "register_envs"]
 
 
 def test_entry_point_plugin_is_loaded(site):
@@ -153,6 +155,7 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
     ex = rows["example_scorer"]
     assert ex["distribution"] == "navwm-example-scorer" and ex["version"] == "0.1.0"
     assert ex["ids"] == {"scorers": ["colour-hist"]} and ex["hooks"] == ["register_scorers"]
+    assert "pixel" in rows["navwm_builtins"]["ids"]["codecs"]
     assert rows["navwm_builtins"]["builtin"] is True
     # and the scorer itself does its job: the goal costs less than another image
     sys.path.insert(0, str(target))

@@ -42,6 +42,17 @@ def random_offsets(rng: np.random.Generator, horizon: int, max_offset: int) -> n
 
 
 @dataclass
+class WindowSpec:
+    root: Path  # dataset directory
+    name: str  # trajectory name
+    t: int  # the current frame
+    context: np.ndarray  # (C,) context frame indices, ending at t
+    future: np.ndarray  # (L,) future frame indices
+    offsets: np.ndarray  # (L,) future - t
+    actions: np.ndarray  # (L, 4) future poses relative to pose t
+
+
+@dataclass
 class _Traj:
     root: Path
     name: str
@@ -100,36 +111,45 @@ class WindowDataset:
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
-    def offsets(self, i: int) -> np.ndarray:
-        """Future frame offsets of window ``i`` (relative to its current frame)."""
+    def offsets(self, i: int, salt: int | None = None) -> np.ndarray:
+        """Future frame offsets of window ``i`` (relative to its current frame).
+
+        Random sampling draws them from ``(seed, salt, i)``; ``salt`` defaults to the epoch.
+        """
         k, t = self.index[i]
         cfg = self.cfg
         if cfg.sampling == "uniform":
             return cfg.stride * np.arange(1, cfg.horizon + 1)
         T = len(self.trajs[k].poses)
-        rng = np.random.default_rng([self.seed, self.epoch, i])
+        rng = np.random.default_rng([self.seed, self.epoch if salt is None else salt, i])
         return random_offsets(rng, cfg.horizon, min(cfg.max_offset, T - 1 - t))
 
-    def __getitem__(self, i: int) -> dict[str, Any]:
+    def spec(self, i: int, salt: int | None = None) -> WindowSpec:
+        """Which frames window ``i`` uses and its actions, without reading any image."""
         k, t = self.index[i]
         traj = self.trajs[k]
-        cfg = self.cfg
-        offsets = self.offsets(i)
-        context = t - cfg.stride * np.arange(cfg.context - 1, -1, -1)  # (C,) ending at t
+        offsets = self.offsets(i, salt)
+        context = t - self.cfg.stride * np.arange(self.cfg.context - 1, -1, -1)  # (C,) ending at t
         future = t + offsets  # (L,)
+        return WindowSpec(traj.root, traj.name, t, context, future, offsets,
+                          relative_actions(traj.poses, t, future, traj.scale))
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        w = self.spec(i)
+        traj_dir = w.root / w.name
         frames = np.stack(
-            [fmt.load_frame(traj.root / traj.name, int(j), self.image_size) for j in (*context, *future)]
+            [fmt.load_frame(traj_dir, int(j), self.image_size) for j in (*w.context, *w.future)]
         )  # (C + L, H, W, 3)
         item: dict[str, Any] = {
             "frames": frames,
-            "actions": relative_actions(traj.poses, t, future, traj.scale),  # (L, 4)
-            "offsets": offsets.astype(np.int64),  # (L,)
-            "trajectory": f"{traj.root.name}/{traj.name}",
-            "t": t,
+            "actions": w.actions,  # (L, 4)
+            "offsets": w.offsets.astype(np.int64),  # (L,)
+            "trajectory": f"{w.root.name}/{w.name}",
+            "t": w.t,
         }
         if self.with_depth:
-            depth = fmt.read_depth(traj.root / traj.name)
+            depth = fmt.read_depth(traj_dir)
             if depth is None:
-                raise DataError(f"{traj.root / traj.name}: with_depth asked but there is no depth.npz")
-            item["depth"] = depth[np.concatenate([context, future])]  # (C + L, H, W)
+                raise DataError(f"{traj_dir}: with_depth asked but there is no depth.npz")
+            item["depth"] = depth[np.concatenate([w.context, w.future])]  # (C + L, H, W)
         return item

@@ -108,7 +108,9 @@ def _bcast(v: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return v.reshape(v.shape[0], *([1] * (like.ndim - 1)))
 
 
-def to_velocity(out: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor, parameterization: str, eps: float) -> torch.Tensor:
+def to_velocity(
+    out: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor, parameterization: str, eps: float
+) -> torch.Tensor:
     """The velocity a model output stands for."""
     if parameterization == "velocity":
         return out
@@ -122,7 +124,10 @@ def to_data(v: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor, eps: float) -> 
 
 def _slice_cond(cond: dict[str, Any], index: slice, batch: int) -> dict[str, Any]:
     """Slice every tensor in ``cond`` with a leading batch axis; leave the rest as it is."""
-    return {k: (v[index] if isinstance(v, torch.Tensor) and v.ndim > 0 and v.shape[0] == batch else v) for k, v in cond.items()}
+    return {
+        k: (v[index] if isinstance(v, torch.Tensor) and v.ndim > 0 and v.shape[0] == batch else v)
+        for k, v in cond.items()
+    }
 
 
 def _check_batch(x1: torch.Tensor) -> None:
@@ -186,7 +191,9 @@ class ShortcutObjective:
         B, device, dtype = x1.shape[0], x1.device, x1.dtype
         n_b = self.num_bootstrap(B)
         if n_b > 0 and teacher is None:
-            raise ObjectiveError("the bootstrap targets need a teacher: pass teacher= (an EMA model) or use teacher='online'")
+            raise ObjectiveError(
+                "the bootstrap targets need a teacher: pass teacher= (an EMA model) or use teacher='online'"
+            )
         x0 = torch.randn(x1.shape, generator=generator, device=device, dtype=dtype)
 
         # bootstrap part: d on the 1/2**k ladder, t on the d grid
@@ -287,8 +294,15 @@ class _OnlineTeacher:
 
 def check_steps(steps: int) -> int:
     """``steps`` itself when it is a power of two in [1, 128], else an error naming it."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_SAMPLE_STEPS or steps & (steps - 1):
-        raise ObjectiveError(f"steps must be a power of two in [1, {MAX_SAMPLE_STEPS}] (1, 2, 4, ..., 128), got {steps!r}")
+    if (
+        isinstance(steps, bool)
+        or not isinstance(steps, int)
+        or not 1 <= steps <= MAX_SAMPLE_STEPS
+        or steps & (steps - 1)
+    ):
+        raise ObjectiveError(
+            f"steps must be a power of two in [1, {MAX_SAMPLE_STEPS}] (1, 2, 4, ..., 128), got {steps!r}"
+        )
     return steps
 
 

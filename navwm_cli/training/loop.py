@@ -1,0 +1,187 @@
+"""The training loop: AdamW, warm-up + cosine, clipping, EMA, checkpoints, resume, DDP.
+
+The loop knows nothing about world models. A :class:`Task` supplies the model,
+a batch for each step and the loss. Determinism is what makes resuming exact:
+the batch of step ``s`` and its noise are pure functions of ``(seed, s, rank)``,
+so a run killed at any moment and resumed from its last checkpoint continues
+the same loss curve it would have drawn uninterrupted.
+
+Under ``torchrun`` (``WORLD_SIZE > 1``) each rank trains its own share of the
+global batch inside DDP (gloo on CPU, NCCL on GPU); rank 0 alone writes
+checkpoints and logs.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from navwm_cli.config import TrainSection
+from navwm_cli.training import checkpoint as ckpt
+
+log = logging.getLogger(__name__)
+
+
+LoopConfig = TrainSection  # the loop reads the train section of the config
+
+
+class Task(Protocol):
+    """What the loop trains: a model, the batches, the loss."""
+
+    def build_model(self) -> torch.nn.Module: ...
+
+    def batch(self, step: int, rank: int, world: int) -> dict[str, Any]: ...
+
+    def loss(
+        self, model: torch.nn.Module, teacher: torch.nn.Module, batch: dict[str, Any], generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, float]]: ...
+
+    def checkpoint_config(self) -> dict[str, Any]: ...
+
+
+Progress = Callable[[int, int, dict[str, float]], None]
+
+
+def cpu_supports_bf16() -> bool:
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def use_bf16(setting: str, device: torch.device) -> bool:
+    if setting == "on":
+        return True
+    if setting == "off":
+        return False
+    return device.type == "cuda" or (device.type == "cpu" and cpu_supports_bf16())
+
+
+def lr_at(step: int, cfg: LoopConfig) -> float:
+    """Linear warm-up to ``lr``, then cosine decay to ``lr * min_lr_ratio`` at ``steps``."""
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    frac = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    for e, p in zip(ema.parameters(), model.parameters(), strict=True):
+        e.lerp_(p.detach(), 1 - decay)
+    for e, b in zip(ema.buffers(), model.buffers(), strict=True):
+        e.copy_(b)
+
+
+def step_generator(seed: int, step: int, rank: int, device: torch.device) -> torch.Generator:
+    g = torch.Generator(device=device)
+    g.manual_seed((seed * 1_000_003 + step) * 1009 + rank)
+    return g
+
+
+def _dist_init() -> tuple[int, int, torch.device]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return rank, world, device
+
+
+def train(
+    task: Task,
+    run_dir: str | Path,
+    cfg: LoopConfig,
+    init_weights: dict[str, torch.Tensor] | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Train ``task`` into ``run_dir``, resuming from its latest checkpoint if there is one."""
+    run_dir = Path(run_dir)
+    rank, world, device = _dist_init()
+    if device.type == "cpu":
+        torch.set_flush_denormal(True)
+    torch.manual_seed(cfg.seed)
+    model = task.build_model().to(device)
+    if init_weights is not None:
+        model.load_state_dict(init_weights)
+    ema = copy.deepcopy(model).requires_grad_(False).eval()
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
+    start = 0
+    if rank == 0:
+        ckpt.clean_partial(run_dir)
+    found = ckpt.find_checkpoint(run_dir)
+    if found is not None:
+        resumed = ckpt.load_checkpoint(found)
+        model.load_state_dict(resumed.weights(ema=False))
+        ema.load_state_dict(resumed.weights(ema=True))
+        state = resumed.state()
+        opt.load_state_dict(state["optimizer"])
+        start = int(state["step"])
+        log.info("resumed %s at step %d", found, start)
+    train_model: torch.nn.Module = model
+    if world > 1:
+        train_model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    bf16 = use_bf16(cfg.bf16, device)
+    autocast = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
+    metrics_path = run_dir / "metrics.jsonl"
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _truncate_log(metrics_path, start)
+    ckpt_config = {**task.checkpoint_config(), "train": asdict(cfg), "world_size": world}
+    t_last, s_last = time.perf_counter(), start
+    last: dict[str, float] = {}
+    for step in range(start, cfg.steps):
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, cfg)
+        batch = task.batch(step, rank, world)
+        gen = step_generator(cfg.seed, step, rank, device)
+        train_model.train()
+        with autocast():
+            loss, logs = task.loss(train_model, ema, batch, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else float("inf"))
+        opt.step()
+        ema_update(ema, model, min(cfg.ema_decay, (1 + step) / (10 + step)))
+        done = step + 1
+        if done % cfg.log_every == 0 or done == cfg.steps:
+            now = time.perf_counter()
+            last = {"step": done, "loss": float(loss.detach()), "lr": lr_at(step, cfg), "grad_norm": float(grad_norm),
+                    "steps_per_s": (done - s_last) / max(now - t_last, 1e-9), **logs}
+            t_last, s_last = now, done
+            if rank == 0:
+                with open(metrics_path, "a") as f:
+                    f.write(json.dumps(last) + "\n")
+        if rank == 0 and (done % cfg.ckpt_every == 0 or done == cfg.steps):
+            ckpt.save_checkpoint(run_dir, done, model, ema, ckpt_config, {"optimizer": opt.state_dict()}, cfg.keep_last)
+        if progress is not None and rank == 0:
+            progress(done, cfg.steps, last)
+    if world > 1:
+        torch.distributed.barrier()
+    return {"run_dir": str(run_dir), "steps": cfg.steps, "resumed_from": start, "bf16": bf16, "last": last,
+            "params": sum(p.numel() for p in model.parameters())}
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop metrics lines past ``step`` (written after the checkpoint a resume starts from)."""
+    if not path.exists():
+        return
+    keep = [line for line in path.read_text().splitlines() if line.strip() and json.loads(line)["step"] <= step]
+    path.write_text("".join(line + "\n" for line in keep))
