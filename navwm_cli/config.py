@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -104,6 +105,9 @@ class Config:
 # --------------------------------------------------------------------------- type checking
 
 
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
 def _type_name(tp: Any) -> str:
     origin = typing.get_origin(tp)
     if origin is Literal:
@@ -160,6 +164,8 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
             raise bad
         return value
     if tp is float:
+        if isinstance(value, str) and _FLOAT.fullmatch(value.strip()):
+            return float(value)  # YAML 1.1 reads 1e-3 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
         return float(value)
@@ -244,6 +250,12 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
             _build(Config, data, "", config)
         except ConfigError as exc:
             raise ConfigError(f"{p}: {exc}") from None
+    apply_overrides(config, overrides)
+    return config
+
+
+def apply_overrides(config: Config, overrides: list[str] | tuple[str, ...]) -> Config:
+    """Apply ``a.b=c`` overrides in order to ``config`` (in place) and check the result."""
     for text in overrides:
         parts, value = parse_override(text)
         nested: Any = value

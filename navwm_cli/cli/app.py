@@ -14,7 +14,9 @@ from navwm_cli.cli import collect as collect_cmd
 from navwm_cli.cli import data as data_cmd
 from navwm_cli.cli import demo as demo_cmd
 from navwm_cli.cli import episodes as episodes_cmd
+from navwm_cli.cli import generate as generate_cmd
 from navwm_cli.cli import plugins_cmd
+from navwm_cli.cli import train as train_cmd
 from navwm_cli.cli.render import err
 from navwm_cli.errors import NavwmError
 
@@ -49,6 +51,9 @@ def root(
 app.command("collect", rich_help_panel="Data")(collect_cmd.collect)
 app.add_typer(data_cmd.app, name="data", rich_help_panel="Data")
 app.command("episodes", rich_help_panel="Data")(episodes_cmd.episodes)
+app.command("pretrain", rich_help_panel="Train")(train_cmd.pretrain)
+app.command("finetune", rich_help_panel="Train")(train_cmd.finetune)
+app.command("generate", rich_help_panel="Use")(generate_cmd.generate)
 app.command("demo", rich_help_panel="Use")(demo_cmd.demo)
 app.command("plugins", rich_help_panel="Plugins")(plugins_cmd.plugins)
 

@@ -20,12 +20,13 @@ def print_json(data: Any) -> None:
 
 
 @contextmanager
-def progress_bar() -> Iterator[Progress]:
-    """A Rich progress bar on stderr."""
+def progress_bar(info: bool = False) -> Iterator[Progress]:
+    """A Rich progress bar on stderr; ``info`` adds a column for ``task.fields['info']`` (loss, rate)."""
     with Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
+        *([TextColumn("{task.fields[info]}")] if info else []),
         TimeElapsedColumn(),
         TextColumn("eta"),
         TimeRemainingColumn(),

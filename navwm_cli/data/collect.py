@@ -50,6 +50,23 @@ def parse_scenes(spec: str, prefix: str = "apartment") -> list[str]:
     return scenes
 
 
+def expand_datasets(paths: list[Path]) -> list[Path]:
+    """Each path as a dataset, or, for a folder of datasets (a ``--scenes`` corpus), its datasets."""
+    roots: list[Path] = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            raise DataError(f"--data {p}: not a directory")
+        if fmt.list_trajectories(p):
+            roots.append(p)
+            continue
+        subs = [q for q in sorted(p.iterdir(), key=lambda q: fmt.natural_key(q.name))
+                if q.is_dir() and not q.name.startswith(".") and fmt.list_trajectories(q)]
+        if not subs:
+            raise DataError(f"--data {p}: holds no trajectories and no datasets")
+        roots.extend(subs)
+    return roots
+
+
 def traj_name(i: int) -> str:
     return f"traj_{i:05d}"
 

@@ -220,7 +220,15 @@ class Attention(nn.Module):
         if positions is not None:
             q = apply_rotary(q, positions[:, None] if positions.ndim == 2 else positions)
             k = apply_rotary(k, positions[:, None] if positions.ndim == 2 else positions)
-        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)  # (B, h, N, Dh)
+        dtype = q.dtype
+        p = self.dropout if self.training else 0.0
+        if q.device.type == "cpu" and dtype == torch.bfloat16:
+            # PyTorch's CPU flash-attention backward is ~8x slower in bf16 than in fp32 at these
+            # head widths (measured); attention runs in fp32, the matmuls and convs around it in bf16.
+            with torch.autocast("cpu", enabled=False):
+                out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), dropout_p=p).to(dtype)
+        else:
+            out = F.scaled_dot_product_attention(q, k, v, dropout_p=p)  # (B, h, N, Dh)
         return self.to_out(out.transpose(1, 2).flatten(2))  # (B, N, D)
 
 

@@ -386,9 +386,10 @@ class UNet3D(nn.Module):
 
 PRESETS: dict[str, UNet3DConfig] = {
     # CPU-trainable: 64 px RGB+depth through the pixel codec (space-to-depth 4 -> 64 ch at 16x16)
-    # is built with in_channels=64; the default 4 matches SD-VAE latents.
+    # is built with in_channels=64; the default 4 matches SD-VAE latents. No attention at the
+    # full-resolution level: there it took 60% of a training step on 2 CPU cores (measured).
     "unet3d-tiny": UNet3DConfig(
-        channels=(32, 48, 64), attention_levels=(True, True, True), layers_per_block=1, heads=4,
+        channels=(32, 48, 64), attention_levels=(False, True, True), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=8,
     ),
     "unet3d-small": UNet3DConfig(

@@ -239,3 +239,36 @@ class WorldModel:
         out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
         out["depth"] = depth.reshape(N, L, *depth.shape[1:]) if depth is not None else None
         return out
+
+
+def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,
+                   overrides: list[str]) -> tuple[Config, dict[str, torch.Tensor]]:
+    """The config and initial weights for fine-tuning ``checkpoint``.
+
+    The checkpoint's own config is the base (so codec, image size and architecture match);
+    ``config_path`` and ``overrides`` change training settings on top of it. Asking for another
+    architecture, codec or image size than the checkpoint's is refused.
+    """
+    from navwm_cli.config import load_config, load_config_dict
+
+    ck = load_checkpoint(checkpoint)
+    if "navwm" not in ck.config or "model" not in ck.config:
+        raise CheckpointError(f"{ck.path}: not a world-model checkpoint (config.json lacks navwm/model)")
+    base = load_config_dict(ck.config["navwm"])
+    if model_name is not None and model_name != base.model.name:
+        raise CheckpointError(f"--model {model_name!r} does not match the checkpoint {ck.path}, a {base.model.name!r} model")
+    cfg = load_config(config_path, overrides) if config_path else None
+    merged = load_config_dict({**asdict(base), **({k: asdict(cfg)[k] for k in ("train", "data", "collect")} if cfg else {})})
+    if not config_path:
+        from navwm_cli.config import apply_overrides
+
+        apply_overrides(merged, overrides)
+    for key in ("robot.image_size", "model.name", "model.codec", "model.codec_options", "model.overrides",
+                "data.context", "data.horizon"):
+        sect, field_ = key.split(".")
+        new, old = getattr(getattr(merged, sect), field_), getattr(getattr(base, sect), field_)
+        if new != old:
+            raise CheckpointError(f"{key}={new!r} does not match the checkpoint {ck.path} ({old!r}); "
+                                  "the architecture must stay the same to fine-tune")
+    merged.model = base.model
+    return merged, ck.weights(ema=True)

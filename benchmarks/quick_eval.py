@@ -1,0 +1,33 @@
+"""One-step PSNR per future-frame index of a checkpoint against copy-the-current-frame.
+
+    python benchmarks/quick_eval.py RUN_DIR DATASET [--steps 1] [--limit 128]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from navwm_cli.evaluation.generation import copy_baseline, evaluate, test_windows
+from navwm_cli.training.world import WorldModel
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run")
+    ap.add_argument("data", nargs="+")
+    ap.add_argument("--steps", type=int, nargs="+", default=[1])
+    ap.add_argument("--limit", type=int, default=128)
+    args = ap.parse_args()
+    wm = WorldModel.from_checkpoint(args.run)
+    ds, idx = test_windows(args.data, wm.cfg.data, wm.image_size, limit=args.limit)
+    rows = [evaluate(copy_baseline, ds, idx, "copy")]
+    for s in args.steps:
+        rows.append(evaluate(lambda c, a, s=s: wm.imagine(c, a, steps=s)["rgb"], ds, idx, f"model-{s}step"))
+    for r in rows:
+        print(json.dumps({"method": r.method, "mean_psnr": round(r.mean_psnr, 3), "windows": r.windows,
+                          "per_index": r.psnr_per_index}))
+
+
+if __name__ == "__main__":
+    main()

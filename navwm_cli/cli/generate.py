@@ -1,0 +1,37 @@
+"""``navwm generate``: imagine the future frames of an action sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.render import out, print_json
+
+
+def generate(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="World-model checkpoint (or its run directory).")],
+    out_dir: OutOpt = Path("out/generate"),
+    image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
+    waypoints: Annotated[Optional[Path], typer.Option("--waypoints", help="JSON list of L poses [x, y, yaw] relative to the robot (x forward, y left).", show_default=False)] = None,
+    velocities: Annotated[Optional[str], typer.Option("--velocities", help="'v,w;v,w;...' per step (m/s, rad/s); one pair is repeated over the horizon.", show_default=False)] = None,
+    trajectory: Annotated[Optional[Path], typer.Option("--trajectory", help="DATASET/TRAJ: take the current frame and real actions from it, and show the ground truth.", show_default=False)] = None,
+    start: Annotated[int, typer.Option("--start", help="Current frame index in --trajectory.")] = 0,
+    steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    json_: JsonOpt = False,
+) -> None:
+    """Write the predicted future frames as PNGs and an animated GIF (prediction | ground truth with --trajectory)."""
+    from navwm_cli.evaluation.imagine import generate_frames
+
+    result = generate_frames(checkpoint, out_dir, image=image, waypoints=waypoints, velocities=velocities,
+                             trajectory=trajectory, start=start, steps=steps, seed=seed)
+    if json_:
+        print_json(result)
+        return
+    out.print(f"{result['frames']} frames in {out_dir} ({result['gif']}); {result['seconds']:.3f} s for {steps} step(s)")
+    if "psnr" in result:
+        out.print(f"PSNR vs ground truth per frame: {', '.join(f'{p:.1f}' for p in result['psnr'])} dB "
+                  f"(copy-the-current-frame: {result['copy_psnr_mean']:.2f} dB mean, model {result['psnr_mean']:.2f} dB)")

@@ -1,0 +1,112 @@
+"""Generation from the command line: inputs parsed into actions, frames written to disk."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from navwm_cli.data import format as fmt
+from navwm_cli.data.windows import relative_actions
+from navwm_cli.errors import DataError
+from navwm_cli.evaluation.generation import psnr
+
+
+def parse_velocities(text: str, horizon: int, dt: float) -> np.ndarray:
+    """``"v,w;v,w"`` -> waypoint poses (L, 3) relative to the start, by exact unicycle integration."""
+    pairs = []
+    for part in (p for p in text.split(";") if p.strip()):
+        try:
+            v, w = (float(x) for x in part.split(","))
+        except ValueError:
+            raise DataError(f"--velocities {text!r}: {part!r} is not 'v,w' (two numbers)") from None
+        pairs.append((v, w))
+    if len(pairs) == 1:
+        pairs *= horizon
+    if len(pairs) != horizon:
+        raise DataError(f"--velocities {text!r}: got {len(pairs)} pairs, expected 1 or {horizon} (the model's horizon)")
+    x = y = yaw = 0.0
+    poses = []
+    for v, w in pairs:
+        if abs(w) < 1e-9:
+            x, y = x + v * dt * math.cos(yaw), y + v * dt * math.sin(yaw)
+        else:
+            x, y = x + v / w * (math.sin(yaw + w * dt) - math.sin(yaw)), y - v / w * (math.cos(yaw + w * dt) - math.cos(yaw))
+        yaw += w * dt
+        poses.append((x, y, yaw))
+    return np.array(poses)
+
+
+def load_waypoints(path: Path, horizon: int) -> np.ndarray:
+    try:
+        data = np.asarray(json.loads(path.read_text()), dtype=np.float64)
+    except (OSError, ValueError, TypeError) as exc:
+        raise DataError(f"--waypoints {path}: not a JSON list of [x, y, yaw] ({exc})") from None
+    if data.shape != (horizon, 3):
+        raise DataError(f"--waypoints {path}: shape {data.shape}, expected ({horizon}, 3) rows of [x, y, yaw]")
+    return data
+
+
+def poses_to_actions(poses: np.ndarray) -> np.ndarray:
+    """Relative poses (L, 3) -> actions (L, 4) = x, y, cos yaw, sin yaw."""
+    return np.concatenate([poses[:, :2], np.cos(poses[:, 2:]), np.sin(poses[:, 2:])], axis=1).astype(np.float32)
+
+
+def _load_image(path: Path, size: int) -> np.ndarray:
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB").resize((size, size), Image.BICUBIC))
+    except OSError as exc:
+        raise DataError(f"--image {path}: cannot read image ({exc})") from None
+
+
+def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
+                    velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
+                    seed: int = 0) -> dict[str, Any]:
+    from navwm_cli.training.world import WorldModel
+
+    wm = WorldModel.from_checkpoint(checkpoint)
+    L, size = wm.cfg.data.horizon, wm.image_size
+    truth = depth = None
+    if trajectory is not None:
+        poses = fmt.read_poses(trajectory)
+        if not 0 <= start < len(poses) - L:
+            raise DataError(f"--start {start}: {trajectory} has {len(poses)} frames; need start + {L} < {len(poses)}")
+        future = np.arange(start + 1, start + L + 1)
+        actions = relative_actions(poses, start, future)
+        current = fmt.load_frame(trajectory, start, size)
+        truth = np.stack([fmt.load_frame(trajectory, int(j), size) for j in future])
+        full_depth = fmt.read_depth(trajectory)
+        depth = full_depth[start:start + 1][None] if full_depth is not None and full_depth.shape[1] == size else None
+    else:
+        if image is None:
+            raise DataError("give --image (with --waypoints or --velocities) or --trajectory")
+        if (waypoints is None) == (velocities is None):
+            raise DataError("give exactly one of --waypoints and --velocities with --image")
+        current = _load_image(image, size)
+        rel = load_waypoints(waypoints, L) if waypoints else parse_velocities(velocities or "", L, 1.0 / wm.cfg.robot.fps)
+        actions = poses_to_actions(rel)
+    t0 = time.perf_counter()
+    result = wm.imagine(current[None, None], actions[None], steps=steps, context_depth=depth, seed=seed)
+    seconds = time.perf_counter() - t0
+    frames = result["rgb"][0]  # (L, H, W, 3)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for k, f in enumerate(frames):
+        Image.fromarray(f).save(out_dir / f"pred_{k + 1:02d}.png")
+    shown = [np.concatenate([f, g], axis=1) for f, g in zip(frames, truth, strict=True)] if truth is not None else list(frames)
+    shown = [np.concatenate([current, np.zeros_like(current)], axis=1) if truth is not None else current, *shown]
+    gif = out_dir / "rollout.gif"
+    Image.fromarray(shown[0]).save(gif, save_all=True, append_images=[Image.fromarray(s) for s in shown[1:]],
+                                   duration=250, loop=0)
+    info: dict[str, Any] = {"frames": len(frames), "out": str(out_dir), "gif": str(gif), "seconds": seconds,
+                            "actions": actions.tolist()}
+    if truth is not None:
+        p = psnr(frames, truth)
+        info.update(psnr=p.round(2).tolist(), psnr_mean=float(p.mean()),
+                    copy_psnr_mean=float(psnr(np.repeat(current[None], L, 0), truth).mean()))
+    return info

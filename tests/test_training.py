@@ -1,0 +1,178 @@
+"""Training: the loop's resume is exact, DDP ranks stay in sync, the CLI trains, fine-tunes and generates."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from navwm_cli.config import load_config
+from navwm_cli.training import checkpoint as ckpt
+from navwm_cli.training.loop import lr_at, train
+from navwm_cli.training.world import WorldModel, WorldModelTask
+
+from .test_cli import navwm
+
+TINY = [
+    "robot.image_size=32",
+    "model.overrides={channels: [8, 16], attention_levels: [false, true], heads: 2, norm_groups: 4, cross_attention_dim: 16}",
+    "train.batch_size=2", "train.log_every=1", "train.ckpt_every=2", "train.warmup=2", "train.latent_cache=false",
+    "collect.max_steps=30",
+]
+
+
+def sets(overrides: list[str]) -> list[str]:
+    return [a for o in overrides for a in ("--set", o)]
+
+
+@pytest.fixture(scope="module")
+def sim_data(tmp_path_factory) -> Path:
+    """Two small simulated datasets (apartment-1 and apartment-2) at 32 px."""
+    root = tmp_path_factory.mktemp("sim")
+    navwm("collect", "--scenes", "1-2", "-n", "4", "-j", "0", "--out", str(root), *sets(TINY))
+    return root
+
+
+def test_lr_schedule():
+    cfg = load_config(None, ["train.steps=100", "train.warmup=10", "train.lr=1e-3"]).train
+    assert lr_at(0, cfg) == pytest.approx(1e-4) and lr_at(9, cfg) == pytest.approx(1e-3)
+    assert lr_at(99, cfg) == pytest.approx(1e-4, rel=0.05)  # cosine ends at lr * min_lr_ratio
+
+
+def test_resume_continues_the_same_loss_curve(sim_data, tmp_path):
+    cfg = load_config(None, [*TINY, "train.steps=6"])
+    task = WorldModelTask(cfg, [sim_data / "apartment-1"])
+    straight = train(task, tmp_path / "straight", cfg.train)
+
+    def stop_at_4(step, total, logs):
+        if step == 4:
+            raise KeyboardInterrupt  # a kill right after the step-4 checkpoint
+
+    with pytest.raises(KeyboardInterrupt):
+        train(task, tmp_path / "resumed", cfg.train, progress=stop_at_4)
+    resumed = train(task, tmp_path / "resumed", cfg.train)
+    assert resumed["resumed_from"] == 4 and straight["resumed_from"] == 0
+    a = [json.loads(x) for x in (tmp_path / "straight" / "metrics.jsonl").read_text().splitlines()]
+    b = [json.loads(x) for x in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["step"] for x in b] == [1, 2, 3, 4, 5, 6]
+    np.testing.assert_allclose([x["loss"] for x in a], [x["loss"] for x in b], rtol=1e-5)
+    wa = ckpt.load_checkpoint(tmp_path / "straight").weights()
+    wb = ckpt.load_checkpoint(tmp_path / "resumed").weights()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k])
+    kept = sorted(p.name for p in (tmp_path / "straight" / "checkpoints").glob("step_*"))
+    assert kept == ["step_00000002", "step_00000004", "step_00000006"]  # keep_last = 3
+
+
+def test_killed_training_resumes(sim_data, tmp_path):
+    """SIGKILL a real `navwm pretrain` mid-run; the rerun resumes from its last checkpoint and finishes."""
+    run = tmp_path / "run"
+    args = ["pretrain", "--data", str(sim_data / "apartment-1"), "--out", str(run), "--steps", "40", *sets(TINY)]
+    proc = subprocess.Popen([sys.executable, "-m", "navwm_cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and ckpt.find_checkpoint(run) is None:
+        time.sleep(0.1)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = ckpt.load_checkpoint(run).step
+    assert 2 <= first < 40
+    r = json.loads(navwm(*args, "--json").stdout)
+    assert r["resumed_from"] >= first and r["steps"] == 40
+    assert ckpt.load_checkpoint(run).step == 40
+    steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, 41))  # no gap, no duplicate after the resume
+
+
+def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
+    pre, fine = tmp_path / "pre", tmp_path / "fine"
+    dry = json.loads(navwm("pretrain", "--data", str(sim_data), "--out", str(pre), "--dry-run", "--json", *sets(TINY)).stdout)
+    assert dry["batch"]["future"] == [2, 64, 11, 8, 8] and len(dry["datasets"]) == 2 and dry["parameters"] > 1000
+    navwm("pretrain", "--data", str(sim_data / "apartment-1"), "--out", str(pre), "--steps", "3", "--sampling", "random", *sets(TINY))
+    r = json.loads(navwm("finetune", "--from", str(pre), "--data", str(sim_data / "apartment-2"), "--out", str(fine),
+                         "--steps", "2", "--json", "--set", "train.log_every=1").stdout)
+    assert r["steps"] == 2 and r["resumed_from"] == 0
+    cfg = json.loads((ckpt.find_checkpoint(fine) / "config.json").read_text())
+    assert cfg["model"]["channels"] == [8, 16] and cfg["navwm"]["robot"]["image_size"] == 32
+    bad = navwm("finetune", "--from", str(pre), "--data", str(sim_data), "--out", str(tmp_path / "x"), "--model", "cdit-tiny", check=False)
+    assert bad.returncode == 1 and "does not match the checkpoint" in bad.stderr and "unet3d-tiny" in bad.stderr
+    bad = navwm("finetune", "--from", str(pre), "--data", str(sim_data), "--out", str(tmp_path / "x"), "--set", "robot.image_size=64", check=False)
+    assert bad.returncode == 1 and "robot.image_size=64 does not match" in bad.stderr
+    traj = sim_data / "apartment-2" / "traj_00000"
+    g = json.loads(navwm("generate", "--checkpoint", str(fine), "--trajectory", str(traj), "--start", "2", "--out", str(tmp_path / "g"), "--json").stdout)
+    assert g["frames"] == 11 and len(g["psnr"]) == 11 and (tmp_path / "g" / "rollout.gif").exists()
+    v = json.loads(navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "0.3,0.5",
+                         "--out", str(tmp_path / "v"), "--json").stdout)
+    assert len(v["actions"]) == 11 and sorted(p.name for p in (tmp_path / "v").glob("pred_*.png"))[-1] == "pred_11.png"
+    bad = navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "1,2;3",
+                "--out", str(tmp_path / "v"), check=False)
+    assert bad.returncode == 1 and "'3' is not 'v,w'" in bad.stderr
+
+
+def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
+    over = [*TINY[:1], "model.name=cdit-tiny", "model.overrides={hidden_size: 16, depth: 1, heads: 2}", *TINY[2:], "train.steps=2"]
+    cfg = load_config(None, over)
+    task = WorldModelTask(cfg, [sim_data / "apartment-1"])
+    assert task.autoregressive
+    train(task, tmp_path / "cdit", cfg.train)
+    wm = WorldModel.from_checkpoint(tmp_path / "cdit")
+    ctx = np.zeros((2, 1, 32, 32, 3), np.uint8)
+    actions = np.tile(np.array([0.1, 0.0, 1.0, 0.0], np.float32), (2, 11, 1)).cumsum(1)
+    out = wm.imagine(ctx, actions)
+    assert out["rgb"].shape == (2, 11, 32, 32, 3) and out["depth"].shape == (2, 11, 32, 32)
+
+
+DDP_MAIN = """
+import torch, torch.distributed as dist
+from navwm_cli.config import load_config
+from navwm_cli.training import loop
+from navwm_cli.training.world import WorldModelTask
+
+torch.set_num_threads(1)
+cfg = load_config(None, OVERRIDES)
+task = WorldModelTask(cfg, [DATA])
+seen = []
+orig_batch = task.batch
+def batch(s, r, w):
+    b = orig_batch(s, r, w)
+    seen.append((b["future"].shape[0], float(b["future"].sum())))
+    return b
+task.batch = batch
+wrapped = {}
+class Spy(torch.nn.parallel.DistributedDataParallel):
+    def __init__(self, module, *a, **k):
+        super().__init__(module, *a, **k)
+        wrapped["model"] = module
+torch.nn.parallel.DistributedDataParallel = Spy
+res = loop.train(task, RUN, cfg.train)
+flat = torch.cat([p.detach().flatten() for p in wrapped["model"].parameters()])
+both = [torch.zeros_like(flat) for _ in range(2)]
+dist.all_gather(both, flat)
+print("RESULT", dist.get_rank(), seen[0][0], seen[0][1], float((both[0] - both[1]).abs().max()), res["steps"])
+dist.destroy_process_group()
+"""
+
+
+def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
+    """Two processes under torchrun + gloo: each rank trains its own half of the batch; weights stay identical."""
+    main = tmp_path / "ddp_main.py"
+    main.write_text(DDP_MAIN.replace("OVERRIDES", repr([*TINY, "train.steps=3", "train.batch_size=4"]))
+                    .replace("DATA", repr(str(sim_data / "apartment-1"))).replace("RUN", repr(str(tmp_path / "run"))))
+    port = 29500 + os.getpid() % 1000
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
+                        str(main)], capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = sorted(line.split()[1:] for line in r.stdout.splitlines() if line.startswith("RESULT"))
+    assert [row[0] for row in rows] == ["0", "1"]
+    assert all(int(row[1]) == 2 for row in rows)  # each rank trains half of the global batch of 4
+    assert rows[0][2] != rows[1][2]  # ... on different windows
+    assert all(float(row[3]) == 0.0 for row in rows)  # and the weights stay identical
+    assert ckpt.load_checkpoint(tmp_path / "run").step == 3
