@@ -1,0 +1,92 @@
+"""The ``GoalScorer`` contract: how a goal modality plugs into the planner.
+
+A scorer is a class with
+
+- ``scorer_id`` (str): the id users pick it by (``--scorer lpips``);
+- ``goal_kind``: ``"image"`` (a goal frame, (H, W, 3) uint8), ``"text"`` (an instruction, str)
+  or ``"point"`` (a goal position (2,) in metres in the *odometry frame*: the robot's pose at the
+  start of the episode, x forward, y left);
+- ``__init__(**options)``: options from the config / command line; heavy weights load here or
+  lazily, from local paths only;
+- ``encode_goal(goal) -> goal_state``: run once per goal (embed the goal image or sentence);
+- ``score(imagination, goal_state) -> costs``: (N,) float costs, lower is better, one per candidate.
+
+The planner calls ``score`` once per CEM iteration with all N candidates. A scorer must give each
+candidate the same cost whether it is scored alone or in a batch (the contract test checks that
+chunked scoring equals unchunked), except scorers whose cost is defined relative to the batch
+(the paper's softmax-over-candidates cost), which set ``batch_relative = True``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from navwm_cli.errors import NavwmError
+
+GOAL_KINDS = ("image", "text", "point")
+
+
+class ScorerError(NavwmError):
+    """A scorer was misconfigured, given the wrong kind of goal, or is missing its weights."""
+
+
+@dataclass
+class Imagination:
+    """What the world model imagined for N candidate action sequences of horizon L."""
+
+    rgb: np.ndarray  # (N, L, H, W, 3) uint8 imagined frames
+    waypoints: np.ndarray  # (N, L, 3) x, y, yaw of each future pose relative to the current pose
+    pose: np.ndarray  # (3,) the current pose in the odometry frame (x, y, yaw)
+    depth: np.ndarray | None = None  # (N, L, H, W) metres, when the world model imagines depth
+    latents: Any = None  # (N, C, L, h, w) torch latents, when a world model produced them
+    current: np.ndarray | None = None  # (H, W, 3) uint8: the observed current frame
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    def take(self, index: slice | np.ndarray) -> Imagination:
+        """The sub-batch ``index`` of the candidates."""
+        return Imagination(
+            self.rgb[index], self.waypoints[index], self.pose,
+            None if self.depth is None else self.depth[index],
+            None if self.latents is None else self.latents[index], self.current,
+        )
+
+    def endpoints_odom(self) -> np.ndarray:
+        """(N, 2) final positions of the candidates in the odometry frame."""
+        x, y, yaw = self.pose
+        end = self.waypoints[:, -1, :2]  # (N, 2) in the current robot frame
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.stack([x + c * end[:, 0] - s * end[:, 1], y + s * end[:, 0] + c * end[:, 1]], axis=1)
+
+
+class GoalScorer:
+    """Base class; subclasses set ``scorer_id`` and ``goal_kind`` and implement the two methods."""
+
+    scorer_id: ClassVar[str]
+    goal_kind: ClassVar[str]
+    batch_relative: ClassVar[bool] = False
+
+    def __init__(self, **options: Any) -> None:
+        if options:
+            raise ScorerError(f"scorer {self.scorer_id!r}: unknown option(s) {sorted(options)}")
+
+    def encode_goal(self, goal: Any) -> Any:
+        raise NotImplementedError
+
+    def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
+        raise NotImplementedError
+
+    def check_goal(self, goal: Any) -> None:
+        """Raise ScorerError unless ``goal`` is of this scorer's ``goal_kind``."""
+        ok = {
+            "image": isinstance(goal, np.ndarray) and goal.ndim == 3 and goal.shape[-1] == 3,
+            "text": isinstance(goal, str) and bool(goal.strip()),
+            "point": isinstance(goal, np.ndarray | list | tuple) and np.asarray(goal).shape == (2,),
+        }[self.goal_kind]
+        if not ok:
+            raise ScorerError(f"scorer {self.scorer_id!r} wants a {self.goal_kind} goal, got {type(goal).__name__}"
+                              f"{getattr(goal, 'shape', '')}")
