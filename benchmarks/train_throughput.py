@@ -60,7 +60,7 @@ def main() -> None:
     print(f"{'latent cache':>12} {'bf16':>5} {'s/step':>8} {'samples/s':>10} {'speed-up':>9}")
     for cache, bf16 in rows:
         s = min(times[(cache, bf16)])
-        print(f"{str(cache):>12} {str(bf16):>5} {s:8.3f} {args.batch_size / s:10.1f} {baseline / s:8.2f}x")
+        print(f"{cache!s:>12} {bf16!s:>5} {s:8.3f} {args.batch_size / s:10.1f} {baseline / s:8.2f}x")
     for cache in (False, True):
         dt = sorted(data_times[cache])[len(data_times[cache]) // 2]
         print(f"batch assembly ({'cache' if cache else 'decode + encode'}): {dt * 1000:.1f} ms median")

@@ -106,8 +106,13 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     assert bad.returncode == 1 and "does not match the checkpoint" in bad.stderr and "unet3d-tiny" in bad.stderr
     bad = navwm("finetune", "--from", str(pre), "--data", str(sim_data), "--out", str(tmp_path / "x"), "--set", "robot.image_size=64", check=False)
     assert bad.returncode == 1 and "robot.image_size=64 does not match" in bad.stderr
+    exp = json.loads(navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), "--json").stdout)
+    assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["config.json", "model.safetensors"]
+    full, slim = WorldModel.from_checkpoint(fine), WorldModel.from_checkpoint(tmp_path / "exp")
+    for (k, a), (_, b) in zip(full.model.state_dict().items(), slim.model.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=k)  # fp16-rounded EMA weights
     traj = sim_data / "apartment-2" / "traj_00000"
-    g = json.loads(navwm("generate", "--checkpoint", str(fine), "--trajectory", str(traj), "--start", "2", "--out", str(tmp_path / "g"), "--json").stdout)
+    g = json.loads(navwm("generate", "--checkpoint", str(tmp_path / "exp"), "--trajectory", str(traj), "--start", "2", "--out", str(tmp_path / "g"), "--json").stdout)
     assert g["frames"] == 11 and len(g["psnr"]) == 11 and (tmp_path / "g" / "rollout.gif").exists()
     v = json.loads(navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "0.3,0.5",
                          "--out", str(tmp_path / "v"), "--json").stdout)

@@ -122,3 +122,26 @@ def clean_partial(run_dir: str | Path) -> None:
         for p in root.iterdir():
             if p.name.startswith(TMP_PREFIX):
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
+
+
+def export_checkpoint(path: str | Path, out: str | Path, half: bool = True) -> Path:
+    """A slim inference checkpoint: the EMA weights (fp16 when ``half``) and config.json, no state.
+
+    The result loads like any checkpoint (``model.safetensors`` holds the EMA weights).
+    """
+    ck = load_checkpoint(path)
+    weights = ck.weights(ema=True)
+    if half:
+        weights = {k: v.half() if v.is_floating_point() else v for k, v in weights.items()}
+    out = Path(out)
+    tmp = out.with_name(f"{TMP_PREFIX}{out.name}.{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_file(weights, tmp / "model.safetensors")
+    config = {**ck.config, "exported_from": str(ck.path), "dtype": "float16" if half else "float32"}
+    (tmp / "config.json").write_text(json.dumps(config, indent=1, default=str))
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    return out
