@@ -25,3 +25,11 @@ def register_codecs(register: Callable[[type], None]) -> None:
 
     for codec in CODECS:
         register(codec)
+
+
+@hookimpl
+def register_scorers(register: Callable[[type], None]) -> None:
+    from navwm_cli.scoring.builtin import SCORERS  # classes only: no weights load until one is built
+
+    for scorer in SCORERS:
+        register(scorer)

@@ -51,7 +51,8 @@ def test_builtins_register_the_apartment_env():
     builtin = next(p for p in reg.plugins if p.builtin)
     assert builtin.ids["envs"] == ["apartment"]
     assert set(builtin.ids["codecs"]) == {"pixel", "sd-vae", "taesd"}
-    assert builtin.hooks == ["register_codecs", "register_envs"]
+    assert set(builtin.ids["scorers"]) == {"lpips", "latent-l2", "point"}
+    assert builtin.hooks == ["register_codecs", "register_envs", "register_scorers"]
 
 
 def test_entry_point_plugin_is_loaded(site):
@@ -165,8 +166,11 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
 
         s = ColourHistogramScorer()
         goal = np.zeros((8, 8, 3), np.uint8)
+        from navwm_cli.scoring import Imagination
+
         frames = np.stack([np.zeros((2, 8, 8, 3), np.uint8), np.full((2, 8, 8, 3), 255, np.uint8)])
-        costs = s.score(frames, s.encode_goal(goal))
+        imagination = Imagination(frames, np.zeros((2, 2, 3)), np.zeros(3))
+        costs = s.score(imagination, s.encode_goal(goal))
         assert costs.shape == (2,) and costs[0] < costs[1]
     finally:
         sys.path.remove(str(target))

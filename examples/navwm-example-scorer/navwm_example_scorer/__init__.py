@@ -29,9 +29,9 @@ class ColourHistogramScorer:
     def encode_goal(self, goal: np.ndarray) -> np.ndarray:
         return self._hist(goal[None])[0]
 
-    def score(self, frames: np.ndarray, goal_state: np.ndarray) -> np.ndarray:
-        """``frames`` (N, T, H, W, 3) uint8 -> costs (N,), lower is better."""
-        return np.abs(self._hist(frames[:, -1]) - goal_state[None]).sum(axis=1)
+    def score(self, imagination, goal_state: np.ndarray) -> np.ndarray:
+        """``imagination.rgb`` (N, L, H, W, 3) uint8 -> costs (N,), lower is better."""
+        return np.abs(self._hist(imagination.rgb[:, -1]) - goal_state[None]).sum(axis=1)
 
 
 @hookimpl

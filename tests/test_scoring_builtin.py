@@ -1,0 +1,158 @@
+"""The ``latent-l2`` and ``point`` scorers and ``SCORERS`` (LPIPS has its own file)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from navwm_cli.codecs import PixelCodec, images_from_uint8
+from navwm_cli.scoring import Imagination, ScorerError
+from navwm_cli.scoring.builtin import SCORERS
+from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+from navwm_cli.scoring.point import PointScorer
+
+
+def imagination(rgb, waypoints=None, pose=(0.0, 0.0, 0.0), depth=None, latents=None) -> Imagination:
+    n, length = rgb.shape[:2]
+    wp = np.zeros((n, length, 3)) if waypoints is None else np.asarray(waypoints, float)
+    return Imagination(rgb, wp, np.asarray(pose, float), depth, latents)
+
+
+def test_scorers_export():
+    assert [c.scorer_id for c in SCORERS] == ["lpips", "latent-l2", "point"]
+    assert [c.goal_kind for c in SCORERS] == ["image", "image", "point"]
+
+
+# ---------------------------------------------------------------- latent-l2
+
+
+def test_latent_l2_is_mse_in_pixel_space_whatever_the_factor():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (3, 2, 8, 8, 3), dtype=np.uint8)
+    goal = rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
+    want = ((rgb[:, -1].astype(float) / 127.5 - goal.astype(float) / 127.5) ** 2).mean(axis=(1, 2, 3))
+    for factor in (1, 2, 4):
+        s = LatentL2Scorer(factor=factor)
+        np.testing.assert_allclose(s.score(imagination(rgb), s.encode_goal(goal)), want, rtol=1e-5)
+    mean = LatentL2Scorer(frames="mean")
+    want_mean = ((rgb.astype(float) / 127.5 - goal.astype(float) / 127.5) ** 2).mean(axis=(2, 3, 4)).mean(axis=1)
+    np.testing.assert_allclose(mean.score(imagination(rgb), mean.encode_goal(goal)), want_mean, rtol=1e-5)
+
+
+def test_latent_l2_uses_imagination_latents_only_with_a_codec():
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (2, 3, 8, 8, 3), dtype=np.uint8)
+    goal = rng.integers(0, 256, (8, 8, 3), dtype=np.uint8)
+    codec = PixelCodec(factor=2)
+    z_goal = codec.encode(images_from_uint8(goal))  # (1, 12, 4, 4)
+    latents = torch.stack([z_goal[0]] * 3, dim=1)[None].repeat(2, 1, 1, 1, 1)  # (N, C, L, h, w): all at the goal
+    latents[1, :, -1] += 0.5
+    with_codec = LatentL2Scorer(codec=codec)
+    costs = with_codec.score(imagination(rgb, latents=latents), with_codec.encode_goal(goal))
+    np.testing.assert_allclose(costs, [0.0, 0.25], atol=1e-6)  # from the latents, not the (random) rgb
+    rgb_only = LatentL2Scorer(codec=codec, use_latents=False)
+    assert (rgb_only.score(imagination(rgb, latents=latents), rgb_only.encode_goal(goal)) > 0.05).all()
+    default = LatentL2Scorer()  # no codec: the imagination's latents are not in a known space, rgb is used
+    np.testing.assert_allclose(default.score(imagination(rgb, latents=latents), default.encode_goal(goal)),
+                               rgb_only.score(imagination(rgb), rgb_only.encode_goal(goal)), rtol=1e-5)
+
+
+def test_latent_l2_errors_name_the_problem():
+    with pytest.raises(ScorerError, match="factor must be a positive integer, got 0"):
+        LatentL2Scorer(factor=0)
+    with pytest.raises(ScorerError, match="built with depth"):
+        LatentL2Scorer(codec=PixelCodec(with_depth=True))
+    with pytest.raises(ScorerError, match="codec must be a navwm Codec instance, got str"):
+        LatentL2Scorer(codec="pixel")
+    s = LatentL2Scorer(factor=4)
+    with pytest.raises(ScorerError, match="not divisible by factor 4"):
+        s.encode_goal(np.zeros((6, 6, 3), np.uint8))
+    goal = s.encode_goal(np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(ScorerError, match=r"differ in shape"):
+        s.score(imagination(np.zeros((1, 1, 16, 16, 3), np.uint8)), goal)
+    with pytest.raises(ScorerError, match="wants a image goal"):
+        s.encode_goal(np.zeros((8, 8), np.uint8))
+
+
+# ---------------------------------------------------------------- point
+
+
+def _straight(n: int, length: int, ends: np.ndarray) -> np.ndarray:
+    """(N, L, 3) waypoints on straight lines from the origin to ``ends`` (N, 2)."""
+    t = np.linspace(1.0 / length, 1.0, length)[None, :, None]
+    xy = t * ends[:, None, :]
+    return np.concatenate([xy, np.zeros((n, length, 1))], axis=2)
+
+
+def test_point_distance_is_from_the_end_in_the_odometry_frame():
+    ends = np.array([[1.0, 0.0], [0.0, 1.0]])  # robot frame
+    pose = (2.0, 1.0, np.pi / 2)  # facing +y in odometry: robot-frame (1, 0) is odom (2, 2)
+    im = imagination(np.zeros((2, 3, 8, 8, 3), np.uint8), _straight(2, 3, ends), pose)
+    s = PointScorer(obstacle_weight=0.0)
+    np.testing.assert_allclose(s.score(im, s.encode_goal([2.0, 2.0])), [0.0, np.sqrt(2.0)], atol=1e-12)
+    s2 = PointScorer(distance_weight=3.0, obstacle_weight=0.0)
+    np.testing.assert_allclose(s2.score(im, s2.encode_goal((2.0, 2.0))), [0.0, 3 * np.sqrt(2.0)], atol=1e-12)
+
+
+def test_point_obstacle_term_from_central_depth():
+    n, length, h, w = 2, 2, 8, 8
+    depth = np.full((n, length, h, w), 3.0)
+    depth[1, 0, 2:6, 2:6] = 0.2  # candidate 1, frame 0: something 0.2 m ahead in the central half
+    depth[1, 1, 0, 0] = 0.0  # outside the centre: ignored
+    im = imagination(np.zeros((n, length, h, w, 3), np.uint8), _straight(n, length, np.zeros((n, 2))), depth=depth)
+    s = PointScorer(obstacle_weight=2.0, min_clearance=0.5)
+    # candidate 1: relu(0.5 - 0.2) = 0.3 on frame 0, 0 on frame 1 -> mean 0.15, times 2
+    np.testing.assert_allclose(s.score(im, s.encode_goal([0.0, 0.0])), [0.0, 0.3], atol=1e-12)
+    np.testing.assert_allclose(s.obstacle_term(im), [0.0, 0.15], atol=1e-12)
+    wide = PointScorer(center=1.0, min_clearance=0.5)  # the whole frame: the close patch averages out
+    np.testing.assert_allclose(wide.obstacle_term(im), [0.0, 0.0], atol=1e-12)
+    far = PointScorer(min_clearance=3.5)  # everything is inside 3.5 m: 0.5 per frame, plus the close patch
+    np.testing.assert_allclose(far.obstacle_term(im), [0.5, (3.3 + 0.5) / 2], atol=1e-12)
+
+
+def test_point_depth_from_a_provider_when_the_model_has_none():
+    calls = []
+
+    class Provider:
+        def predict(self, rgb):
+            calls.append(rgb.shape)
+            return np.where(rgb[..., 0] > 100, 0.1, 4.0)  # bright red = close
+
+    rgb = np.zeros((3, 2, 8, 8, 3), np.uint8)
+    rgb[2, :, :, :, 0] = 255
+    im = imagination(rgb, _straight(3, 2, np.zeros((3, 2))))
+    s = PointScorer(depth_provider=Provider())
+    np.testing.assert_allclose(s.score(im, s.encode_goal([0.0, 0.0])), [0.0, 0.0, 0.4], atol=1e-12)
+    assert calls == [(6, 8, 8, 3)]  # all N L frames in one call
+    s_fn = PointScorer(depth_provider=Provider().predict)  # a plain callable works too
+    np.testing.assert_allclose(s_fn.score(im, s_fn.encode_goal([0.0, 0.0])), [0.0, 0.0, 0.4], atol=1e-12)
+    im.depth = np.full((3, 2, 8, 8), 5.0)  # the model's own depth wins under "auto"
+    np.testing.assert_allclose(s.score(im, s.encode_goal([0.0, 0.0])), 0.0, atol=1e-12)
+    only_provider = PointScorer(depth_source="provider", depth_provider=Provider())
+    assert only_provider.score(im, only_provider.encode_goal([0.0, 0.0]))[2] == pytest.approx(0.4)
+
+
+def test_point_without_any_depth_says_so():
+    im = imagination(np.zeros((1, 2, 8, 8, 3), np.uint8), _straight(1, 2, np.ones((1, 2))))
+    s = PointScorer()
+    with pytest.raises(ScorerError, match="needs depth: the imagination has no depth channel and no depth_provider"):
+        s.score(im, s.encode_goal([0.0, 0.0]))
+    assert PointScorer(obstacle_weight=0).score(im, np.zeros(2))[0] == pytest.approx(np.sqrt(2))
+    with pytest.raises(ScorerError, match="depth_source='provider' but no depth_provider"):
+        PointScorer(depth_source="provider")
+    with pytest.raises(ScorerError, match=r"depth_provider returned \(2, 8\), expected \(2, H, W\)"):
+        PointScorer(depth_provider=lambda rgb: np.zeros((2, 8))).score(im, np.zeros(2))
+
+
+def test_point_option_and_goal_errors():
+    with pytest.raises(ScorerError, match="obstacle_weight must be a finite number >= 0, got -1"):
+        PointScorer(obstacle_weight=-1)
+    with pytest.raises(ScorerError, match=r"center must be a fraction in \(0, 1\], got 0"):
+        PointScorer(center=0)
+    with pytest.raises(ScorerError, match="depth_source must be one of"):
+        PointScorer(depth_source="lidar")
+    with pytest.raises(ScorerError, match=r"wants a point goal, got ndarray\(3,\)"):
+        PointScorer().encode_goal(np.zeros(3))
+    with pytest.raises(ScorerError, match="must be finite"):
+        PointScorer().encode_goal([np.nan, 0.0])
