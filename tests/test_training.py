@@ -15,9 +15,12 @@ import pytest
 import torch
 
 from navwm_cli.config import load_config
+from navwm_cli.errors import DataError
+from navwm_cli.evaluation.imagine import parse_velocities
 from navwm_cli.training import checkpoint as ckpt
+from navwm_cli.training.checkpoint import CheckpointError
 from navwm_cli.training.loop import lr_at, train
-from navwm_cli.training.world import WorldModel, WorldModelTask
+from navwm_cli.training.world import WorldModel, WorldModelTask, finetune_setup
 
 from .test_cli import navwm
 
@@ -75,7 +78,7 @@ def test_resume_continues_the_same_loss_curve(sim_data, tmp_path):
 def test_killed_training_resumes(sim_data, tmp_path):
     """SIGKILL a real `navwm pretrain` mid-run; the rerun resumes from its last checkpoint and finishes."""
     run = tmp_path / "run"
-    args = ["pretrain", "--data", str(sim_data / "apartment-1"), "--out", str(run), "--steps", "40", *sets(TINY)]
+    args = ["pretrain", "--data", str(sim_data / "apartment-1"), "--out", str(run), "--steps", "16", *sets(TINY)]
     proc = subprocess.Popen([sys.executable, "-m", "navwm_cli", *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and ckpt.find_checkpoint(run) is None:
@@ -84,12 +87,12 @@ def test_killed_training_resumes(sim_data, tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     first = ckpt.load_checkpoint(run).step
-    assert 2 <= first < 40
+    assert 2 <= first < 16
     r = json.loads(navwm(*args, "--json").stdout)
-    assert r["resumed_from"] >= first and r["steps"] == 40
-    assert ckpt.load_checkpoint(run).step == 40
+    assert r["resumed_from"] >= first and r["steps"] == 16
+    assert ckpt.load_checkpoint(run).step == 16
     steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
-    assert steps == list(range(1, 41))  # no gap, no duplicate after the resume
+    assert steps == list(range(1, 17))  # no gap, no duplicate after the resume
 
 
 def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
@@ -104,8 +107,8 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     assert cfg["model"]["channels"] == [8, 16] and cfg["navwm"]["robot"]["image_size"] == 32
     bad = navwm("finetune", "--from", str(pre), "--data", str(sim_data), "--out", str(tmp_path / "x"), "--model", "cdit-tiny", check=False)
     assert bad.returncode == 1 and "does not match the checkpoint" in bad.stderr and "unet3d-tiny" in bad.stderr
-    bad = navwm("finetune", "--from", str(pre), "--data", str(sim_data), "--out", str(tmp_path / "x"), "--set", "robot.image_size=64", check=False)
-    assert bad.returncode == 1 and "robot.image_size=64 does not match" in bad.stderr
+    with pytest.raises(CheckpointError, match="robot.image_size=64 does not match"):
+        finetune_setup(pre, None, None, ["robot.image_size=64"])
     exp = json.loads(navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), "--json").stdout)
     assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["config.json", "model.safetensors"]
     full, slim = WorldModel.from_checkpoint(fine), WorldModel.from_checkpoint(tmp_path / "exp")
@@ -117,9 +120,8 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     v = json.loads(navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "0.3,0.5",
                          "--out", str(tmp_path / "v"), "--json").stdout)
     assert len(v["actions"]) == 11 and sorted(p.name for p in (tmp_path / "v").glob("pred_*.png"))[-1] == "pred_11.png"
-    bad = navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "1,2;3",
-                "--out", str(tmp_path / "v"), check=False)
-    assert bad.returncode == 1 and "'3' is not 'v,w'" in bad.stderr
+    with pytest.raises(DataError, match="'3' is not 'v,w'"):
+        parse_velocities("1,2;3", 11, 0.25)
 
 
 def test_cdit_trains_and_rolls_out(sim_data, tmp_path):

@@ -1,0 +1,192 @@
+"""Offline model resolution and image preprocessing shared by the transformers scorers.
+
+Nothing here downloads: a model is a local ``save_pretrained`` directory or a model id that is
+already in the Hugging Face cache, and ``from_pretrained`` always runs with
+``local_files_only=True``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from navwm_cli.scoring.base import ScorerError
+
+
+class ModelNotFoundError(ScorerError):
+    """The model directory does not exist, or the model id is not in the local Hugging Face cache."""
+
+
+@dataclass(frozen=True)
+class ModelSource:
+    """Where a model is loaded from: a local directory, or a cached model id."""
+
+    location: str  # a directory path, or a model id ("google/siglip-base-patch16-224")
+    cache_dir: str | None  # the cache to look in for a model id; None: the default cache
+
+    def from_pretrained_kwargs(self) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"local_files_only": True}
+        if self.cache_dir is not None:
+            kwargs["cache_dir"] = self.cache_dir
+        return kwargs
+
+
+def default_cache_dir() -> str:
+    """The Hugging Face hub cache that a model id is looked up in when no ``cache_dir`` is given."""
+    from huggingface_hub import constants
+
+    return str(constants.HF_HUB_CACHE)
+
+
+def resolve_source(owner: str, model_path: str | os.PathLike[str] | None, model_id: str,
+                   cache_dir: str | os.PathLike[str] | None) -> ModelSource:
+    """Check that the model is on disk; raise ``ModelNotFoundError`` naming what was looked for."""
+    if model_path is not None:
+        path = Path(model_path).expanduser()
+        if not path.is_dir():
+            raise ModelNotFoundError(f"{owner}: model directory {path} does not exist")
+        if not (path / "config.json").is_file():
+            raise ModelNotFoundError(f"{owner}: model directory {path} has no config.json "
+                                     "(expected a folder written by save_pretrained)")
+        return ModelSource(str(path), None)
+    from huggingface_hub import try_to_load_from_cache
+
+    cache = str(Path(cache_dir).expanduser()) if cache_dir is not None else None
+    found = try_to_load_from_cache(model_id, "config.json", cache_dir=cache)
+    if not isinstance(found, str):
+        raise ModelNotFoundError(
+            f"{owner}: model {model_id!r} is not in the Hugging Face cache at {cache or default_cache_dir()} "
+            f"(navwm never downloads: fetch it once with `hf download {model_id}`, or pass model_path=DIR)")
+    return ModelSource(model_id, cache)
+
+
+@contextlib.contextmanager
+def quiet_loading() -> Iterator[None]:
+    """Silence transformers' progress bars while loading (library code never prints)."""
+    from transformers.utils import logging as hf_logging
+
+    was_enabled = hf_logging.is_progress_bar_enabled()
+    hf_logging.disable_progress_bar()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            hf_logging.enable_progress_bar()
+
+
+def load_pretrained(owner: str, loader: Any, source: ModelSource, **kwargs: Any) -> Any:
+    """``loader.from_pretrained(source)`` offline; an ``OSError`` becomes a ``ModelNotFoundError``."""
+    try:
+        with quiet_loading():
+            return loader.from_pretrained(source.location, **source.from_pretrained_kwargs(), **kwargs)
+    except OSError as exc:
+        where = source.location if source.cache_dir is None else f"{source.location} in {source.cache_dir}"
+        raise ModelNotFoundError(f"{owner}: cannot load {getattr(loader, '__name__', loader)} from {where}: {exc}") from exc
+
+
+def image_processor_dict(owner: str, source: ModelSource) -> dict[str, Any]:
+    """The model's ``preprocessor_config.json`` as a dict (no image-processor class is built)."""
+    from transformers.image_processing_utils import ImageProcessingMixin
+
+    try:
+        config, _ = ImageProcessingMixin.get_image_processor_dict(source.location, **source.from_pretrained_kwargs())
+    except OSError as exc:
+        raise ModelNotFoundError(f"{owner}: no preprocessor_config.json for {source.location}: {exc}") from exc
+    return config
+
+
+_RESAMPLE = {0: "nearest", 1: "bilinear", 2: "bilinear", 3: "bicubic", 4: "bilinear", 5: "bicubic"}
+
+
+@dataclass(frozen=True)
+class ImageTransform:
+    """A batched torch version of the CLIP / SigLIP / BLIP image processors (resize, crop, normalise).
+
+    The transformers image processors work image by image through PIL (their fast variants need
+    torchvision); a CEM iteration scores hundreds of frames, so this does the same steps on a
+    batch tensor, on the scorer's device.
+    """
+
+    size: tuple[int, int] | int | None  # (height, width), or the shortest edge, or None: no resize
+    crop: tuple[int, int] | None  # centre crop (height, width) after the resize, or None
+    mode: str  # interpolation mode for F.interpolate
+    rescale: float  # multiplies uint8 values (1/255)
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> ImageTransform:
+        size: tuple[int, int] | int | None = None
+        if config.get("do_resize", True):
+            s = config.get("size") or {}
+            if isinstance(s, int):
+                size = s
+            elif "height" in s and "width" in s:
+                size = (int(s["height"]), int(s["width"]))
+            elif "shortest_edge" in s:
+                size = int(s["shortest_edge"])
+        crop = None
+        if config.get("do_center_crop", False):
+            c = config.get("crop_size") or {}
+            crop = (int(c), int(c)) if isinstance(c, int) else (int(c["height"]), int(c["width"]))
+        rescale = float(config.get("rescale_factor", 1 / 255)) if config.get("do_rescale", True) else 1.0
+        if config.get("do_normalize", True):
+            mean = tuple(config.get("image_mean", (0.5, 0.5, 0.5)))
+            std = tuple(config.get("image_std", (0.5, 0.5, 0.5)))
+        else:
+            mean, std = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)
+        return cls(size, crop, _RESAMPLE.get(int(config.get("resample", 3)), "bicubic"), rescale, mean, std)  # type: ignore[arg-type]
+
+    def __call__(self, images: np.ndarray, device: torch.device | str, dtype: torch.dtype) -> torch.Tensor:
+        """(M, H, W, 3) uint8 -> (M, 3, h, w) model-ready pixel values."""
+        x = torch.as_tensor(np.ascontiguousarray(images), device=device).permute(0, 3, 1, 2).float()  # (M, 3, H, W)
+        return self.tensor(x, dtype)
+
+    def tensor(self, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """(M, 3, H, W) float pixel values in [0, 255] -> (M, 3, h, w) model-ready; differentiable."""
+        x = x * self.rescale
+        h, w = x.shape[-2:]
+        if isinstance(self.size, tuple):
+            target = self.size
+        elif isinstance(self.size, int):
+            short, long = (h, w) if h <= w else (w, h)
+            long_new = int(self.size * long / short)
+            target = (self.size, long_new) if h <= w else (long_new, self.size)
+        else:
+            target = (h, w)
+        if tuple(target) != (h, w):
+            if self.mode == "nearest":
+                x = F.interpolate(x, size=target, mode="nearest")
+            else:
+                x = F.interpolate(x, size=target, mode=self.mode, antialias=True, align_corners=False)  # (M, 3, h, w)
+        if self.crop is not None:
+            ch, cw = self.crop
+            top, left = max((x.shape[-2] - ch) // 2, 0), max((x.shape[-1] - cw) // 2, 0)
+            x = x[..., top:top + ch, left:left + cw]  # (M, 3, ch, cw)
+        mean = torch.tensor(self.mean, device=x.device).view(1, 3, 1, 1)
+        std = torch.tensor(self.std, device=x.device).view(1, 3, 1, 1)
+        return ((x - mean) / std).to(dtype)
+
+
+def pick_device(device: str | None) -> torch.device:
+    """``None`` picks CUDA when it is available, otherwise the CPU."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+def pick_dtype(owner: str, dtype: str) -> torch.dtype:
+    if dtype not in _DTYPES:
+        raise ScorerError(f"{owner}: dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
+    return _DTYPES[dtype]
