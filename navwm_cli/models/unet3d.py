@@ -61,6 +61,7 @@ class UNet3DConfig(ModelConfig):
     scale_shift: bool = True  # FiLM (scale and shift) time conditioning in ResNet blocks; False adds a bias (NOW)
     norm_groups: int = 32  # GroupNorm groups; must divide every level's channels
     dropout: float = 0.0  # dropout inside ResNet blocks and attention
+    zero_out: bool = False  # zero-initialise the output conv (the model starts by predicting 0)
 
     def validate(self) -> None:
         if len(self.channels) != len(self.attention_levels):
@@ -315,7 +316,9 @@ class UNet3D(nn.Module):
         norms, and zero-initialised out-projections of every spatial and temporal transformer,
         so each starts as the identity. The output conv is NOT zeroed: with the concat path the
         freshly built network already maps the context frame into every future frame, and its
-        outputs depend on t, d and the context from step one.
+        outputs depend on t, d and the context from step one. ``zero_out`` zeroes it anyway: when
+        the model predicts the change from the current frame in data space, a zero output is
+        copy-the-current-frame, and training starts from that baseline instead of from noise.
         """
         for m in self.modules():
             if isinstance(m, nn.Linear | nn.Conv2d):
@@ -327,6 +330,9 @@ class UNet3D(nn.Module):
             if isinstance(m, SpatialTransformer | TemporalTransformer):
                 nn.init.zeros_(m.proj_out.weight)
                 nn.init.zeros_(m.proj_out.bias)
+        if self.config.zero_out:
+            nn.init.zeros_(self.conv_out.weight)
+            nn.init.zeros_(self.conv_out.bias)
 
     def forward(
         self,

@@ -56,6 +56,8 @@ def model_config(cfg: Config, codec: Codec) -> dict[str, Any]:
         fit["horizon"] = cfg.data.horizon
     if "input_size" in base:
         fit["input_size"] = h
+    if "zero_out" in base and cfg.model.predict_delta and cfg.objective.parameterization == "data":
+        fit["zero_out"] = True  # a zero output is then copy-the-current-frame: start from that baseline
     return {**base, **fit, **cfg.model.overrides}
 
 
