@@ -1,0 +1,43 @@
+"""``navwm plan``: one CEM plan step from the current frame toward a goal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.render import out, print_json
+
+
+def plan(
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="World-model checkpoint (or its run directory), or 'oracle' (true futures from --scene).")],
+    out_dir: OutOpt = Path("out/plan"),
+    image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
+    goal_image: Annotated[Optional[Path], typer.Option("--goal-image", help="Goal frame.", show_default=False)] = None,
+    goal_text: Annotated[Optional[str], typer.Option("--goal-text", help="Goal instruction, e.g. 'go to the red sofa'.", show_default=False)] = None,
+    goal_point: Annotated[Optional[str], typer.Option("--goal-point", help="Goal 'x,y' metres from the robot (x forward, y left).", show_default=False)] = None,
+    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer id (default: lpips / siglip / point by goal kind).", show_default=False)] = None,
+    init: Annotated[str, typer.Option("--init", help="CEM initialisation: anchor or random.")] = "anchor",
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 5,
+    scene: Annotated[Optional[str], typer.Option("--scene", help="With --checkpoint oracle: the scene, e.g. apartment-7.", show_default=False)] = None,
+    pose: Annotated[Optional[str], typer.Option("--pose", help="With --checkpoint oracle: the robot's pose 'x,y,yaw'.", show_default=False)] = None,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    json_: JsonOpt = False,
+) -> None:
+    """Plan one step: print the best (v, w) sequence and its waypoints; write plan.png (candidates by cost, imagined frames)."""
+    from navwm_cli.planning.command import plan_from_files
+
+    result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
+                             goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
+                             samples=samples, iterations=iterations)
+    if json_:
+        print_json(result)
+        return
+    out.print(f"best cost {result['cost']:.4g} ({result['scorer']}, {init} init, {result['seconds']:.2f} s); "
+              f"picture: {result['picture']}")
+    out.print("step      v      w      x      y    yaw")
+    for k, ((v, w), (x, y, yaw)) in enumerate(zip(result["velocities"], result["waypoints"], strict=True), start=1):
+        out.print(f"{k:4d} {v:6.3f} {w:6.3f} {x:6.3f} {y:6.3f} {yaw:6.3f}")

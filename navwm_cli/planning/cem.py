@@ -1,0 +1,199 @@
+"""The cross-entropy method (CEM) over per-step (v, w) commands, shared by every goal modality.
+
+One plan step: the first iteration's candidates are the anchor grid (or Gaussian samples around
+zero); each iteration integrates them into waypoints, imagines all of them in ONE batched world
+model call, scores all of them in ONE batched scorer call, and fits a Gaussian (per step and
+per command) to the ``elites`` cheapest, from which the next iteration samples.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from navwm_cli.planning.actions import (
+    PlanningError,
+    VelocityLimits,
+    anchor_grid,
+    integrate_unicycle,
+    waypoints_to_actions,
+)
+from navwm_cli.planning.models import WorldModelLike
+from navwm_cli.scoring.base import GoalScorer, Imagination
+
+INITS = ("anchor", "random")
+PER_CANDIDATE = ("rgb", "depth", "latents", "poses", "collided")  # model outputs indexed by candidate
+
+
+@dataclass
+class CEMConfig:
+    """How one plan step searches."""
+
+    samples: int = 32  # N, candidates imagined and scored per iteration
+    elites: int = 5  # the cheapest candidates each iteration refits the sampling Gaussian to
+    iterations: int = 5  # rounds of sample -> imagine -> score -> refit
+    init: Literal["anchor", "random"] = "anchor"  # first round: the anchor grid, or Gaussian around zero
+    init_std: float = 0.5  # std of the random init, as a fraction of the limits (v: max_v, w: max_w)
+    min_std: float = 0.05  # floor on the refitted std, same units, so the search never collapses
+    keep_best: bool = True  # the best candidate so far replaces one sample each round: cost never rises
+    reverse: bool = False  # allow driving backwards (v < 0); the camera looks forward, so off by default
+    seed: int = 0  # seeds the sampling and the world model's noise; same seed, same plan
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise PlanningError naming the first bad field."""
+        if self.samples < 1:
+            raise PlanningError(f"cem.samples must be >= 1, got {self.samples}")
+        if not 1 <= self.elites <= self.samples:
+            raise PlanningError(f"cem.elites must be between 1 and samples ({self.samples}), got {self.elites}")
+        if self.iterations < 1:
+            raise PlanningError(f"cem.iterations must be >= 1, got {self.iterations}")
+        if self.init not in INITS:
+            raise PlanningError(f"cem.init must be one of {', '.join(INITS)}, got {self.init!r}")
+        if self.init_std <= 0 or self.min_std < 0:
+            raise PlanningError(f"cem.init_std must be > 0 and cem.min_std >= 0, got {self.init_std} and {self.min_std}")
+
+
+@dataclass
+class IterationRecord:
+    """Everything one CEM iteration imagined and scored (for plots and debugging)."""
+
+    velocities: np.ndarray  # (N, L, 2) candidate commands (v, w)
+    waypoints: np.ndarray  # (N, L, 3) their waypoints relative to the current pose
+    costs: np.ndarray  # (N,) scorer costs, lower is better
+
+
+@dataclass
+class PlanResult:
+    """The outcome of one plan step."""
+
+    velocities: np.ndarray  # (L, 2) the best command sequence
+    waypoints: np.ndarray  # (L, 3) its waypoints relative to the current pose
+    cost: float  # its cost
+    iterations: list[IterationRecord]  # every iteration's candidates, in order
+    rgb: np.ndarray  # (L', H, W, 3) uint8 imagined frames of the winner (L' = L, or 1 for a final-frame oracle)
+    depth: np.ndarray | None  # (L', H, W) metres, when the model imagines depth
+    model_seconds: float = 0.0  # time inside model.imagine, all iterations
+    scorer_seconds: float = 0.0  # time inside scorer.score, all iterations
+    seconds: float = 0.0  # wall time of the whole plan step
+    extras: dict[str, Any] = field(default_factory=dict)  # model-specific outputs of the winner (oracle poses)
+
+    def shifted(self, k: int) -> np.ndarray:
+        """(L, 2) the plan's commands after executing the first ``k``, padded with the last command."""
+        tail = self.velocities[k:]
+        pad = np.repeat(self.velocities[-1:], min(k, len(self.velocities)), axis=0)
+        return np.concatenate([tail, pad])[: len(self.velocities)]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON summary (no frames)."""
+        return {"velocities": self.velocities.round(4).tolist(), "waypoints": self.waypoints.round(4).tolist(),
+                "cost": self.cost, "iteration_best_costs": [float(it.costs.min()) for it in self.iterations],
+                "seconds": self.seconds, "model_seconds": self.model_seconds, "scorer_seconds": self.scorer_seconds}
+
+
+class CEM:
+    """``CEM(config).plan(model, context, goal_state, scorer, pose)`` -> :class:`PlanResult`."""
+
+    def __init__(self, config: CEMConfig | None = None) -> None:
+        self.config = config or CEMConfig()
+
+    def initial_candidates(self, horizon: int, limits: VelocityLimits, rng: np.random.Generator,
+                           warm_start: np.ndarray | None) -> np.ndarray:
+        """(N, L, 2) first-iteration commands (N + 1 with a warm start, which is the extra one)."""
+        cfg = self.config
+        scale = np.array([limits.max_v, limits.max_w])  # (2,)
+        if cfg.init == "anchor":
+            candidates = anchor_grid(cfg.samples, horizon, limits)  # (N, L, 2)
+            if warm_start is not None:
+                candidates = np.concatenate([candidates, warm_start[None]])  # (N + 1, L, 2)
+        else:
+            mean = warm_start if warm_start is not None else np.zeros((horizon, 2))  # (L, 2)
+            candidates = mean + cfg.init_std * scale * rng.standard_normal((cfg.samples, horizon, 2))
+        return limits.clip(candidates)
+
+    def plan(self, model: WorldModelLike, context: np.ndarray, goal_state: Any, scorer: GoalScorer,
+             pose: Any = (0.0, 0.0, 0.0), warm_start: np.ndarray | None = None, seed: int | None = None) -> PlanResult:
+        """Search for the command sequence whose imagined future the scorer likes best.
+
+        ``context`` (Tc, H, W, 3) uint8: the last ``model.context_frames`` observations, current last;
+        ``pose``: the current pose in the odometry frame (for point goals); ``warm_start`` (L, 2):
+        e.g. ``previous.shifted(k)``; ``seed`` overrides the config's.
+        """
+        t_start = time.perf_counter()
+        cfg = self.config
+        seed = cfg.seed if seed is None else int(seed)
+        rng = np.random.default_rng(seed)
+        L, dt = int(model.horizon), float(model.dt)
+        limits = VelocityLimits.of_robot(model.max_v, model.max_w, reverse=cfg.reverse)
+        context = self._check_context(model, context)
+        if warm_start is not None:
+            warm_start = np.asarray(warm_start, dtype=np.float64)
+            if warm_start.shape != (L, 2):
+                raise PlanningError(f"warm_start must be ({L}, 2) commands, got shape {warm_start.shape}")
+        pose = np.asarray(pose, dtype=np.float64).reshape(3)
+        floor = cfg.min_std * np.array([limits.max_v, limits.max_w])  # (2,)
+
+        candidates = self.initial_candidates(L, limits, rng, warm_start)  # (N, L, 2)
+        records: list[IterationRecord] = []
+        best: tuple[float, np.ndarray, np.ndarray, dict[str, Any]] | None = None  # cost, commands, waypoints, frames
+        model_s = scorer_s = 0.0
+        for it in range(cfg.iterations):
+            if it > 0:
+                elite = records[-1].velocities[np.argsort(records[-1].costs, kind="stable")[: cfg.elites]]  # (E, L, 2)
+                mean, std = elite.mean(axis=0), np.maximum(elite.std(axis=0), floor)  # (L, 2) each
+                candidates = limits.clip(mean + std * rng.standard_normal((cfg.samples, L, 2)))  # (N, L, 2)
+                if cfg.keep_best and best is not None:
+                    candidates[-1] = best[1]
+            waypoints = integrate_unicycle(candidates, dt)  # (N, L, 3)
+            actions = waypoints_to_actions(waypoints)  # (N, L, 4)
+            n = len(candidates)
+            batch = np.broadcast_to(context[None], (n, *context.shape))  # (N, Tc, H, W, 3)
+            t0 = time.perf_counter()
+            out = model.imagine(batch, actions, velocities=candidates, seed=seed * 1009 + it)
+            t1 = time.perf_counter()
+            # A model that knows where each candidate really ends up (the oracle stops at walls)
+            # reports those waypoints; scorers then judge the reached poses, not the commanded ones.
+            imagination = Imagination(rgb=out["rgb"], waypoints=out.get("waypoints", waypoints), pose=pose,
+                                      depth=out.get("depth"),
+                                      latents=out.get("latents"), current=context[-1])
+            costs = self._check_costs(scorer, scorer.score(imagination, goal_state), n)  # (N,)
+            model_s, scorer_s = model_s + t1 - t0, scorer_s + time.perf_counter() - t1
+            records.append(IterationRecord(candidates.copy(), waypoints, costs))
+            i = int(np.argmin(costs))
+            if best is None or costs[i] < best[0]:
+                frames = {key: out[key][i] for key in PER_CANDIDATE if out.get(key) is not None}
+                best = (float(costs[i]), candidates[i].copy(), waypoints[i], frames)
+        assert best is not None  # iterations >= 1
+        cost, commands, waypoints_best, frames = best
+        extras = {k: v for k, v in frames.items() if k not in ("rgb", "depth", "latents")}
+        return PlanResult(velocities=commands, waypoints=waypoints_best, cost=cost, iterations=records,
+                          rgb=frames["rgb"], depth=frames.get("depth"), model_seconds=model_s,
+                          scorer_seconds=scorer_s, seconds=time.perf_counter() - t_start, extras=extras)
+
+    @staticmethod
+    def _check_context(model: WorldModelLike, context: np.ndarray) -> np.ndarray:
+        context = np.asarray(context)
+        if context.ndim == 3:
+            context = context[None]  # a single (H, W, 3) frame
+        size, tc = int(model.image_size), int(model.context_frames)
+        if context.ndim != 4 or context.shape[1:] != (size, size, 3) or context.dtype != np.uint8:
+            raise PlanningError(f"context must be (Tc, {size}, {size}, 3) uint8 frames for this model, "
+                                f"got {context.shape} {context.dtype}")
+        if len(context) < tc:  # too little history yet: repeat the oldest frame
+            context = np.concatenate([np.repeat(context[:1], tc - len(context), axis=0), context])
+        return context[-tc:]
+
+    @staticmethod
+    def _check_costs(scorer: GoalScorer, costs: Any, n: int) -> np.ndarray:
+        costs = np.asarray(costs, dtype=np.float64)
+        if costs.shape != (n,):
+            raise PlanningError(f"scorer {getattr(scorer, 'scorer_id', scorer)!r} returned costs of shape "
+                                f"{costs.shape}, expected ({n},)")
+        if not np.all(np.isfinite(costs)):
+            raise PlanningError(f"scorer {getattr(scorer, 'scorer_id', scorer)!r} returned non-finite costs")
+        return costs

@@ -1,0 +1,96 @@
+"""What ``navwm plan`` does, as a library function: load, plan one step, write the picture."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from navwm_cli.planning.actions import PlanningError
+from navwm_cli.planning.cem import CEM, CEMConfig
+from navwm_cli.planning.plot import plan_picture
+from navwm_cli.scoring.base import GoalScorer
+
+DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
+
+
+def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
+    """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated."""
+    from navwm_cli.plugins import get_registry
+
+    scorers = get_registry().scorers
+    scorer_id = scorer_id or DEFAULT_SCORERS[goal_kind]
+    if scorer_id not in scorers:
+        known = ", ".join(f"{k} ({v.goal_kind})" for k, v in sorted(scorers.items())) or "none"
+        raise PlanningError(f"--scorer {scorer_id!r} is not registered; registered scorers: {known}")
+    cls = scorers[scorer_id]
+    if cls.goal_kind != goal_kind:
+        raise PlanningError(f"--scorer {scorer_id!r} scores {cls.goal_kind} goals, but a {goal_kind} goal was given")
+    return cls()
+
+
+def parse_numbers(text: str, count: int, option: str) -> np.ndarray:
+    """``"1.5,-0.2"`` -> array of ``count`` floats, or a PlanningError naming ``option``."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise PlanningError(f"{option} {text!r}: expected {count} comma-separated numbers")
+    return np.array(values)
+
+
+def load_image(path: Path, size: int, option: str) -> np.ndarray:
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB").resize((size, size), Image.BICUBIC))
+    except OSError as exc:
+        raise PlanningError(f"{option} {path}: cannot read image ({exc})") from None
+
+
+def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,
+                    goal_text: str | None = None, goal_point: str | None = None, scorer_id: str | None = None,
+                    seed: int = 0, init: str = "anchor", scene: str | None = None, pose: str | None = None,
+                    samples: int = 32, iterations: int = 5) -> dict[str, Any]:
+    """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``."""
+    goals = {"image": goal_image, "text": goal_text, "point": goal_point}
+    given = [k for k, v in goals.items() if v is not None]
+    if len(given) != 1:
+        raise PlanningError(f"give exactly one of --goal-image, --goal-text, --goal-point (got {len(given)})")
+    kind = given[0]
+    scorer = resolve_scorer(scorer_id, kind)
+    model: Any
+    if checkpoint == "oracle":
+        from navwm_cli.planning.oracle import OracleModel
+        from navwm_cli.plugins import make_env
+
+        if scene is None or pose is None:
+            raise PlanningError("--checkpoint oracle renders the true futures in a scene: give --scene and --pose x,y,yaw")
+        if image is not None:
+            raise PlanningError("--image is not used with --checkpoint oracle (the current frame is rendered at --pose)")
+        env = make_env(scene)
+        env.set_pose(parse_numbers(pose, 3, "--pose"))
+        model = OracleModel(env)
+        current = env.render().rgb
+    else:
+        from navwm_cli.planning.models import load_world_model
+
+        if image is None:
+            raise PlanningError("give --image (the current frame) with a world-model --checkpoint")
+        model = load_world_model(checkpoint)
+        current = load_image(image, model.image_size, "--image")
+    goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
+                 "text": lambda: goal_text,
+                 "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
+    cem = CEM(CEMConfig(samples=samples, elites=min(5, samples), iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
+    result = cem.plan(model, current, scorer.encode_goal(goal), scorer)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    picture = out_dir / "plan.png"
+    Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)
+    info = {**result.to_dict(), "scorer": scorer.scorer_id, "goal_kind": kind, "init": init, "seed": seed,
+            "samples": samples, "iterations": iterations, "picture": str(picture)}
+    (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
+    return info

@@ -1,0 +1,108 @@
+"""The one interface the planner needs from a world model, and the adapter for trained ones.
+
+Anything with these attributes and this ``imagine`` can be planned with: a trained
+:class:`~navwm_cli.training.world.WorldModel` through :class:`WorldModelAdapter`, the
+simulator's :class:`~navwm_cli.planning.oracle.OracleModel` (the true futures), or a test fake.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from navwm_cli.planning.actions import PlanningError
+
+
+@runtime_checkable
+class WorldModelLike(Protocol):
+    """What the planner calls: one batched ``imagine`` per CEM iteration."""
+
+    @property
+    def horizon(self) -> int:
+        """L, future frames imagined per candidate."""
+
+    @property
+    def context_frames(self) -> int:
+        """Tc, observed frames the model conditions on (the last one is the current frame)."""
+
+    @property
+    def image_size(self) -> int:
+        """Square frames of this many pixels per side, in and out."""
+
+    @property
+    def dt(self) -> float:
+        """Seconds between consecutive future frames (one (v, w) command each)."""
+
+    @property
+    def max_v(self) -> float:
+        """The robot's speed limit, m/s."""
+
+    @property
+    def max_w(self) -> float:
+        """The robot's turn-rate limit, rad/s."""
+
+    def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray,
+                seed: int = 0) -> dict[str, Any]:
+        """context (N, Tc, H, W, 3) uint8, actions (N, L, 4), velocities (N, L, 2) ->
+        {"rgb": (N, L, H, W, 3) uint8, "depth": (N, L, H, W) metres or None, "latents": any or None}."""
+
+
+class WorldModelAdapter:
+    """A trained ``WorldModel`` behind :class:`WorldModelLike`; it conditions on actions only.
+
+    ``action_scale`` must be the dataset's ``metric_waypoint_spacing`` when the model was trained
+    with ``data.normalize`` (positions divided by it); otherwise positions are in metres.
+    """
+
+    def __init__(self, world_model: Any, steps: int = 1, action_scale: float | None = None) -> None:
+        cfg = world_model.cfg
+        if cfg.data.normalize and action_scale is None:
+            raise PlanningError("this world model was trained with data.normalize=true; give action_scale "
+                                "(the training data's metric_waypoint_spacing) so planned waypoints match")
+        # Random-offset models are queried at offsets 1..L, i.e. one frame per control step.
+        stride = cfg.data.stride if cfg.data.sampling == "uniform" else 1
+        self.world_model = world_model
+        self.steps = int(steps)
+        self.action_scale = float(action_scale) if action_scale is not None else 1.0
+        self._dt = stride / float(cfg.robot.fps)
+
+    @property
+    def horizon(self) -> int:
+        return int(self.world_model.cfg.data.horizon)
+
+    @property
+    def context_frames(self) -> int:
+        return int(self.world_model.cfg.data.context)
+
+    @property
+    def image_size(self) -> int:
+        return int(self.world_model.image_size)
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    @property
+    def max_v(self) -> float:
+        return float(self.world_model.cfg.robot.max_v)
+
+    @property
+    def max_w(self) -> float:
+        return float(self.world_model.cfg.robot.max_w)
+
+    def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray | None = None,
+                seed: int = 0) -> dict[str, Any]:
+        """The trained model's imagination; ``velocities`` are ignored (actions carry the motion)."""
+        actions = np.asarray(actions, dtype=np.float32).copy()  # (N, L, 4)
+        actions[..., :2] /= self.action_scale
+        return self.world_model.imagine(np.ascontiguousarray(context), actions, steps=self.steps, seed=seed)
+
+
+def load_world_model(checkpoint: Any, device: str = "cpu", steps: int = 1,
+                     action_scale: float | None = None) -> WorldModelAdapter:
+    """A checkpoint (or run directory) loaded and wrapped for planning."""
+    from navwm_cli.training.world import WorldModel
+
+    return WorldModelAdapter(WorldModel.from_checkpoint(checkpoint, device=device), steps=steps,
+                             action_scale=action_scale)

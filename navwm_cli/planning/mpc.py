@@ -1,0 +1,138 @@
+"""Receding-horizon execution in the simulator: observe, plan, drive the first k commands, repeat.
+
+The episode ends as soon as the robot satisfies the episode's success rule
+(``sim.tasks.goal_distance <= success_radius``) or its step budget runs out. Point goals and
+``Imagination.pose`` live in the odometry frame: the robot's start pose is the origin, x forward,
+y left (odometry here is exact: the world pose expressed in the start frame).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from navwm_cli.planning.actions import PlanningError
+from navwm_cli.planning.cem import CEM, PlanResult
+from navwm_cli.planning.models import WorldModelLike
+from navwm_cli.scoring.base import GoalScorer
+from navwm_cli.sim.env import wrap_angle
+from navwm_cli.sim.tasks import Episode, goal_distance
+
+
+@dataclass
+class MPCConfig:
+    """How plans are executed."""
+
+    execute_steps: int = 4  # k, commands driven from each plan before re-planning
+    max_steps: int = 100  # step budget, in control steps (1 / fps s each)
+    warm_start: bool = True  # seed each plan with the previous plan's unexecuted tail
+
+    def __post_init__(self) -> None:
+        if self.execute_steps < 1 or self.max_steps < 1:
+            raise PlanningError(f"mpc.execute_steps and mpc.max_steps must be >= 1, "
+                                f"got {self.execute_steps} and {self.max_steps}")
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode's outcome (the trajectory travels separately)."""
+
+    episode_id: str
+    task: str
+    success: bool
+    steps: int  # control steps driven
+    plan_steps: int  # plans made
+    collisions: int  # steps that ended against an obstacle
+    path_length: float  # metres driven
+    geodesic_distance: float  # shortest-path length start -> goal, metres
+    spl: float  # success * geodesic / max(path, geodesic)
+    final_distance: float  # goal_distance at the end, metres
+    seconds_per_plan: float  # mean wall time of one plan step
+    model_seconds_per_plan: float  # mean time inside the world model per plan step
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def odometry_pose(start_pose: Any, pose: Any) -> np.ndarray:
+    """World ``pose`` (x, y, yaw) in the frame of ``start_pose``: x forward, y left."""
+    x0, y0, yaw0 = (float(v) for v in np.asarray(start_pose)[:3])
+    x, y, yaw = (float(v) for v in np.asarray(pose)[:3])
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    dx, dy = x - x0, y - y0
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(yaw - yaw0)])
+
+
+def episode_goal(env: Any, episode: Episode) -> Any:
+    """The raw goal a scorer encodes: the frame at the goal pose, the odometry-frame point, or the sentence."""
+    if episode.task == "image":
+        return env.render_at(episode.goal_pose).rgb
+    if episode.task == "point":
+        return np.asarray(episode.goal_point, dtype=np.float64)
+    return episode.instruction
+
+
+def run_episode(env: Any, episode: Episode, model: WorldModelLike, scorer: GoalScorer, cem: CEM,
+                config: MPCConfig | None = None, goal_state: Any = None, seed: int = 0,
+                progress: Callable[[int, int, float], None] | None = None) -> tuple[EpisodeRecord, np.ndarray]:
+    """Drive ``episode`` to its end; returns the record and the world trajectory (K + 1, 3).
+
+    ``goal_state`` defaults to ``scorer.encode_goal(episode_goal(env, episode))``; plan ``i`` uses
+    seed ``seed * 100003 + i``. ``progress(plan_step, steps, goal_distance)`` is called after each plan.
+    """
+    config = config or MPCConfig()
+    if env.spec.name != episode.scene:
+        raise PlanningError(f"episode {episode.episode_id} is in {episode.scene}, but the env is {env.spec.name}")
+    if int(env.robot.image_size) != int(model.image_size):
+        raise PlanningError(f"the env renders {env.robot.image_size} px frames but the model wants "
+                            f"{model.image_size} px; make the env with image_size={model.image_size}")
+    if abs(float(model.dt) - float(env.robot.dt)) > 1e-9:
+        raise PlanningError(f"the model's frames are {model.dt} s apart but the env steps {env.robot.dt} s; "
+                            "one planned command must last one env step")
+    env.set_pose(episode.start_pose)
+    env.reset_collisions()
+    if goal_state is None:
+        goal_state = scorer.encode_goal(episode_goal(env, episode))
+    start = np.asarray(episode.start_pose, dtype=np.float64)
+    tc = int(model.context_frames)
+    history = [env.render().rgb]  # observed frames, newest last
+    trajectory = [env.pose]
+    path = 0.0
+    steps = 0
+    plans: list[PlanResult] = []
+    success = goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius
+    while not success and steps < config.max_steps:
+        warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
+        context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
+        plan = cem.plan(model, context, goal_state, scorer, pose=odometry_pose(start, env.pose),
+                        warm_start=warm, seed=seed * 100003 + len(plans))
+        plans.append(plan)
+        for v, w in plan.velocities[: min(config.execute_steps, config.max_steps - steps)]:
+            env.step(float(v), float(w))
+            steps += 1
+            pose = env.pose
+            path += float(np.hypot(*(pose[:2] - trajectory[-1][:2])))
+            trajectory.append(pose)
+            if tc > 1:
+                history = [*history[-(tc - 1):], env.render().rgb]
+            if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
+                success = True
+                break
+        if tc == 1 and not success:
+            history = [env.render().rgb]
+        if progress is not None:
+            progress(len(plans), steps, goal_distance(episode, env.pose[:2], env.spec))
+    geodesic = float(episode.geodesic_distance)
+    record = EpisodeRecord(
+        episode_id=episode.episode_id, task=episode.task, success=bool(success), steps=steps,
+        plan_steps=len(plans), collisions=int(env.collisions), path_length=path, geodesic_distance=geodesic,
+        spl=float(success) * geodesic / max(path, geodesic, 1e-9),
+        final_distance=goal_distance(episode, env.pose[:2], env.spec),
+        seconds_per_plan=float(np.mean([p.seconds for p in plans])) if plans else 0.0,
+        model_seconds_per_plan=float(np.mean([p.model_seconds for p in plans])) if plans else 0.0,
+    )
+    return record, np.stack(trajectory)

@@ -1,0 +1,145 @@
+"""CEM on a toy problem with a spy model: cost falls, seeds reproduce, one batched call per iteration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navwm_cli.planning import CEM, CEMConfig, PlanningError
+from navwm_cli.scoring.base import GoalScorer, Imagination
+
+
+class SpyModel:
+    """A fake world model (4 px frames whose brightness is the step index) that counts its calls."""
+
+    horizon, context_frames, image_size, dt, max_v, max_w = 11, 1, 4, 0.25, 0.5, 1.0
+
+    def __init__(self) -> None:
+        self.batches: list[int] = []
+
+    def imagine(self, context, actions, velocities=None, seed=0):
+        assert context.shape[1:] == (1, 4, 4, 3) and actions.shape[1:] == (11, 4) and velocities.shape[1:] == (11, 2)
+        self.batches.append(len(actions))
+        rgb = np.broadcast_to(np.arange(11, dtype=np.uint8)[None, :, None, None, None], (len(actions), 11, 4, 4, 3))
+        return {"rgb": rgb.copy(), "depth": None, "latents": None}
+
+
+class EndpointScorer(GoalScorer):
+    """Point goal: distance from the trajectory's end to the goal (odometry frame)."""
+
+    scorer_id, goal_kind = "test-endpoint", "point"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[int] = []
+
+    def encode_goal(self, goal):
+        return np.asarray(goal, dtype=float)
+
+    def score(self, imagination: Imagination, goal_state):
+        self.calls.append(len(imagination))
+        return np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)
+
+
+FRAME = np.zeros((4, 4, 3), np.uint8)
+
+
+def run(init="anchor", seed=0, iterations=5, goal=(0.9, 0.7), **kw):
+    model, scorer = SpyModel(), EndpointScorer()
+    cfg = CEMConfig(init=init, seed=seed, iterations=iterations, **kw)
+    return CEM(cfg).plan(model, FRAME, scorer.encode_goal(goal), scorer), model, scorer
+
+
+@pytest.mark.parametrize("init", ["anchor", "random"])
+def test_cost_falls_toward_a_reachable_goal(init):
+    result, _, _ = run(init)
+    best = [it.costs.min() for it in result.iterations]
+    assert best[-1] < best[0] * 0.5, best  # CEM improves well on the first iteration's best
+    assert result.cost == pytest.approx(min(best))
+    if init == "anchor":  # the anchors start near the goal's arc; random starts around standing still
+        assert result.cost < 0.1
+    assert np.linalg.norm(result.waypoints[-1, :2] - [0.9, 0.7]) == pytest.approx(result.cost)
+
+
+def test_one_batched_model_call_and_one_scorer_call_per_iteration():
+    result, model, scorer = run(iterations=4, samples=16, elites=3)
+    assert model.batches == [16, 16, 16, 16] and scorer.calls == [16, 16, 16, 16]
+    assert [len(it.costs) for it in result.iterations] == [16, 16, 16, 16]
+
+
+def test_anchor_init_scores_the_anchor_grid_first():
+    from navwm_cli.planning import VelocityLimits, anchor_grid
+
+    result, _, _ = run("anchor")
+    np.testing.assert_array_equal(result.iterations[0].velocities, anchor_grid(32, 11, VelocityLimits.of_robot(0.5, 1.0)))
+
+
+def test_seeded_runs_reproduce_and_seeds_differ():
+    a, b, c = run("random", seed=3)[0], run("random", seed=3)[0], run("random", seed=4)[0]
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+    for x, y in zip(a.iterations, b.iterations, strict=True):
+        np.testing.assert_array_equal(x.costs, y.costs)
+    assert not np.array_equal(a.velocities, c.velocities)
+
+
+def test_candidates_stay_within_limits_and_forward_only():
+    result, _, _ = run("random", goal=(-3.0, 0.0))  # a goal behind: still no reversing
+    for it in result.iterations:
+        assert it.velocities[..., 0].min() >= 0 and it.velocities[..., 0].max() <= 0.5
+        assert np.abs(it.velocities[..., 1]).max() <= 1.0
+
+
+def test_warm_start_joins_the_first_iteration_and_shifts():
+    first, _, _ = run()
+    warm = first.shifted(4)
+    np.testing.assert_array_equal(warm[:7], first.velocities[4:])
+    np.testing.assert_array_equal(warm[7:], np.repeat(first.velocities[-1:], 4, axis=0))
+    model, scorer = SpyModel(), EndpointScorer()
+    again = CEM(CEMConfig(iterations=1)).plan(model, FRAME, np.array([0.9, 0.7]), scorer, warm_start=first.velocities)
+    assert model.batches == [33]
+    assert again.cost <= first.cost + 1e-12  # the previous winner is among the candidates
+
+
+def test_frames_of_the_winner_and_bad_inputs():
+    result, _, _ = run(iterations=2)
+    assert result.rgb.shape == (11, 4, 4, 3) and result.rgb[5, 0, 0, 0] == 5
+    with pytest.raises(PlanningError, match="elites"):
+        CEMConfig(samples=4, elites=5)
+    with pytest.raises(PlanningError, match="init"):
+        CEMConfig(init="zeros")  # type: ignore[arg-type]
+    with pytest.raises(PlanningError, match="context"):
+        CEM().plan(SpyModel(), np.zeros((8, 8, 3), np.uint8), np.zeros(2), EndpointScorer())
+
+    class Broken(EndpointScorer):
+        def score(self, imagination, goal_state):
+            return np.zeros(3)
+
+    with pytest.raises(PlanningError, match="shape"):
+        CEM().plan(SpyModel(), FRAME, np.zeros(2), Broken())
+
+
+def test_world_model_adapter_scales_positions_and_ignores_velocities():
+    from types import SimpleNamespace
+
+    from navwm_cli.planning import WorldModelAdapter
+
+    seen = {}
+
+    class FakeWorldModel:
+        image_size = 4
+        cfg = SimpleNamespace(data=SimpleNamespace(normalize=True, sampling="uniform", stride=2, horizon=11, context=1),
+                              robot=SimpleNamespace(fps=4.0, max_v=0.5, max_w=1.0))
+
+        def imagine(self, context, actions, steps=1, seed=0):
+            seen.update(actions=actions, steps=steps, seed=seed)
+            return {"rgb": np.zeros((len(actions), 11, 4, 4, 3), np.uint8), "depth": None, "latents": None}
+
+    with pytest.raises(PlanningError, match="action_scale"):
+        WorldModelAdapter(FakeWorldModel())
+    adapter = WorldModelAdapter(FakeWorldModel(), steps=2, action_scale=0.25)
+    assert adapter.dt == 0.5 and adapter.horizon == 11 and adapter.max_w == 1.0
+    actions = np.ones((3, 11, 4), np.float32)
+    adapter.imagine(np.zeros((3, 1, 4, 4, 3), np.uint8), actions, velocities=None, seed=7)
+    np.testing.assert_allclose(seen["actions"][..., :2], 4.0)
+    np.testing.assert_allclose(seen["actions"][..., 2:], 1.0)
+    assert seen["steps"] == 2 and seen["seed"] == 7 and actions[0, 0, 0] == 1.0  # the caller's array is untouched

@@ -1,0 +1,116 @@
+"""`navwm plan` end to end through the real entry point: the oracle in a scene, and a tiny checkpoint."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from navwm_cli.scoring.base import GoalScorer, Imagination
+
+
+class LastFrameL2(GoalScorer):
+    """Image goal: pixel MSE of the last imagined frame (registered for these tests only)."""
+
+    scorer_id, goal_kind = "test-l2", "image"
+
+    def encode_goal(self, goal):
+        self.check_goal(goal)
+        return np.asarray(goal, np.float32)
+
+    def score(self, imagination: Imagination, goal_state):
+        return ((imagination.rgb[:, -1].astype(np.float32) - goal_state) ** 2).mean(axis=(1, 2, 3))
+
+
+class Endpoint(GoalScorer):
+    scorer_id, goal_kind = "test-endpoint", "point"
+
+    def encode_goal(self, goal):
+        return np.asarray(goal, float)
+
+    def score(self, imagination: Imagination, goal_state):
+        return np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)
+
+
+def navwm_plan(args: list[str], capsys) -> tuple[int, str, str]:
+    """Run `navwm plan ...` through navwm_cli.cli.app.main with the test scorers registered."""
+    from navwm_cli import plugins
+    from navwm_cli.cli import app as app_module
+    scorers = plugins.get_registry().scorers
+    scorers.setdefault("test-l2", LastFrameL2)
+    scorers.setdefault("test-endpoint", Endpoint)
+    code = 0
+    try:
+        app_module.main(["plan", *args])
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_plan_with_the_oracle_json_and_picture(tmp_path, capsys):
+    code, out, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0,0.0",
+                                 "--goal-point", "1.0,0.5", "--scorer", "test-endpoint", "--samples", "8",
+                                 "--iterations", "2", "--out", str(tmp_path), "--json"], capsys)
+    assert code == 0, err
+    result = json.loads(out)
+    assert np.asarray(result["velocities"]).shape == (11, 2) and np.asarray(result["waypoints"]).shape == (11, 3)
+    assert len(result["iteration_best_costs"]) == 2 and result["scorer"] == "test-endpoint"
+    assert Image.open(tmp_path / "plan.png").size[0] == 2 * 200
+    assert json.loads((tmp_path / "plan.json").read_text())["cost"] == result["cost"]
+
+
+def test_plan_errors_are_one_line(tmp_path, capsys):
+    code, _, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0,0.0",
+                               "--goal-point", "1,0", "--scorer", "nope", "--out", str(tmp_path)], capsys)
+    assert code == 1 and "'nope' is not registered" in err and "test-endpoint (point)" in err
+    code, _, err = navwm_plan(["--checkpoint", "oracle", "--goal-point", "1,0", "--scorer", "test-endpoint",
+                               "--out", str(tmp_path)], capsys)
+    assert code == 1 and "--scene" in err
+    code, _, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0,0.0",
+                               "--goal-point", "1,0", "--goal-text", "the sofa", "--out", str(tmp_path)], capsys)
+    assert code == 1 and "exactly one" in err
+    code, _, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0",
+                               "--goal-point", "1,0", "--scorer", "test-endpoint", "--out", str(tmp_path)], capsys)
+    assert code == 1 and "--pose" in err and "3" in err
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A random-weights unet3d trained for one step on a 32 px synthetic dataset."""
+    from navwm_cli.config import load_config
+    from navwm_cli.data import format as fmt
+    from navwm_cli.training.loop import train
+    from navwm_cli.training.world import WorldModelTask
+
+    from .test_training import TINY
+
+    root = tmp_path_factory.mktemp("plan-ckpt")
+    rng = np.random.default_rng(0)
+    T = 16
+    poses = np.stack([np.arange(T) * 0.1, np.zeros(T), np.zeros(T)], axis=1)
+    fmt.write_trajectory(root / "ds", "traj_0", rng.integers(0, 255, (T, 32, 32, 3), dtype=np.uint8), poses,
+                         rng.uniform(0.5, 3, (T, 32, 32)).astype(np.float32))
+    fmt.DatasetInfo(fps=4.0, metric_waypoint_spacing=0.1, image_size=[32, 32], source="test").write(root / "ds")
+    fmt.write_splits(root / "ds", {"train": ["traj_0"], "test": []})
+    cfg = load_config(None, [*TINY, "train.steps=1", "train.ckpt_every=1"])
+    train(WorldModelTask(cfg, [root / "ds"]), root / "run", cfg.train)
+    return root
+
+
+def test_plan_with_a_tiny_checkpoint_and_an_image_goal(tiny_checkpoint, tmp_path, capsys):
+    now, goal = tmp_path / "now.png", tmp_path / "goal.png"
+    Image.fromarray(np.full((48, 48, 3), 90, np.uint8)).save(now)  # resized to the model's 32 px
+    Image.fromarray(np.full((48, 48, 3), 160, np.uint8)).save(goal)
+    args = ["--checkpoint", str(tiny_checkpoint / "run"), "--image", str(now), "--goal-image", str(goal),
+            "--scorer", "test-l2", "--samples", "6", "--iterations", "2", "--out", str(tmp_path / "o"), "--seed", "1"]
+    code, out, err = navwm_plan(args, capsys)
+    assert code == 0, err
+    assert "best cost" in out and len([ln for ln in out.splitlines() if ln.strip()[:1].isdigit()]) == 11
+    code, out_again, _ = navwm_plan([*args, "--json"], capsys)
+    again = json.loads(out_again)
+    assert again["iterations"] == 2 and len(again["iteration_best_costs"]) == 2
+    code, out_repeat, _ = navwm_plan([*args, "--json"], capsys)
+    assert json.loads(out_repeat)["velocities"] == again["velocities"]  # seeded: the same plan
