@@ -115,7 +115,7 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     for (k, a), (_, b) in zip(full.model.state_dict().items(), slim.model.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=k)  # fp16-rounded EMA weights
     traj = sim_data / "apartment-2" / "traj_00000"
-    g = json.loads(navwm("generate", "--checkpoint", str(tmp_path / "exp"), "--trajectory", str(traj), "--start", "2", "--out", str(tmp_path / "g"), "--json").stdout)
+    g = json.loads(navwm("generate", "--checkpoint", str(tmp_path / "exp"), "--trajectory", str(traj), "--start", "2", "--out", str(tmp_path / "g"), "--mean", "--json").stdout)
     assert g["frames"] == 11 and len(g["psnr"]) == 11 and (tmp_path / "g" / "rollout.gif").exists()
     v = json.loads(navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "0.3,0.5",
                          "--out", str(tmp_path / "v"), "--json").stdout)
@@ -135,6 +135,7 @@ def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
     actions = np.tile(np.array([0.1, 0.0, 1.0, 0.0], np.float32), (2, 11, 1)).cumsum(1)
     out = wm.imagine(ctx, actions)
     assert out["rgb"].shape == (2, 11, 32, 32, 3) and out["depth"].shape == (2, 11, 32, 32)
+    assert wm.imagine(ctx, actions, mean=True)["rgb"].shape == (2, 11, 32, 32, 3)  # one pass per frame at t = 0
 
 
 DDP_MAIN = """

@@ -20,6 +20,7 @@ def generate(
     trajectory: Annotated[Optional[Path], typer.Option("--trajectory", help="DATASET/TRAJ: take the current frame and real actions from it, and show the ground truth.", show_default=False)] = None,
     start: Annotated[int, typer.Option("--start", help="Current frame index in --trajectory.")] = 0,
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
+    mean: Annotated[bool, typer.Option("--mean", help="One pass at t=0: the model's posterior mean instead of a shortcut sample.")] = False,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     json_: JsonOpt = False,
 ) -> None:
@@ -27,7 +28,7 @@ def generate(
     from navwm_cli.evaluation.imagine import generate_frames
 
     result = generate_frames(checkpoint, out_dir, image=image, waypoints=waypoints, velocities=velocities,
-                             trajectory=trajectory, start=start, steps=steps, seed=seed)
+                             trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean)
     if json_:
         print_json(result)
         return

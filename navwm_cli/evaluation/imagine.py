@@ -67,7 +67,7 @@ def _load_image(path: Path, size: int) -> np.ndarray:
 
 def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
-                    seed: int = 0) -> dict[str, Any]:
+                    seed: int = 0, mean: bool = False) -> dict[str, Any]:
     from navwm_cli.training.world import WorldModel
 
     wm = WorldModel.from_checkpoint(checkpoint)
@@ -92,7 +92,7 @@ def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, 
         rel = load_waypoints(waypoints, L) if waypoints else parse_velocities(velocities or "", L, 1.0 / wm.cfg.robot.fps)
         actions = poses_to_actions(rel)
     t0 = time.perf_counter()
-    result = wm.imagine(current[None, None], actions[None], steps=steps, context_depth=depth, seed=seed)
+    result = wm.imagine(current[None, None], actions[None], steps=steps, context_depth=depth, seed=seed, mean=mean)
     seconds = time.perf_counter() - t0
     frames = result["rgb"][0]  # (L, H, W, 3)
     out_dir.mkdir(parents=True, exist_ok=True)
