@@ -184,3 +184,15 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     assert rows[0][2] != rows[1][2]  # ... on different windows
     assert all(float(row[3]) == 0.0 for row in rows)  # and the weights stay identical
     assert ckpt.load_checkpoint(tmp_path / "run").step == 3
+
+
+def test_shipped_checkpoint_loads_and_imagines():
+    wm = WorldModel.from_checkpoint("shipped")
+    assert wm.cfg.model.name == "unet3d-tiny" and wm.image_size == 64
+    assert sum(p.numel() for p in wm.model.parameters()) == 2_057_680
+    ctx = np.full((1, 1, 64, 64, 3), 120, np.uint8)
+    actions = np.tile(np.array([0.1, 0.0, 1.0, 0.0], np.float32), (1, 11, 1)).cumsum(1)
+    out = wm.imagine(ctx, actions, mean=True)
+    assert out["rgb"].shape == (1, 11, 64, 64, 3) and out["depth"].shape == (1, 11, 64, 64)
+    with pytest.raises(ckpt.CheckpointError, match="no shipped checkpoint 'nope'"):
+        ckpt.load_checkpoint("shipped:nope")

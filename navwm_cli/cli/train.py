@@ -99,7 +99,7 @@ def pretrain(
 def finetune(
     data: DataOpt,
     run_dir: RunOpt,
-    from_: Annotated[Path, typer.Option("--from", help="Pre-trained checkpoint (or its run directory).")],
+    from_: Annotated[Path, typer.Option("--from", help="Pre-trained checkpoint or run directory; `shipped` for the one navwm ships.")],
     model: Annotated[Optional[str], typer.Option("--model", help="Must match the checkpoint's preset if given.", show_default=False)] = None,
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,

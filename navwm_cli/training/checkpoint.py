@@ -90,8 +90,24 @@ def save_checkpoint(
     return final
 
 
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+SHIPPED_DEFAULT = "unet3d-tiny-apartments"
+
+
+def shipped(name: str = SHIPPED_DEFAULT) -> Path:
+    """The directory of a checkpoint that ships with navwm (``navwm_cli/assets/<name>``)."""
+    path = ASSETS / name
+    if not (path / "config.json").exists():
+        known = sorted(p.name for p in ASSETS.iterdir() if (p / "config.json").exists()) if ASSETS.is_dir() else []
+        raise CheckpointError(f"no shipped checkpoint {name!r}; navwm ships {known or 'none'}")
+    return path
+
+
 def find_checkpoint(path: str | Path) -> Path | None:
-    """A checkpoint directory from itself, a run directory, or its checkpoints/ folder."""
+    """A checkpoint directory from itself, a run directory, its checkpoints/ folder, or ``shipped[:NAME]``."""
+    text = str(path)
+    if text == "shipped" or text.startswith("shipped:"):
+        return shipped(text.partition(":")[2] or SHIPPED_DEFAULT)
     p = Path(path)
     if (p / "config.json").exists() and (p / "model.safetensors").exists():
         return p
