@@ -157,9 +157,11 @@ def read_depth(traj_dir: str | Path) -> np.ndarray | None:
         return z["depth"].astype(np.float32)
 
 
-def load_frame(traj_dir: str | Path, index: int, size: int | None = None) -> np.ndarray:
-    """Frame ``index`` as (H, W, 3) uint8, resized to ``size`` x ``size`` when given."""
-    path = frame_path(Path(traj_dir), index)
+def load_image(path: str | Path, size: int | None = None, what: str = "") -> np.ndarray:
+    """Any image file as (H, W, 3) uint8, resized to ``size`` x ``size`` when given.
+
+    ``what`` names the input in the error (``"--goal-image "``), so the user knows which file failed.
+    """
     try:
         with Image.open(path) as im:
             im = im.convert("RGB")
@@ -167,7 +169,12 @@ def load_frame(traj_dir: str | Path, index: int, size: int | None = None) -> np.
                 im = im.resize((size, size), Image.BICUBIC)
             return np.asarray(im)
     except OSError as exc:
-        raise DataError(f"{path}: cannot read image ({exc})") from None
+        raise DataError(f"{what}{path}: cannot read image ({exc})") from None
+
+
+def load_frame(traj_dir: str | Path, index: int, size: int | None = None) -> np.ndarray:
+    """Frame ``index`` as (H, W, 3) uint8, resized to ``size`` x ``size`` when given."""
+    return load_image(frame_path(Path(traj_dir), index), size)
 
 
 def list_trajectories(root: str | Path) -> list[str]:

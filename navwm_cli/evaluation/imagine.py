@@ -57,14 +57,6 @@ def poses_to_actions(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([poses[:, :2], np.cos(poses[:, 2:]), np.sin(poses[:, 2:])], axis=1).astype(np.float32)
 
 
-def _load_image(path: Path, size: int) -> np.ndarray:
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB").resize((size, size), Image.BICUBIC))
-    except OSError as exc:
-        raise DataError(f"--image {path}: cannot read image ({exc})") from None
-
-
 def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
                     seed: int = 0, mean: bool = False) -> dict[str, Any]:
@@ -88,7 +80,7 @@ def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, 
             raise DataError("give --image (with --waypoints or --velocities) or --trajectory")
         if (waypoints is None) == (velocities is None):
             raise DataError("give exactly one of --waypoints and --velocities with --image")
-        current = _load_image(image, size)
+        current = fmt.load_image(image, size, "--image ")
         rel = load_waypoints(waypoints, L) if waypoints else parse_velocities(velocities or "", L, 1.0 / wm.cfg.robot.fps)
         actions = poses_to_actions(rel)
     t0 = time.perf_counter()

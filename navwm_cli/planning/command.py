@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from navwm_cli.data import format as fmt
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.plot import plan_picture
@@ -44,11 +45,7 @@ def parse_numbers(text: str, count: int, option: str) -> np.ndarray:
 
 
 def load_image(path: Path, size: int, option: str) -> np.ndarray:
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB").resize((size, size), Image.BICUBIC))
-    except OSError as exc:
-        raise PlanningError(f"{option} {path}: cannot read image ({exc})") from None
+    return fmt.load_image(path, size, f"{option} ")
 
 
 def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from navwm_cli.codecs.base import CodecError, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.lpips_testdata import ALEXNET_FILE, HEADS_FILE, TAP_CHANNELS
 
@@ -129,13 +130,10 @@ def check_lpips_images(x: Any) -> torch.Tensor:
 
 def lpips_input(images: np.ndarray) -> torch.Tensor:
     """uint8 (H, W, 3) or (N, H, W, 3) -> float32 (N, 3, H, W) in [-1, 1] (as ``lpips.im2tensor``)."""
-    images = np.asarray(images)
-    if images.dtype != np.uint8 or images.ndim not in (3, 4) or images.shape[-1] != 3:
-        raise ScorerError(f"LPIPS images must be uint8 (H, W, 3) or (N, H, W, 3), got {images.shape} {images.dtype}")
-    if images.ndim == 3:
-        images = images[None]
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)  # (N, 3, H, W)
-    return x.float() / 127.5 - 1.0
+    try:
+        return images_from_uint8(images)
+    except CodecError as exc:
+        raise ScorerError(f"LPIPS {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------
