@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from navwm_cli.config import CollectSection, Config, RobotSection
+from navwm_cli.config import CollectSection, Config
 from navwm_cli.data import format as fmt
 from navwm_cli.errors import DataError, NavwmError
 
@@ -285,4 +285,3 @@ def collect(
     return [_finish(d, scene, config, n) for scene, d in outs.items()]
 
 
-__all__ = ["RobotSection", "collect", "collect_one", "parse_scenes"]

@@ -11,7 +11,7 @@ from navwm_cli.objectives.shortcut import (
     to_velocity,
 )
 
-OBJECTIVES = {"shortcut": ShortcutObjective, "flow-matching": FlowMatchingObjective}
+OBJECTIVES = {"shortcut": ShortcutObjective, "flow": FlowMatchingObjective}  # keyed by objective.name
 
 __all__ = [
     "OBJECTIVES",

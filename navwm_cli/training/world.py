@@ -30,7 +30,7 @@ from navwm_cli.data.windows import WindowDataset
 from navwm_cli.errors import ConfigError
 from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
-from navwm_cli.objectives.shortcut import FlowMatchingObjective, ShortcutConfig, ShortcutObjective, sample
+from navwm_cli.objectives import OBJECTIVES, ShortcutConfig, ShortcutObjective, sample
 from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint
 
 
@@ -64,7 +64,7 @@ def model_config(cfg: Config, codec: Codec) -> dict[str, Any]:
 def build_objective(section: ObjectiveSection) -> ShortcutObjective:
     sc = ShortcutConfig(bootstrap_fraction=section.bootstrap_fraction, d_min=section.d_min, teacher=section.teacher,
                         clip=section.clip, parameterization=section.parameterization, loss_space=section.loss_space)
-    return ShortcutObjective(sc) if section.name == "shortcut" else FlowMatchingObjective(sc)
+    return OBJECTIVES[section.name](sc)
 
 
 def _to_tensor(x: Any, device: torch.device) -> torch.Tensor:
@@ -145,11 +145,7 @@ class WorldModelTask:
         return loss, {k: float(v) for k, v in logs.items()}
 
     def checkpoint_config(self) -> dict[str, Any]:
-        return {"navwm": _plain(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
-
-
-def _plain(cfg: Config) -> dict[str, Any]:
-    return asdict(cfg)
+        return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
 
 
 class WorldModel:

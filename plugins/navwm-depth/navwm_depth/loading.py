@@ -7,7 +7,7 @@ already in the Hugging Face cache, and ``from_pretrained`` always runs with
 
 from __future__ import annotations
 
-import os
+import functools
 from typing import Any
 
 from navwm_cli import hub
@@ -23,15 +23,9 @@ class ModelNotFoundError(DepthError, hub.ModelNotFoundError):
     """The model directory does not exist, or the model id is not in the local Hugging Face cache."""
 
 
-def resolve_source(owner: str, model_path: str | os.PathLike[str] | None, model_id: str,
-                   cache_dir: str | os.PathLike[str] | None) -> ModelSource:
-    """Check that the model is on disk; raise ``ModelNotFoundError`` naming what was looked for."""
-    return hub.resolve_source(owner, model_path, model_id, cache_dir, error=ModelNotFoundError)
-
-
-def load_pretrained(owner: str, loader: Any, source: ModelSource, **kwargs: Any) -> Any:
-    """``loader.from_pretrained(source)`` offline; an ``OSError`` becomes a ``ModelNotFoundError``."""
-    return hub.load_pretrained(owner, loader, source, error=ModelNotFoundError, **kwargs)
+# navwm's offline resolver, raising this plugin's own ModelNotFoundError.
+resolve_source = functools.partial(hub.resolve_source, error=ModelNotFoundError)
+load_pretrained = functools.partial(hub.load_pretrained, error=ModelNotFoundError)
 
 
 def image_processor_dict(owner: str, source: ModelSource) -> dict[str, Any]:
