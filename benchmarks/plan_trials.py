@@ -22,7 +22,6 @@ import argparse
 import os
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +34,7 @@ from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, load_worl
 from navwm_cli.scoring.base import GoalScorer, Imagination
 from navwm_cli.sim import make_env
 from navwm_cli.sim.expert import line_of_sight, plan_path, planning_grid
-from navwm_cli.sim.tasks import Episode, make_episodes, to_start_frame
+from navwm_cli.sim.tasks import Episode, align_to_path, make_episodes
 
 
 def pool(frames: np.ndarray, cell: int) -> np.ndarray:
@@ -105,26 +104,10 @@ class EndpointDepth(GoalScorer):
         return distance + 3.0 * near_obstacle(imagination.depth)
 
 
-def heading(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
-
-
 def image_trials(spec: Any, n: int, seed: int) -> list[Episode]:
-    """Image goals 1.6-2.4 m away along the shortest path, posed as on a recorded traversal.
-
-    As in NWM's / NoMaD's goal-from-trajectory evaluations, the goal frame looks the way the
-    path arrives (heading of its last leg +- 20 deg), and the robot starts facing roughly along
-    the path's first leg (+- 45 deg); positions and geodesic distances are make_episodes'.
-    """
-    rng = np.random.default_rng([seed, 1])
-    trials = []
-    for ep in make_episodes(spec, "image", n, seed, min_geodesic=1.6, max_geodesic=2.4):
-        path = plan_path(spec, ep.start_pose[:2], ep.goal_pose[:2])  # (K, 2)
-        start_yaw = heading(path[0], path[1]) + rng.uniform(-np.pi / 4, np.pi / 4)
-        goal_yaw = heading(path[-2], path[-1]) + rng.uniform(-np.pi / 9, np.pi / 9)
-        trials.append(replace(ep, start_pose=[*ep.start_pose[:2], start_yaw], goal_pose=[*ep.goal_pose[:2], goal_yaw],
-                              goal_point=[float(v) for v in to_start_frame([*ep.start_pose[:2], start_yaw], ep.goal_pose)]))
-    return trials
+    """Image goals 1.6-2.4 m away along the shortest path, posed as on a recorded traversal
+    (``sim.tasks.align_to_path``)."""
+    return align_to_path(spec, make_episodes(spec, "image", n, seed, min_geodesic=1.6, max_geodesic=2.4), seed)
 
 
 def detour(path: np.ndarray) -> float:

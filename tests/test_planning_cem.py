@@ -130,8 +130,8 @@ def test_world_model_adapter_scales_positions_and_ignores_velocities():
         cfg = SimpleNamespace(data=SimpleNamespace(normalize=True, sampling="uniform", stride=2, horizon=11, context=1),
                               robot=SimpleNamespace(fps=4.0, max_v=0.5, max_w=1.0))
 
-        def imagine(self, context, actions, steps=1, seed=0):
-            seen.update(actions=actions, steps=steps, seed=seed)
+        def imagine(self, context, actions, steps=1, seed=0, mean=False):
+            seen.update(actions=actions, steps=steps, seed=seed, mean=mean)
             return {"rgb": np.zeros((len(actions), 11, 4, 4, 3), np.uint8), "depth": None, "latents": None}
 
     with pytest.raises(PlanningError, match="action_scale"):
@@ -143,3 +143,6 @@ def test_world_model_adapter_scales_positions_and_ignores_velocities():
     np.testing.assert_allclose(seen["actions"][..., :2], 4.0)
     np.testing.assert_allclose(seen["actions"][..., 2:], 1.0)
     assert seen["steps"] == 2 and seen["seed"] == 7 and actions[0, 0, 0] == 1.0  # the caller's array is untouched
+    assert seen["mean"] is False
+    WorldModelAdapter(FakeWorldModel(), action_scale=0.25, mean=True).imagine(np.zeros((1, 1, 4, 4, 3), np.uint8), actions[:1])
+    assert seen["mean"] is True

@@ -156,3 +156,26 @@ def test_point_option_and_goal_errors():
         PointScorer().encode_goal(np.zeros(3))
     with pytest.raises(ScorerError, match="must be finite"):
         PointScorer().encode_goal([np.nan, 0.0])
+
+
+def test_latent_l2_pool_forgives_a_small_shift_and_scorer_options_parse():
+    from navwm_cli.planning.command import parse_scorer_spec, resolve_scorer
+    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+
+    assert parse_scorer_spec("latent-l2:pool=8,frames=mean") == ("latent-l2", {"pool": 8, "frames": "mean"})
+    scorer = resolve_scorer("latent-l2:pool=8", "image")
+    assert isinstance(scorer, LatentL2Scorer) and scorer.pool == 8
+    rng = np.random.default_rng(0)
+    goal = np.kron(rng.integers(0, 255, (8, 8, 3)), np.ones((8, 8, 1))).astype(np.uint8)  # (64, 64, 3) blocks
+    shifted = np.roll(goal, 1, axis=1)
+    other = rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    rgb = np.stack([shifted, other])[:, None]  # (2, 1, 64, 64, 3)
+    imagination = Imagination(rgb=rgb, waypoints=np.zeros((2, 1, 3)), pose=np.zeros(3))
+    plain, pooled = LatentL2Scorer(), LatentL2Scorer(pool=8)
+    c_plain = plain.score(imagination, plain.encode_goal(goal))
+    c_pooled = pooled.score(imagination, pooled.encode_goal(goal))
+    assert c_pooled[0] < c_pooled[1] and c_pooled[0] / c_pooled[1] < c_plain[0] / c_plain[1]
+    with pytest.raises(ScorerError, match="pool"):
+        LatentL2Scorer(pool=0)
+    with pytest.raises(ScorerError, match="does not divide"):
+        LatentL2Scorer(pool=7).score(imagination, LatentL2Scorer(pool=7).encode_goal(goal))

@@ -14,6 +14,7 @@ from navwm_cli.cli import collect as collect_cmd
 from navwm_cli.cli import data as data_cmd
 from navwm_cli.cli import demo as demo_cmd
 from navwm_cli.cli import episodes as episodes_cmd
+from navwm_cli.cli import evaluate as evaluate_cmd
 from navwm_cli.cli import export as export_cmd
 from navwm_cli.cli import generate as generate_cmd
 from navwm_cli.cli import plan as plan_cmd
@@ -57,6 +58,7 @@ app.command("pretrain", rich_help_panel="Train")(train_cmd.pretrain)
 app.command("finetune", rich_help_panel="Train")(train_cmd.finetune)
 app.command("generate", rich_help_panel="Use")(generate_cmd.generate)
 app.command("plan", rich_help_panel="Use")(plan_cmd.plan)
+app.add_typer(evaluate_cmd.app, name="evaluate", rich_help_panel="Use")
 app.command("demo", rich_help_panel="Use")(demo_cmd.demo)
 app.command("export", rich_help_panel="Ship")(export_cmd.export)
 app.command("plugins", rich_help_panel="Plugins")(plugins_cmd.plugins)

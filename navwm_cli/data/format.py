@@ -19,7 +19,7 @@ import json
 import os
 import pickle
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -249,3 +249,19 @@ def clean_partial(root: str | Path) -> list[str]:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
                 removed.append(p.name)
     return removed
+
+
+def json_lines(path: str | Path, text: str | None = None) -> Iterator[tuple[int, Any]]:
+    """(line number, decoded value) of each non-blank line of a JSON-lines file (or its ``text``).
+
+    A line that is not JSON is a ``DataError`` naming the file and line.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8") if text is None else text
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            yield number, json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{path}:{number}: not valid JSON ({exc.msg})") from None

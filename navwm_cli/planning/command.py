@@ -18,19 +18,40 @@ from navwm_cli.scoring.base import GoalScorer
 DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
 
 
+def parse_scorer_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"ID"`` or ``"ID:key=value,key=value"`` -> (id, options); values are JSON (numbers, true) or strings."""
+    scorer_id, _, rest = spec.partition(":")
+    options: dict[str, Any] = {}
+    for item in (p for p in rest.split(",") if p.strip()):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise PlanningError(f"--scorer {spec!r}: option {item!r} is not key=value")
+        try:
+            options[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key.strip()] = value
+    return scorer_id.strip(), options
+
+
 def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
-    """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated."""
+    """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated.
+
+    ``scorer_id`` may carry constructor options: ``latent-l2:pool=8``.
+    """
     from navwm_cli.plugins import get_registry
 
     scorers = get_registry().scorers
-    scorer_id = scorer_id or DEFAULT_SCORERS[goal_kind]
+    scorer_id, options = parse_scorer_spec(scorer_id or DEFAULT_SCORERS[goal_kind])
     if scorer_id not in scorers:
         known = ", ".join(f"{k} ({v.goal_kind})" for k, v in sorted(scorers.items())) or "none"
         raise PlanningError(f"--scorer {scorer_id!r} is not registered; registered scorers: {known}")
     cls = scorers[scorer_id]
     if cls.goal_kind != goal_kind:
         raise PlanningError(f"--scorer {scorer_id!r} scores {cls.goal_kind} goals, but a {goal_kind} goal was given")
-    return cls()
+    try:
+        return cls(**options)
+    except TypeError as exc:
+        raise PlanningError(f"--scorer {scorer_id!r}: bad options {options}: {exc}") from None
 
 
 def parse_numbers(text: str, count: int, option: str) -> np.ndarray:

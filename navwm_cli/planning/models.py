@@ -55,7 +55,7 @@ class WorldModelAdapter:
     with ``data.normalize`` (positions divided by it); otherwise positions are in metres.
     """
 
-    def __init__(self, world_model: Any, steps: int = 1, action_scale: float | None = None) -> None:
+    def __init__(self, world_model: Any, steps: int = 1, action_scale: float | None = None, mean: bool = False) -> None:
         cfg = world_model.cfg
         if cfg.data.normalize and action_scale is None:
             raise PlanningError("this world model was trained with data.normalize=true; give action_scale "
@@ -64,6 +64,7 @@ class WorldModelAdapter:
         stride = cfg.data.stride if cfg.data.sampling == "uniform" else 1
         self.world_model = world_model
         self.steps = int(steps)
+        self.mean = bool(mean)  # imagine the posterior mean (WorldModel.imagine(mean=True)) instead of a sample
         self.action_scale = float(action_scale) if action_scale is not None else 1.0
         self._dt = stride / float(cfg.robot.fps)
 
@@ -96,13 +97,14 @@ class WorldModelAdapter:
         """The trained model's imagination; ``velocities`` are ignored (actions carry the motion)."""
         actions = np.asarray(actions, dtype=np.float32).copy()  # (N, L, 4)
         actions[..., :2] /= self.action_scale
-        return self.world_model.imagine(np.ascontiguousarray(context), actions, steps=self.steps, seed=seed)
+        return self.world_model.imagine(np.ascontiguousarray(context), actions, steps=self.steps, seed=seed,
+                                        mean=self.mean)
 
 
 def load_world_model(checkpoint: Any, device: str = "cpu", steps: int = 1,
-                     action_scale: float | None = None) -> WorldModelAdapter:
-    """A checkpoint (or run directory) loaded and wrapped for planning."""
+                     action_scale: float | None = None, mean: bool = False) -> WorldModelAdapter:
+    """A checkpoint (or run directory, or ``shipped``) loaded and wrapped for planning."""
     from navwm_cli.training.world import WorldModel
 
     return WorldModelAdapter(WorldModel.from_checkpoint(checkpoint, device=device), steps=steps,
-                             action_scale=action_scale)
+                             action_scale=action_scale, mean=mean)

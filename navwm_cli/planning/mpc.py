@@ -15,12 +15,16 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.metrics.navigation import spl as spl_of
 from navwm_cli.planning.actions import PlanningError
-from navwm_cli.planning.cem import CEM, PlanResult
+from navwm_cli.planning.cem import PlanResult
 from navwm_cli.planning.models import WorldModelLike
 from navwm_cli.scoring.base import GoalScorer
 from navwm_cli.sim.env import wrap_angle
 from navwm_cli.sim.tasks import Episode, goal_distance
+
+#: ``on_plan(plan, observed_frame)``: called after each plan step, e.g. to record a GIF.
+PlanHook = Callable[[PlanResult, np.ndarray], None]
 
 
 @dataclass
@@ -30,6 +34,7 @@ class MPCConfig:
     execute_steps: int = 4  # k, commands driven from each plan before re-planning
     max_steps: int = 100  # step budget, in control steps (1 / fps s each)
     warm_start: bool = True  # seed each plan with the previous plan's unexecuted tail
+    stop_on_collision: bool = False  # end the episode (unsuccessfully) at the first contact
 
     def __post_init__(self) -> None:
         if self.execute_steps < 1 or self.max_steps < 1:
@@ -76,42 +81,58 @@ def episode_goal(env: Any, episode: Episode) -> Any:
     return episode.instruction
 
 
-def run_episode(env: Any, episode: Episode, model: WorldModelLike, scorer: GoalScorer, cem: CEM,
+def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer: GoalScorer | None, cem: Any,
                 config: MPCConfig | None = None, goal_state: Any = None, seed: int = 0,
-                progress: Callable[[int, int, float], None] | None = None) -> tuple[EpisodeRecord, np.ndarray]:
+                progress: Callable[[int, int, float], None] | None = None, navigator: Any = None,
+                on_plan: PlanHook | None = None) -> tuple[EpisodeRecord, np.ndarray]:
     """Drive ``episode`` to its end; returns the record and the world trajectory (K + 1, 3).
 
+    ``cem`` is the planner: a :class:`CEM`, or anything with its ``plan(model, context, goal_state,
+    scorer, pose=, warm_start=, seed=) -> PlanResult`` (the no-model baselines of
+    :mod:`navwm_cli.planning.baselines` take ``model=None`` and ``scorer=None`` and get the raw goal).
     ``goal_state`` defaults to ``scorer.encode_goal(episode_goal(env, episode))``; plan ``i`` uses
-    seed ``seed * 100003 + i``. ``progress(plan_step, steps, goal_distance)`` is called after each plan.
+    seed ``seed * 100003 + i``. With a ``navigator`` (a :class:`~navwm_cli.planning.topomap.TopoNavigator`)
+    every plan aims at the subgoal image it picks for the current frame instead. A plan with no
+    commands is a stop: the episode ends there. ``progress(plan_step, steps, goal_distance)`` and
+    ``on_plan(plan, frame)`` are called after each plan.
     """
     config = config or MPCConfig()
     if env.spec.name != episode.scene:
         raise PlanningError(f"episode {episode.episode_id} is in {episode.scene}, but the env is {env.spec.name}")
-    if int(env.robot.image_size) != int(model.image_size):
+    if model is None:
+        tc = 1
+    elif int(env.robot.image_size) != int(model.image_size):
         raise PlanningError(f"the env renders {env.robot.image_size} px frames but the model wants "
                             f"{model.image_size} px; make the env with image_size={model.image_size}")
-    if abs(float(model.dt) - float(env.robot.dt)) > 1e-9:
+    elif abs(float(model.dt) - float(env.robot.dt)) > 1e-9:
         raise PlanningError(f"the model's frames are {model.dt} s apart but the env steps {env.robot.dt} s; "
                             "one planned command must last one env step")
+    else:
+        tc = int(model.context_frames)
     env.set_pose(episode.start_pose)
     env.reset_collisions()
     if goal_state is None:
-        goal_state = scorer.encode_goal(episode_goal(env, episode))
+        goal = episode_goal(env, episode)
+        goal_state = goal if scorer is None else scorer.encode_goal(goal)
     start = np.asarray(episode.start_pose, dtype=np.float64)
-    tc = int(model.context_frames)
     history = [env.render().rgb]  # observed frames, newest last
     trajectory = [env.pose]
     path = 0.0
     steps = 0
     plans: list[PlanResult] = []
     success = goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius
-    while not success and steps < config.max_steps:
+    stopped = False
+    while not success and not stopped and steps < config.max_steps:
         warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
         context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
+        if navigator is not None:
+            goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
         plan = cem.plan(model, context, goal_state, scorer, pose=odometry_pose(start, env.pose),
                         warm_start=warm, seed=seed * 100003 + len(plans))
         plans.append(plan)
+        stopped = len(plan.velocities) == 0
         for v, w in plan.velocities[: min(config.execute_steps, config.max_steps - steps)]:
+            before = env.collisions
             env.step(float(v), float(w))
             steps += 1
             pose = env.pose
@@ -122,15 +143,20 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike, scorer: GoalS
             if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
                 success = True
                 break
+            if config.stop_on_collision and env.collisions > before:
+                stopped = True
+                break
         if tc == 1 and not success:
             history = [env.render().rgb]
+        if on_plan is not None:
+            on_plan(plan, history[-1])
         if progress is not None:
             progress(len(plans), steps, goal_distance(episode, env.pose[:2], env.spec))
     geodesic = float(episode.geodesic_distance)
     record = EpisodeRecord(
         episode_id=episode.episode_id, task=episode.task, success=bool(success), steps=steps,
         plan_steps=len(plans), collisions=int(env.collisions), path_length=path, geodesic_distance=geodesic,
-        spl=float(success) * geodesic / max(path, geodesic, 1e-9),
+        spl=spl_of(success, geodesic, path),
         final_distance=goal_distance(episode, env.pose[:2], env.spec),
         seconds_per_plan=float(np.mean([p.seconds for p in plans])) if plans else 0.0,
         model_seconds_per_plan=float(np.mean([p.model_seconds for p in plans])) if plans else 0.0,

@@ -12,7 +12,8 @@ Which latents are compared:
   their RGB frames are encoded with it. ``use_latents=False`` always re-encodes the RGB.
 
 The codec must not expect depth (a goal image has none). Cost per candidate: the mean over
-(C, h, w) of the squared difference, of the last imagined frame (``frames="last"``) or averaged
+(C, h, w) of the squared difference (after ``pool`` x ``pool`` average pooling of the latent maps
+when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), of the last imagined frame (``frames="last"``) or averaged
 over all L frames (``frames="mean"``). No weights of its own.
 """
 
@@ -36,7 +37,10 @@ class LatentL2Scorer(GoalScorer):
     goal_kind: ClassVar[str] = "image"
 
     def __init__(self, factor: int = 1, codec: Codec | None = None, frames: str = "last",
-                 use_latents: bool = True, batch_size: int = 256) -> None:
+                 use_latents: bool = True, batch_size: int = 256, pool: int = 1) -> None:
+        if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
+            raise ScorerError(f"scorer 'latent-l2': pool must be a positive integer, got {pool!r}")
+        self.pool = pool
         if frames not in FRAMES:
             raise ScorerError(f"scorer 'latent-l2': frames must be one of {FRAMES}, got {frames!r}")
         if codec is None:
@@ -99,5 +103,12 @@ class LatentL2Scorer(GoalScorer):
             if tuple(z.shape[2:]) != tuple(goal.shape[1:]):
                 raise ScorerError(f"scorer 'latent-l2': candidate latents {tuple(z.shape[2:])} and goal latent "
                                   f"{tuple(goal.shape[1:])} differ in shape (frames and goal of different sizes?)")
+            if self.pool > 1:
+                if z.shape[-1] % self.pool or z.shape[-2] % self.pool:
+                    raise ScorerError(f"scorer 'latent-l2': pool {self.pool} does not divide the latent maps "
+                                      f"{tuple(z.shape[-2:])}")
+                n, length = z.shape[:2]
+                z = torch.nn.functional.avg_pool2d(z.flatten(0, 1), self.pool).unflatten(0, (n, length))
+                goal = torch.nn.functional.avg_pool2d(goal, self.pool)
             d = ((z - goal[:, None]) ** 2).mean(dim=(2, 3, 4))  # (N, L')
             return d.mean(dim=1).double().cpu().numpy()  # (N,)

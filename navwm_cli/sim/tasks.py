@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.data.format import json_lines
 from navwm_cli.errors import DataError, SimError
 from navwm_cli.sim.env import NavEnv, RobotConfig, disk_hits_boxes
 from navwm_cli.sim.expert import geodesic_distance, planning_grid
@@ -163,6 +164,34 @@ def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesi
     return episodes
 
 
+def align_to_path(spec: ApartmentSpec, episodes: list[Episode], seed: int = 0) -> list[Episode]:
+    """Image-goal episodes posed as on a recorded traversal of the shortest path.
+
+    As in NWM's and NoMaD's goal-from-trajectory evaluations, the goal frame looks the way the
+    path arrives (heading of its last leg +- 20 deg), and the robot starts facing roughly along the
+    path's first leg (+- 45 deg); positions and geodesic distances stay those of ``episodes``. A goal
+    image of a random heading (``make_episodes``' own) can face a bare wall that no view on the way
+    resembles. Seeded: the same (episodes, seed) gives the same poses.
+    """
+    from dataclasses import replace
+
+    from navwm_cli.sim.expert import plan_path
+
+    def heading(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
+
+    rng = np.random.default_rng([int(seed), 1])
+    aligned = []
+    for ep in episodes:
+        path = plan_path(spec, ep.start_pose[:2], ep.goal_pose[:2])  # (K, 2)
+        start_yaw = heading(path[0], path[1]) + rng.uniform(-math.pi / 4, math.pi / 4)
+        goal_yaw = heading(path[-2], path[-1]) + rng.uniform(-math.pi / 9, math.pi / 9)
+        start = [*ep.start_pose[:2], start_yaw]
+        aligned.append(replace(ep, start_pose=start, goal_pose=[*ep.goal_pose[:2], goal_yaw],
+                               goal_point=[float(v) for v in to_start_frame(start, ep.goal_pose)]))
+    return aligned
+
+
 def save_episodes(path: str | Path, episodes: list[Episode]) -> Path:
     """Write episodes as JSON lines, one episode per line."""
     path = Path(path)
@@ -180,13 +209,7 @@ def load_episodes(path: str | Path) -> list[Episode]:
         raise DataError(f"episode file {path} does not exist")
     names = {f.name for f in fields(Episode)}
     episodes = []
-    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise DataError(f"{path}:{number}: not valid JSON ({exc.msg})") from exc
+    for number, record in json_lines(path):
         if not isinstance(record, dict) or set(record) != names:
             got = sorted(record) if isinstance(record, dict) else type(record).__name__
             raise DataError(f"{path}:{number}: expected episode fields {sorted(names)}, got {got}")

@@ -1,0 +1,12 @@
+"""``navwm evaluate``: the paper's two tables, generation quality and closed-loop navigation."""
+
+from __future__ import annotations
+
+import typer
+
+from navwm_cli.cli import evaluate_generation, evaluate_navigation
+
+app = typer.Typer(no_args_is_help=True, help="Generation metrics and closed-loop navigation benchmarks.")
+app.command("generation")(evaluate_generation.generation)
+app.command("navigation")(evaluate_navigation.navigation)
+app.command("report")(evaluate_navigation.report)

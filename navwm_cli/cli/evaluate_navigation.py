@@ -1,0 +1,89 @@
+"""``navwm evaluate navigation`` and ``navwm evaluate report``: the closed-loop table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.markdown import Markdown
+
+from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.render import out, print_json, progress_bar
+
+
+def navigation(
+    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, or a checkpoint as PATH or NAME=PATH (repeatable).")],
+    out_dir: OutOpt = Path("out/navigation"),
+    task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
+    scenes: Annotated[list[str], typer.Option("--scenes", help="Evaluation scenes, e.g. apartment-7 (repeatable).")] = ["apartment-7"],  # noqa: B006
+    episodes: Annotated[int, typer.Option("--episodes", help="Episodes per scene and task.")] = 10,
+    planner: Annotated[str, typer.Option("--planner", help="CEM initialisation: anchor or random.")] = "anchor",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
+    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer, ID or ID:key=value,...")] = "lpips",
+    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer.")] = "point",
+    language_scorer: Annotated[str, typer.Option("--language-scorer", help="Language-goal scorer.")] = "siglip",
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
+    elites: Annotated[int, typer.Option("--elites", help="CEM elites.")] = 5,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = 5,
+    execute: Annotated[int, typer.Option("--execute", help="Commands driven per plan step before re-planning.")] = 4,
+    max_steps: Annotated[int, typer.Option("--max-steps", help="Step budget per episode (4 steps = 1 s).")] = 60,
+    min_distance: Annotated[float, typer.Option("--min-distance", help="Shortest geodesic start-goal distance, m.")] = 1.0,
+    max_distance: Annotated[float, typer.Option("--max-distance", help="Longest geodesic start-goal distance, m.")] = 4.0,
+    topomap_distance: Annotated[float, typer.Option("--topomap-distance", help="Image routes longer than this (m) use a topological memory.")] = 2.5,
+    wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
+    wm_mean: Annotated[bool, typer.Option("--wm-mean", help="World models imagine their posterior mean (one pass, t = 0) instead of a sample.")] = False,
+    gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
+    shard: Annotated[Optional[str], typer.Option("--shard", help="Run only shard i/n of the episodes (default: torchrun's RANK/WORLD_SIZE, else all).", show_default=False)] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Closed-loop episodes for every method on the same seeded episodes; one JSON line each, resumable.
+
+    A rerun skips finished episodes. Unsharded, the report (report.md, report.json, plots/) is
+    written at the end; sharded, run [bold]navwm evaluate report OUT[/bold] once all shards finish.
+    """
+    from navwm_cli.evaluation.navigation import NavigationEval, build_report, parse_method, parse_shard, run_navigation
+    from navwm_cli.planning.cem import CEMConfig
+    from navwm_cli.planning.mpc import MPCConfig
+
+    cfg = NavigationEval(
+        methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
+        seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
+        cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
+        mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
+        max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
+    part = parse_shard(shard)
+    with progress_bar(info=True) as bar:
+        tid = bar.add_task("episodes", total=None, info="")
+
+        def progress(record: dict, done: int, total: int) -> None:
+            mark = "ok" if record["success"] else "fail"
+            bar.update(tid, completed=done, total=total,
+                       info=f"{record['method']} {record['episode_id']} {mark} SPL {record['spl']:.2f}")
+
+        run_navigation(cfg, out_dir, part, progress=progress)
+    if part[1] > 1:
+        if json_:
+            print_json({"records": str(out_dir), "shard": list(part)})
+        else:
+            out.print(f"shard {part[0]}/{part[1]} done; when every shard is, run: navwm evaluate report {out_dir}")
+        return
+    show_report(build_report(out_dir), out_dir, json_)
+
+
+def show_report(result: dict, out_dir: Path, json_: bool) -> None:
+    """The report as JSON, or its Markdown table rendered on the terminal."""
+    if json_:
+        print_json(result)
+    else:
+        out.print(Markdown((out_dir / "report.md").read_text()))
+        out.print(f"report: {out_dir / 'report.md'}  plots: {out_dir / 'plots'}")
+
+
+def report(out_dir: Annotated[Path, typer.Argument(help="The evaluation's output directory (all shards' records).")],
+           plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write a top-down plot per episode.")] = True,
+           json_: JsonOpt = False) -> None:
+    """Merge every records*.jsonl in OUT_DIR (all shards) and write report.md, report.json and plots/."""
+    from navwm_cli.evaluation.navigation import build_report
+
+    show_report(build_report(out_dir, plots=plots), out_dir, json_)

@@ -1,0 +1,411 @@
+"""The closed-loop navigation benchmark: every method on the same seeded episodes, resumable.
+
+``run_navigation(cfg, out_dir)`` drives each (episode, method) pair in the embedded simulator
+and appends one JSON line per finished episode to ``out_dir/records.jsonl`` (with ``shard=(i, n)``,
+``records-<i>of<n>.jsonl``, episodes ``i, i + n, ...``), flushed and fsynced as it ends. A rerun
+reads the file first and skips the pairs already there, so a killed run loses at most the episode
+in flight; a half-written last line (a kill mid-write) is cut off before appending.
+``build_report(out_dir)`` merges every records file in ``out_dir`` (the merge step of a sharded
+run) and writes ``report.md`` / ``report.json`` and a top-down plot per episode.
+
+Methods (``parse_method``): ``oracle`` (the simulator as the world model: the planner's upper
+bound; it renders only each candidate's final frame), ``baseline`` (the task's no-model
+baseline, :data:`~navwm_cli.planning.baselines.BASELINES`), or a world-model checkpoint given as
+``PATH`` or ``NAME=PATH``. Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+(image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
+episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
+memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
+the goal image last), as NoMaD and NWM evaluate long image-goal routes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navwm_cli.data.format import json_lines
+from navwm_cli.errors import ConfigError, DataError
+from navwm_cli.metrics.navigation import summarize
+from navwm_cli.planning.cem import CEM, CEMConfig
+from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
+from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
+
+METHOD_KINDS = ("oracle", "baseline", "world-model")
+RECORDS_GLOB = "records*.jsonl"
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the table."""
+
+    name: str
+    kind: str  # oracle | baseline | world-model
+    checkpoint: str | None = None
+
+
+def parse_method(text: str) -> Method:
+    """``oracle``, ``baseline``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run directory, or ``shipped``)."""
+    text = text.strip()
+    if text in ("oracle", "baseline"):
+        return Method(text, text)
+    name, sep, path = text.partition("=")
+    if not sep:
+        name, path = Path(text.rstrip("/")).name or text, text
+    if not name or not path:
+        raise ConfigError(f"--method {text!r}: expected oracle, baseline, PATH or NAME=PATH")
+    if name in ("oracle", "baseline"):
+        raise ConfigError(f"--method {text!r}: {name!r} is reserved; give the checkpoint another NAME=")
+    return Method(name, "world-model", path)
+
+
+@dataclass
+class NavigationEval:
+    """What to evaluate; the defaults are the README's."""
+
+    methods: list[Method]
+    tasks: list[str] = field(default_factory=lambda: ["image", "point"])
+    scenes: list[str] = field(default_factory=lambda: ["apartment-7"])
+    episodes: int = 10  # per scene and task
+    seed: int = 0  # the episode lists' seed
+    init: str = "anchor"  # CEM initialisation
+    scorers: dict[str, str] = field(default_factory=lambda: {"image": "lpips", "point": "point", "language": "siglip"})
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=4, max_steps=60))
+    min_distance: float = 1.0  # geodesic start-goal distance range, metres
+    max_distance: float = 4.0
+    topomap_distance: float = 2.5  # image routes longer than this use a topological memory
+    topomap_every: int = 4  # traversal frames per map node
+    image_size: int = 64  # frames rendered for the oracle and baselines (world models bring their own)
+    wm_steps: int = 1  # shortcut sampling steps of world-model methods
+    wm_mean: bool = False  # world models imagine their posterior mean instead of a sample
+    gifs: int = 0  # episodes per method and task recorded as GIFs (real view | imagined best future)
+
+    def __post_init__(self) -> None:
+        bad = [t for t in self.tasks if t not in TASKS]
+        if bad or not self.tasks:
+            raise ConfigError(f"--task {','.join(bad) or '(none)'}: expected some of {', '.join(TASKS)}")
+        if not self.methods:
+            raise ConfigError("give at least one --method (oracle, baseline, or a checkpoint)")
+        names = [m.name for m in self.methods]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"--method names must be unique, got {names}; use NAME=PATH")
+        if self.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.init not in ("anchor", "random"):
+            raise ConfigError(f"--planner {self.init!r}: expected anchor or random")
+        self.cem.init = self.init
+        self.cem.validate()
+
+
+def episode_list(cfg: NavigationEval) -> list[Episode]:
+    """Every episode of the evaluation, scene-major then task, in a fixed order."""
+    from navwm_cli.plugins import make_env
+
+    episodes: list[Episode] = []
+    for scene in cfg.scenes:
+        env = make_env(scene, image_size=cfg.image_size)
+        try:
+            for task in cfg.tasks:
+                eps = make_episodes(env.spec, task, cfg.episodes, cfg.seed, min_geodesic=cfg.min_distance,
+                                    max_geodesic=cfg.max_distance)
+                episodes += align_to_path(env.spec, eps, cfg.seed) if task == "image" else eps
+        finally:
+            env.close()
+    return episodes
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """``"i/n"`` (0 <= i < n) -> (i, n); None -> this process's torchrun rank, else (0, 1)."""
+    if text is None:
+        return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
+    if not 0 <= i < n:
+        raise ConfigError(f"--shard {text!r}: need 0 <= i < n")
+    return i, n
+
+
+def records_path(out_dir: Path, shard: tuple[int, int]) -> Path:
+    i, n = shard
+    return out_dir / ("records.jsonl" if n == 1 else f"records-{i}of{n}.jsonl")
+
+
+class RecordLog:
+    """An append-only JSON-lines file of finished episodes, safe against kills."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.records = self._read_and_repair()
+
+    def _read_and_repair(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):  # killed mid-write: drop the partial line
+            data = data[: data.rfind(b"\n") + 1]
+            with self.path.open("r+b") as f:
+                f.truncate(len(data))
+        return read_records(self.path, data.decode("utf-8"))
+
+    def done(self) -> set[tuple[str, str]]:
+        return {(r["method"], r["episode_id"]) for r in self.records}
+
+    def append(self, record: dict[str, Any]) -> None:
+        with self.path.open("a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.records.append(record)
+
+
+def read_records(path: Path, text: str | None = None) -> list[dict[str, Any]]:
+    """The records of one file; a line that is not a JSON object is a DataError naming it."""
+    records = []
+    for number, record in json_lines(path, text):
+        if not isinstance(record, dict) or not {"method", "episode_id", "task", "success"} <= set(record):
+            raise DataError(f"{path}:{number}: not an episode record (needs method, episode_id, task, success)")
+        records.append(record)
+    return records
+
+
+def load_records(out_dir: Path) -> list[dict[str, Any]]:
+    """Every record in ``out_dir``'s records files (all shards), one per (method, episode)."""
+    files = sorted(Path(out_dir).glob(RECORDS_GLOB))
+    if not files:
+        raise DataError(f"{out_dir}: no {RECORDS_GLOB} files to report on (run navwm evaluate navigation first)")
+    merged: dict[tuple[str, str], dict[str, Any]] = {}
+    for f in files:
+        for r in read_records(f):
+            merged.setdefault((r["method"], r["episode_id"]), r)
+    return list(merged.values())
+
+
+# ---------------------------------------------------------------------------------------- running
+
+
+class _Runner:
+    """Builds each method's model and planner per scene, and each task's scorer, once."""
+
+    def __init__(self, cfg: NavigationEval) -> None:
+        self.cfg = cfg
+        self.world_models: dict[str, Any] = {}
+        self.scorers: dict[str, Any] = {}
+
+    def world_model(self, method: Method) -> Any:
+        if method.name not in self.world_models:
+            from navwm_cli.planning.models import load_world_model
+
+            self.world_models[method.name] = load_world_model(method.checkpoint, steps=self.cfg.wm_steps,
+                                                              mean=self.cfg.wm_mean)
+        return self.world_models[method.name]
+
+    def scorer(self, task: str) -> Any:
+        if task not in self.scorers:
+            from navwm_cli.planning.command import resolve_scorer
+
+            kind = {"image": "image", "point": "point", "language": "text"}[task]
+            self.scorers[task] = resolve_scorer(self.cfg.scorers.get(task), kind)
+        return self.scorers[task]
+
+    def image_size(self, method: Method) -> int:
+        return self.world_model(method).image_size if method.kind == "world-model" else self.cfg.image_size
+
+    def setup(self, method: Method, env: Any, task: str) -> tuple[Any, Any, Any, MPCConfig]:
+        """(model, scorer, planner, mpc config) for one method on one task in ``env``."""
+        from dataclasses import replace
+
+        from navwm_cli.planning.baselines import BASELINES
+        from navwm_cli.planning.oracle import OracleModel
+
+        if method.kind == "baseline":
+            r = env.robot
+            return None, None, BASELINES[task](r.max_v, r.max_w, r.dt), replace(self.cfg.mpc, stop_on_collision=True)
+        model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method)
+        return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
+
+    def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:
+        """A topological memory of the route for long image-goal episodes, else None."""
+        if (method.kind == "baseline" or episode.task != "image"
+                or episode.geodesic_distance <= self.cfg.topomap_distance):
+            return None
+        from navwm_cli.planning.topomap import TopologicalMap, TopoNavigator, scorer_distance
+        from navwm_cli.sim.expert import rollout_expert
+
+        rng = np.random.default_rng([self.cfg.seed, abs(hash(episode.episode_id)) % 2**31])
+        traversal = rollout_expert(env, episode.start_pose, episode.goal_pose[:2], rng)
+        frames = [*traversal.rgb, episode_goal(env, episode)]
+        poses = np.concatenate([traversal.poses, np.asarray(episode.goal_pose)[None]])
+        graph = TopologicalMap.from_frames(frames, self.cfg.topomap_every, poses)
+        return TopoNavigator(graph, distance=scorer_distance(scorer), window=2, lookahead=1)
+
+
+def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, int] = (0, 1),
+                   progress: Callable[[dict[str, Any], int, int], None] | None = None) -> Path:
+    """Run every (episode, method) of this shard not yet in its records file; returns that file.
+
+    ``progress(record, done, total)`` is called after each episode (``record`` is the new line).
+    """
+    from navwm_cli.plugins import make_env
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "evaluation.json").write_text(json.dumps(_describe(cfg), indent=2) + "\n")
+    episodes = episode_list(cfg)[shard[0]::shard[1]]
+    log = RecordLog(records_path(out_dir, shard))
+    done = log.done()
+    todo = [(e, m) for e in episodes for m in cfg.methods if (m.name, e.episode_id) not in done]
+    total, finished = len(episodes) * len(cfg.methods), len(episodes) * len(cfg.methods) - len(todo)
+    runner = _Runner(cfg)
+    envs: dict[tuple[str, int], Any] = {}
+    gif_counts: dict[tuple[str, str], int] = {}
+    try:
+        for episode, method in todo:
+            key = (episode.scene, runner.image_size(method))
+            if key not in envs:
+                envs[key] = make_env(episode.scene, image_size=key[1])
+            env = envs[key]
+            model, scorer, planner, mpc = runner.setup(method, env, episode.task)
+            navigator = runner.navigator(method, env, episode, scorer)
+            frames: list[np.ndarray] = []
+            want_gif = (method.kind != "baseline"
+                        and gif_counts.get((method.name, episode.task), 0) < cfg.gifs)
+
+            def on_plan(plan: Any, frame: np.ndarray, frames: list[np.ndarray] = frames) -> None:
+                if len(plan.rgb):
+                    frames.append(np.concatenate([frame, plan.rgb[-1]], axis=1))
+
+            t0 = time.perf_counter()
+            seed = cfg.seed * 7919 + int(episode.episode_id.rsplit("-", 1)[-1])
+            record, trajectory = run_episode(env, episode, model, scorer, planner, mpc, seed=seed,
+                                             navigator=navigator, on_plan=on_plan if want_gif else None)
+            line = {"method": method.name, "kind": method.kind, "scene": episode.scene, "seed": episode.seed,
+                    **record.to_dict(), "topomap": navigator is not None, "init": cfg.init,
+                    "seconds": time.perf_counter() - t0,
+                    "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
+            if want_gif and frames:
+                gif_counts[(method.name, episode.task)] = gif_counts.get((method.name, episode.task), 0) + 1
+                line["gif"] = str(_write_gif(out_dir / "gifs" / method.name / f"{episode.episode_id}.gif", frames)
+                                  .relative_to(out_dir))
+            log.append(line)
+            finished += 1
+            if progress is not None:
+                progress(line, finished, total)
+    finally:
+        for env in envs.values():
+            env.close()
+    return log.path
+
+
+def _describe(cfg: NavigationEval) -> dict[str, Any]:
+    d = asdict(cfg)
+    d["methods"] = [asdict(m) for m in cfg.methods]
+    return d
+
+
+def _write_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> Path:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=ms, loop=0)
+    return path
+
+
+# ---------------------------------------------------------------------------------------- report
+
+
+def summary_table(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """{method: {task: summary}} and {method: {scene/task: summary}} merged under keys ``task`` and
+    ``scene/task`` (see :func:`~navwm_cli.metrics.navigation.summarize`)."""
+    groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for r in records:
+        by = groups.setdefault(r["method"], {})
+        by.setdefault(r["task"], []).append(r)
+        by.setdefault(f"{r['scene']}/{r['task']}", []).append(r)
+    return {m: {k: summarize(v) for k, v in sorted(by.items())} for m, by in groups.items()}
+
+
+def _method_order(records: list[dict[str, Any]]) -> list[str]:
+    return list(dict.fromkeys(r["method"] for r in records))
+
+
+def report_markdown(records: list[dict[str, Any]]) -> str:
+    """The paper's Table 2 shape (rows methods; per task SR, SPL, s / plan step), then per scene."""
+    table = summary_table(records)
+    methods = _method_order(records)
+    tasks = [t for t in TASKS if any(r["task"] == t for r in records)]
+    head = "| method | " + " | ".join(f"{t} SR | {t} SPL | {t} s/step" for t in tasks) + " |"
+    lines = ["# Closed-loop navigation", "", head, "|---|" + "---|" * (3 * len(tasks))]
+    for m in methods:
+        cells = []
+        for t in tasks:
+            s = table[m].get(t)
+            cells += ["-", "-", "-"] if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}",
+                                                        f"{s['seconds_per_plan']:.2f}"]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    n = {t: len({r["episode_id"] for r in records if r["task"] == t}) for t in tasks}
+    lines += ["", "Episodes per task: " + ", ".join(f"{t} {n[t]}" for t in tasks)
+              + ". SR = success rate, SPL = success weighted by path length (Habitat), "
+              "s/step = mean wall time of one plan step.", "", "## Per scene", "",
+              "| scene | task | method | episodes | SR | SPL | collisions | path m | steps |", "|---|---|---|---|---|---|---|---|---|"]
+    keys = sorted({k for m in methods for k in table[m] if "/" in k})
+    for k in keys:
+        scene, task = k.split("/")
+        for m in methods:
+            s = table[m].get(k)
+            if s is not None:
+                lines.append(f"| {scene} | {task} | {m} | {int(s['episodes'])} | {s['success_rate']:.2f} | "
+                             f"{s['spl']:.2f} | {s['collisions']:.1f} | {s['path_length']:.2f} | {s['steps']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def build_report(out_dir: str | Path, plots: bool = True) -> dict[str, Any]:
+    """Merge ``out_dir``'s records and write report.md, report.json and plots/<episode>.png."""
+    out_dir = Path(out_dir)
+    records = load_records(out_dir)
+    report = {"methods": _method_order(records), "summary": summary_table(records), "episodes": len(records)}
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out_dir / "report.md").write_text(report_markdown(records))
+    if plots:
+        _plot_episodes(out_dir / "plots", records, report["methods"])
+    return report
+
+
+def _plot_episodes(plot_dir: Path, records: list[dict[str, Any]], methods: list[str]) -> None:
+    """One top-down picture per episode: every method's path in its own colour, start and goal."""
+    from PIL import Image, ImageDraw
+
+    from navwm_cli.errors import SimError
+    from navwm_cli.sim.scene import generate_apartment, parse_scene_name
+    from navwm_cli.sim.topdown import TRAJECTORY_COLOURS, render_topdown
+
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    colour = {m: TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)] for i, m in enumerate(methods)}
+    by_episode: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        by_episode.setdefault(r["episode_id"], []).append(r)
+    for episode_id, rs in by_episode.items():
+        try:
+            spec = generate_apartment(parse_scene_name(rs[0]["scene"]))
+        except SimError:  # a plugin's scene: no floor plan to draw on
+            continue
+        rs = sorted(rs, key=lambda r: methods.index(r["method"]))
+        trajectories = [np.asarray(r["trajectory"]) for r in rs]
+        img = render_topdown(spec, trajectories, poses=[trajectories[0][0]], goals=[rs[0]["goal_pose"]],
+                             colours=[colour[r["method"]] for r in rs], labels=False)
+        picture = Image.fromarray(img)
+        draw = ImageDraw.Draw(picture)
+        for k, r in enumerate(rs):
+            mark = "ok" if r["success"] else "x"
+            draw.text((4, 4 + 12 * k), f"{r['method']} {mark} SPL {r['spl']:.2f}", fill=colour[r["method"]])
+        picture.save(plot_dir / f"{episode_id}.png")

@@ -1,0 +1,182 @@
+"""The closed-loop benchmark: SPL by hand, baselines, records that survive kills, shards and the report."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from navwm_cli.errors import ConfigError, DataError
+from navwm_cli.evaluation.navigation import (
+    NavigationEval,
+    RecordLog,
+    build_report,
+    episode_list,
+    load_records,
+    parse_method,
+    parse_shard,
+    run_navigation,
+)
+from navwm_cli.metrics.navigation import spl, summarize
+from navwm_cli.planning.actions import PlanningError
+from navwm_cli.planning.baselines import RandomWalk, StraightToPoint
+from navwm_cli.planning.cem import CEMConfig
+from navwm_cli.planning.mpc import MPCConfig
+
+# --------------------------------------------------------------------------------- SPL by hand
+
+
+@pytest.mark.parametrize(("success", "geodesic", "path", "expected"), [
+    (True, 2.0, 2.5, 0.8),  # a 25 % detour
+    (True, 3.0, 6.0, 0.5),
+    (True, 2.0, 2.0, 1.0),  # the shortest path exactly
+    (True, 2.0, 1.6, 1.0),  # reached within the success radius before the end: max(p, l) = l
+    (False, 2.0, 2.0, 0.0),  # failure scores 0 whatever the path
+    (True, 0.0, 0.0, 1.0),  # started on the goal
+])
+def test_spl_hand_computed(success, geodesic, path, expected):
+    assert spl(success, geodesic, path) == pytest.approx(expected)
+
+
+def test_spl_rejects_negative_lengths():
+    with pytest.raises(ValueError, match="non-negative"):
+        spl(True, -1.0, 2.0)
+
+
+def test_summarize_means_and_plan_time_only_over_planned_episodes():
+    records = [
+        {"success": True, "spl": 0.8, "collisions": 0, "path_length": 2.5, "steps": 20, "plan_steps": 5, "seconds_per_plan": 1.0},
+        {"success": False, "spl": 0.0, "collisions": 4, "path_length": 1.5, "steps": 60, "plan_steps": 15, "seconds_per_plan": 3.0},
+        {"success": True, "spl": 1.0, "collisions": 0, "path_length": 0.0, "steps": 0, "plan_steps": 0, "seconds_per_plan": 0.0},
+    ]
+    s = summarize(records)
+    assert s["episodes"] == 3
+    assert s["success_rate"] == pytest.approx(2 / 3)
+    assert s["spl"] == pytest.approx(0.6)
+    assert s["collisions"] == pytest.approx(4 / 3)
+    assert s["seconds_per_plan"] == pytest.approx(2.0)  # the start-on-goal episode planned nothing
+
+
+# --------------------------------------------------------------------------------- baselines
+
+
+def test_straight_baseline_drives_at_a_goal_ahead_and_turns_to_one_behind():
+    b = StraightToPoint(max_v=0.5, max_w=1.0, dt=0.25)
+    ahead = b.plan(None, None, np.array([3.0, 0.0]))
+    assert np.allclose(ahead.velocities[:, 0], 0.5) and np.allclose(ahead.velocities[:, 1], 0.0)
+    behind = b.plan(None, None, np.array([-2.0, 0.1]))
+    assert behind.velocities[0, 0] == 0.0 and behind.velocities[0, 1] == pytest.approx(1.0)  # turn left first
+    near = b.plan(None, None, np.array([0.05, 0.0]))
+    assert near.velocities[0, 0] == pytest.approx(0.2)  # does not overshoot a goal 5 cm ahead
+    with pytest.raises(PlanningError, match="goal point"):
+        b.plan(None, None, "go to the sofa")
+
+
+def test_random_walk_is_seeded():
+    b = RandomWalk(max_v=0.5, max_w=1.0, dt=0.25)
+    a, a2, c = b.plan(None, None, None, seed=3), b.plan(None, None, None, seed=3), b.plan(None, None, None, seed=4)
+    assert np.array_equal(a.velocities, a2.velocities) and not np.array_equal(a.velocities, c.velocities)
+    assert 0.15 <= a.velocities[0, 0] <= 0.5 and abs(a.velocities[0, 1]) <= 1.0
+
+
+# --------------------------------------------------------------------------------- inputs
+
+
+def test_parse_method_and_shard():
+    assert parse_method("oracle").kind == "oracle"
+    assert parse_method("runs/apt7/").name == "apt7"
+    m = parse_method("tiny=shipped")
+    assert (m.name, m.kind, m.checkpoint) == ("tiny", "world-model", "shipped")
+    with pytest.raises(ConfigError, match="reserved"):
+        parse_method("oracle=runs/x")
+    assert parse_shard("1/3") == (1, 3)
+    for bad in ("3/3", "a/b", "1"):
+        with pytest.raises(ConfigError, match="--shard"):
+            parse_shard(bad)
+    with pytest.raises(ConfigError, match="unique"):
+        NavigationEval(methods=[parse_method("a=x"), parse_method("a=y")])
+    with pytest.raises(ConfigError, match="--task"):
+        NavigationEval(methods=[parse_method("oracle")], tasks=["fly"])
+
+
+def test_record_log_cuts_a_half_written_line(tmp_path):
+    path = tmp_path / "records.jsonl"
+    good = {"method": "oracle", "episode_id": "e0", "task": "point", "success": True}
+    path.write_text(json.dumps(good) + "\n" + '{"method": "oracle", "episode_id": "e1", "ta')
+    log = RecordLog(path)
+    assert log.done() == {("oracle", "e0")}
+    log.append({**good, "episode_id": "e1"})
+    assert [r["episode_id"] for r in load_records(tmp_path)] == ["e0", "e1"]
+    path.write_text("not json\n")
+    with pytest.raises(DataError, match="records.jsonl:1"):
+        RecordLog(path)
+
+
+# --------------------------------------------------------------------------------- end to end
+
+
+def small_eval(**kw) -> NavigationEval:
+    base = dict(methods=[parse_method("oracle"), parse_method("baseline")], tasks=["point"], episodes=2,
+                cem=CEMConfig(samples=8, elites=2, iterations=2), mpc=MPCConfig(execute_steps=4, max_steps=12),
+                max_distance=2.5, gifs=1)
+    return NavigationEval(**{**base, **kw})
+
+
+def test_run_records_every_pair_once_and_reports(tmp_path):
+    cfg = small_eval()
+    run_navigation(cfg, tmp_path)
+    records = load_records(tmp_path)
+    assert sorted((r["method"], r["episode_id"]) for r in records) == sorted(
+        (m.name, e.episode_id) for e in episode_list(cfg) for m in cfg.methods)
+    for r in records:
+        assert r["spl"] == pytest.approx(spl(r["success"], r["geodesic_distance"], r["path_length"]))
+        assert len(r["trajectory"]) == r["steps"] + 1
+    before = (tmp_path / "records.jsonl").read_text()
+    run_navigation(cfg, tmp_path)  # everything is done: nothing is redone or appended
+    assert (tmp_path / "records.jsonl").read_text() == before
+    report = build_report(tmp_path)
+    assert report["methods"] == ["oracle", "baseline"]
+    md = (tmp_path / "report.md").read_text()
+    assert "| oracle |" in md and "| baseline |" in md and "point SPL" in md
+    assert len(list((tmp_path / "plots").glob("*.png"))) == 2
+    assert list((tmp_path / "gifs" / "oracle").glob("*.gif"))  # baselines imagine nothing: no GIF
+
+
+def test_shards_split_the_episodes_and_merge_to_the_whole(tmp_path):
+    cfg = small_eval(methods=[parse_method("baseline")], tasks=["point", "image"], gifs=0)
+    for i in range(2):
+        run_navigation(cfg, tmp_path, shard=(i, 2))
+    files = sorted(p.name for p in tmp_path.glob("records*.jsonl"))
+    assert files == ["records-0of2.jsonl", "records-1of2.jsonl"]
+    merged = sorted(r["episode_id"] for r in load_records(tmp_path))
+    assert merged == sorted(e.episode_id for e in episode_list(cfg))
+    assert build_report(tmp_path, plots=False)["summary"]["baseline"]["point"]["episodes"] == 2
+
+
+def test_killed_evaluation_resumes_without_redoing_or_losing_episodes(tmp_path):
+    """SIGKILL a real `navwm evaluate navigation` after its first episode; the rerun finishes the rest."""
+    out = tmp_path / "eval"
+    args = [sys.executable, "-m", "navwm_cli", "evaluate", "navigation", "--method", "oracle", "--task", "point",
+            "--episodes", "3", "--samples", "8", "--elites", "2", "--iterations", "2", "--max-steps", "16",
+            "--max-distance", "2.5", "--gifs", "0", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    records = out / "records.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (records.exists() and records.read_text().count("\n") >= 1):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = records.read_text().splitlines()
+    assert 1 <= len(first) < 3, "the kill should land mid-evaluation"
+    r = subprocess.run([*args, "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = records.read_text().splitlines()
+    assert lines[: len(first)] == first  # finished episodes kept as they were, not redone
+    ids = [json.loads(line)["episode_id"] for line in lines]
+    assert len(ids) == 3 and len(set(ids)) == 3
+    assert json.loads(r.stdout)["summary"]["oracle"]["point"]["episodes"] == 3
