@@ -20,6 +20,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=128)
     ap.add_argument("--mean", action="store_true", help="also the one-pass posterior mean (t = 0, d = d_min)")
     ap.add_argument("--temperature", type=float, nargs="+", default=[1.0], help="scales of the starting noise")
+    ap.add_argument("--flow", action="store_true", help="also plain flow-matching integration (d = d_min) per --steps")
     ap.add_argument("--online", action="store_true", help="the online weights instead of the EMA")
     args = ap.parse_args()
     wm = WorldModel.from_checkpoint(args.run, ema=not args.online)
@@ -30,6 +31,9 @@ def main() -> None:
             name = f"model-{s}step" + (f"-T{tau:g}" if tau != 1.0 else "")
             rows.append(evaluate(lambda c, a, s=s, tau=tau: wm.imagine(c, a, steps=s, temperature=tau)["rgb"],
                                  ds, idx, name))
+    if args.flow:
+        for s in args.steps:
+            rows.append(evaluate(lambda c, a, s=s: wm.imagine(c, a, steps=s, flow=True)["rgb"], ds, idx, f"flow-{s}step"))
     if args.mean:
         rows.append(evaluate(lambda c, a: wm.imagine(c, a, mean=True)["rgb"], ds, idx, "model-mean"))
     for r in rows:

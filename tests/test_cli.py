@@ -131,6 +131,15 @@ def test_episodes_command(tmp_path):
 
 
 def test_demo_quick(tmp_path):
+    """Every stage of the demo runs: collect, fine-tune the shipped model, evaluate, report."""
     r = navwm("demo", "--quick", "--out", str(tmp_path / "demo"))
     assert "data check: ok" in r.stdout
-    assert (tmp_path / "demo" / "data" / "apartment-7" / "preview.png").exists()
+    demo = tmp_path / "demo"
+    assert (demo / "data" / "apartment-7" / "preview.png").exists()
+    assert (demo / "finetune" / "checkpoints" / "latest").exists()
+    records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
+    assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
+        (m, t) for m in ("finetuned", "oracle", "baseline") for t in ("image", "point"))
+    report = json.loads((demo / "navigation" / "report.json").read_text())
+    assert report["methods"] == ["finetuned", "oracle", "baseline"]
+    assert "closed-loop navigation" in r.stdout and "finetuned" in r.stdout

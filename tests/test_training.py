@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from navwm_cli.config import load_config
-from navwm_cli.errors import DataError
+from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.imagine import parse_velocities
 from navwm_cli.training import checkpoint as ckpt
 from navwm_cli.training.checkpoint import CheckpointError
@@ -136,6 +136,14 @@ def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
     out = wm.imagine(ctx, actions)
     assert out["rgb"].shape == (2, 11, 32, 32, 3) and out["depth"].shape == (2, 11, 32, 32)
     assert wm.imagine(ctx, actions, mean=True)["rgb"].shape == (2, 11, 32, 32, 3)  # one pass per frame at t = 0
+    # One Euler step of the flow-matching field is the posterior mean (data parameterisation) ...
+    mean, flow1 = wm.imagine(ctx, actions, mean=True, seed=1)["rgb"], wm.imagine(ctx, actions, flow=True, seed=1)["rgb"]
+    assert np.abs(mean.astype(int) - flow1.astype(int)).max() <= 1
+    # ... and at temperature 0 the sampler starts from the noise mean: the seed no longer matters.
+    a, b = (wm.imagine(ctx, actions, steps=2, temperature=0.0, seed=s)["rgb"] for s in (1, 2))
+    assert np.array_equal(a, b) and not np.array_equal(*(wm.imagine(ctx, actions, steps=2, seed=s)["rgb"] for s in (1, 2)))
+    with pytest.raises(ConfigError, match="temperature"):
+        wm.imagine(ctx, actions, temperature=2.0)
 
 
 DDP_MAIN = """

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.markdown import Markdown
+from rich.table import Table
 
 from navwm_cli.cli.options import JsonOpt, OutOpt
 from navwm_cli.cli.render import out, print_json, progress_bar
@@ -71,12 +71,34 @@ def navigation(
     show_report(build_report(out_dir), out_dir, json_)
 
 
+def report_table(result: dict) -> Table:
+    """The report's Table 2 (rows methods; per task SR, SPL, seconds per plan step) for the terminal."""
+    from navwm_cli.sim.tasks import TASKS
+
+    summary = result["summary"]
+    tasks = [t for t in TASKS if any(t in by for by in summary.values())]
+    table = Table(title="closed-loop navigation")
+    table.add_column("method", no_wrap=True)
+    for t in tasks:
+        for col in ("SR", "SPL", "s/step"):
+            table.add_column(f"{t} {col}", justify="right")
+    for m in result["methods"]:
+        cells = []
+        for t in tasks:
+            s = summary[m].get(t)
+            cells += ["-"] * 3 if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}", f"{s['seconds_per_plan']:.2f}"]
+        table.add_row(m, *cells)
+    n = {t: int(max((by[t]["episodes"] for by in summary.values() if t in by), default=0)) for t in tasks}
+    table.caption = "episodes: " + ", ".join(f"{t} {k}" for t, k in n.items())
+    return table
+
+
 def show_report(result: dict, out_dir: Path, json_: bool) -> None:
-    """The report as JSON, or its Markdown table rendered on the terminal."""
+    """The report as JSON, or its table on the terminal."""
     if json_:
         print_json(result)
     else:
-        out.print(Markdown((out_dir / "report.md").read_text()))
+        out.print(report_table(result))
         out.print(f"report: {out_dir / 'report.md'}  plots: {out_dir / 'plots'}")
 
 

@@ -195,7 +195,7 @@ class WorldModel:
         return images_to_uint8(self.codec.decode(latents.float())), None
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
-                 generator: torch.Generator | None, temperature: float = 1.0) -> torch.Tensor:
+                 generator: torch.Generator | None, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
         param = self.cfg.objective.parameterization
         if not 0.0 <= temperature <= 1.0:
             raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
@@ -207,12 +207,19 @@ class WorldModel:
             d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
             return self.model(x0, t, d, **cond)
         x0 = torch.randn(shape, generator=generator, device=self.device) * temperature
-        return sample(self.model, shape, cond, steps=steps, x0=x0, parameterization=param, device=self.device)
+        model = self.model
+        if flow:  # plain flow-matching integration: the network is always told d = d_min
+            d_min = self.cfg.objective.d_min
+
+            def model(x: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **c: Any) -> torch.Tensor:
+                return self.model(x, t, torch.full_like(d, d_min), **c)
+
+        return sample(model, shape, cond, steps=steps, x0=x0, parameterization=param, device=self.device)
 
     @torch.no_grad()
     def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
                         steps: int = 1, generator: torch.Generator | None = None, mean: bool = False,
-                        temperature: float = 1.0) -> torch.Tensor:
+                        temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
         """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
 
         ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
@@ -220,6 +227,8 @@ class WorldModel:
         parameterisation that output is the model's posterior mean E[x1 | context, actions]
         (the noise carries no information about the data at t = 0), deterministic and blurrier.
         ``temperature`` scales the starting noise of the sampler (1 = the trained distribution).
+        ``flow`` integrates the flow-matching field instead (every step told d = d_min): with the
+        data parameterisation its 1-step result equals ``mean``; more steps trade PSNR for sharpness.
         """
         N, L = actions.shape[:2]
         if offsets is None:
@@ -228,14 +237,14 @@ class WorldModel:
         if not self.autoregressive:
             cond = {"context": context, "actions": actions, "offsets": offsets}
             shape = (N, context.shape[1], L, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature)
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
             return x + context[:, :, -1:] if delta else x
         step_actions, step_offsets = relative_to_previous(actions, offsets)
         frames, ctx = [], context
         for k in range(L):
             cond = {"context": ctx, "actions": step_actions[:, k:k + 1], "offsets": step_offsets[:, k:k + 1]}
             shape = (N, context.shape[1], 1, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature)
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
             x = x + ctx[:, :, -1:] if delta else x
             frames.append(x)
             ctx = torch.cat([ctx[:, :, 1:], x], dim=2)  # slide the context window
@@ -243,7 +252,7 @@ class WorldModel:
 
     def imagine(self, context_images: np.ndarray, actions: np.ndarray, offsets: np.ndarray | None = None,
                 steps: int = 1, context_depth: np.ndarray | None = None, seed: int = 0,
-                mean: bool = False, temperature: float = 1.0) -> dict[str, Any]:
+                mean: bool = False, temperature: float = 1.0, flow: bool = False) -> dict[str, Any]:
         """context_images (N, Tc, H, W, 3) uint8, actions (N, L, 4) -> rgb (N, L, H, W, 3) [+ depth]."""
         N, Tc = context_images.shape[:2]
         flat_depth = context_depth.reshape(N * Tc, *context_depth.shape[2:]) if context_depth is not None else None
@@ -252,7 +261,7 @@ class WorldModel:
         acts = _to_tensor(actions, self.device)
         offs = torch.as_tensor(offsets, device=self.device) if offsets is not None else None
         gen = torch.Generator(device=self.device).manual_seed(seed)
-        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature)  # (N, C, L, h, w)
+        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow)  # (N, C, L, h, w)
         L = fut.shape[2]
         rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
         out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
