@@ -1,15 +1,24 @@
-"""Generation quality on held-out windows: PSNR per future-frame index, against copy-the-current-frame.
+"""Generation quality on held-out windows, for world models side by side and copy-the-current-frame.
 
 The windows are the dataset's test split with uniform sampling (stride 1), taken at a fixed
 stride along each trajectory so that every method sees exactly the same windows. The
 copy baseline predicts every future frame to equal the current one; a world model that does
 not beat it has learned nothing about motion.
+
+``evaluate`` is the quick PSNR-only pass (``benchmarks/quick_eval.py``); ``benchmark`` runs
+every metric of ``navwm_cli.metrics`` per future-frame index, the parameter count and the
+latency, and keeps a few samples for a comparison grid (``comparison_grid``). The protocols are
+in ``docs/metrics.md``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+import json
+import statistics as stats
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +26,15 @@ import numpy as np
 
 from navwm_cli.config import DataSection
 from navwm_cli.data.windows import WindowDataset
+from navwm_cli.errors import ConfigError, DataError, NavwmError
+from navwm_cli.metrics import GENERATION_METRICS as METRICS
+from navwm_cli.metrics import HIGHER_IS_BETTER, MetricError
+from navwm_cli.metrics.image import psnr
 
+__all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "comparison_grid",
+           "copy_baseline", "evaluate", "evaluate_generation", "load_metrics", "psnr", "test_windows", "world_model_method"]
 
-def psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """PSNR in dB of uint8 images (..., H, W, 3), one value per image."""
-    err = (pred.astype(np.float64) - target.astype(np.float64)) ** 2
-    mse = err.reshape(*err.shape[:-3], -1).mean(-1)
-    return 10 * np.log10(255.0**2 / np.maximum(mse, 1e-10))
+Predict = Callable[[np.ndarray, np.ndarray], np.ndarray]  # context (N, Tc, H, W, 3), actions (N, L, 4) -> (N, L, H, W, 3)
 
 
 @dataclass
@@ -46,15 +57,18 @@ def test_windows(roots: list[str | Path], data: DataSection, image_size: int, ev
     return ds, idx[:limit] if limit else idx
 
 
-def evaluate(predict: Callable[[np.ndarray, np.ndarray], np.ndarray], ds: WindowDataset, idx: list[int],
-             method: str, batch: int = 16) -> GenerationResult:
+def _window_batches(ds: WindowDataset, idx: list[int], batch: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """(frames (N, Tc + L, H, W, 3) uint8, actions (N, L, 4)) for consecutive chunks of ``idx``."""
+    for start in range(0, len(idx), batch):
+        items = [ds[i] for i in idx[start:start + batch]]
+        yield np.stack([it["frames"] for it in items]), np.stack([it["actions"] for it in items])
+
+
+def evaluate(predict: Predict, ds: WindowDataset, idx: list[int], method: str, batch: int = 16) -> GenerationResult:
     """``predict(context (N, Tc, H, W, 3) uint8, actions (N, L, 4)) -> (N, L, H, W, 3) uint8``."""
     scores = []
     Tc = ds.cfg.context
-    for start in range(0, len(idx), batch):
-        items = [ds[i] for i in idx[start:start + batch]]
-        frames = np.stack([it["frames"] for it in items])  # (N, Tc + L, H, W, 3)
-        actions = np.stack([it["actions"] for it in items])  # (N, L, 4)
+    for frames, actions in _window_batches(ds, idx, batch):
         pred = predict(frames[:, :Tc], actions)  # (N, L, H, W, 3)
         scores.append(psnr(pred, frames[:, Tc:]))  # (N, L)
     s = np.concatenate(scores)  # (windows, L)
@@ -64,3 +78,374 @@ def evaluate(predict: Callable[[np.ndarray, np.ndarray], np.ndarray], ds: Window
 def copy_baseline(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """Every future frame equals the current frame."""
     return np.repeat(context[:, -1:], actions.shape[1], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# methods
+
+
+@dataclass
+class Method:
+    name: str
+    predict: Predict
+    parameters: int = 0  # world-model network parameters (0 for the baseline)
+    codec_parameters: int = 0  # image <-> latent codec parameters
+    checkpoint: str | None = None
+
+
+def world_model_method(checkpoint: str | Path, name: str | None = None, device: str = "cpu", steps: int = 1,
+                       mean: bool = False, seed: int = 0) -> tuple[Method, Any]:
+    """A Method imagining with the world model at ``checkpoint``; also returns the WorldModel."""
+    from navwm_cli.training.world import WorldModel
+
+    wm = WorldModel.from_checkpoint(checkpoint, device=device)
+    codec_params = sum(p.numel() for p in wm.codec.parameters()) if hasattr(wm.codec, "parameters") else 0
+
+    def predict(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean)["rgb"]
+
+    params = sum(p.numel() for p in wm.model.parameters())
+    return Method(name or checkpoint_name(checkpoint), predict, params, codec_params, str(checkpoint)), wm
+
+
+def checkpoint_name(checkpoint: str | Path) -> str:
+    """A method name for a checkpoint argument: the shipped model's name, else the path's last part."""
+    from navwm_cli.training.checkpoint import find_checkpoint
+
+    text = str(checkpoint)
+    if text == "shipped" or text.startswith("shipped:"):
+        found = find_checkpoint(text)
+        return found.name if found is not None else text
+    return Path(text).name or text
+
+
+def window_config(wm: Any) -> dict[str, Any]:
+    """The settings that define a checkpoint's evaluation windows and inputs."""
+    d = wm.cfg.data
+    return {"image_size": wm.image_size, "context": d.context, "horizon": d.horizon, "normalize": d.normalize}
+
+
+def latency(predict: Predict, context: np.ndarray, actions: np.ndarray, runs: int = 5, warmup: int = 1) -> float:
+    """Median seconds of ``predict`` on one window (batch 1) over ``runs`` timed calls after ``warmup``."""
+    for _ in range(warmup):
+        predict(context, actions)
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        predict(context, actions)
+        times.append(time.perf_counter() - t0)
+    return float(stats.median(times))
+
+
+# ---------------------------------------------------------------------------------------------
+# metrics
+
+
+@dataclass
+class MetricWeights:
+    """Where each metric's weights are; None: the default lookup (``<torch hub dir>/checkpoints``)."""
+
+    lpips_alexnet: Path | None = None
+    lpips_heads: Path | None = None
+    inception: Path | None = None
+    i3d: Path | None = None
+    dreamsim_dir: Path | None = None
+
+
+@dataclass
+class FrameMetric:
+    """One score per predicted frame: ``score(pred, truth)`` on (..., H, W, 3) uint8 -> (...)."""
+
+    name: str
+    score: Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class SetMetric:
+    """A Fréchet distance between feature sets: of frames (``per="frame"``, FID) or clips (``"clip"``, FVD)."""
+
+    name: str
+    features: Callable[[np.ndarray], np.ndarray]  # (n, H, W, 3) or (n, T, H, W, 3) uint8 -> (n, D)
+    per: str
+
+
+def _load_metric(name: str, w: MetricWeights, device: str) -> FrameMetric | SetMetric:
+    if name == "psnr":
+        return FrameMetric(name, psnr)
+    if name == "ssim":
+        try:
+            import torchmetrics  # noqa: F401
+        except ImportError:
+            raise MetricError("SSIM needs the torchmetrics package (pip install torchmetrics)") from None
+        from navwm_cli.metrics.image import ssim
+
+        return FrameMetric(name, ssim)
+    if name == "lpips":
+        from navwm_cli.metrics.image import lpips
+        from navwm_cli.scoring.lpips import load_lpips
+
+        try:
+            net = load_lpips(w.lpips_alexnet, w.lpips_heads, device)
+        except NavwmError as exc:
+            raise MetricError(f"{exc} (options: --lpips-alexnet PATH, --lpips-heads PATH)") from None
+        return FrameMetric(name, partial(lpips, net=net))
+    if name == "dreamsim":
+        from navwm_cli.metrics.dreamsim import DreamSim
+
+        return FrameMetric(name, DreamSim(w.dreamsim_dir, device))
+    if name == "fid":
+        from navwm_cli.metrics.fid import inception_features
+        from navwm_cli.metrics.inception import load_inception
+
+        return SetMetric(name, partial(inception_features, net=load_inception(w.inception, device)), "frame")
+    if name == "fvd":
+        from navwm_cli.metrics.fvd import i3d_features
+        from navwm_cli.metrics.i3d import load_i3d
+
+        return SetMetric(name, partial(i3d_features, net=load_i3d(w.i3d, device)), "clip")
+    raise ConfigError(f"unknown metric {name!r}; expected some of {', '.join(METRICS)}")
+
+
+def parse_metrics(text: str) -> list[str]:
+    """``"psnr,ssim"`` -> ["psnr", "ssim"], in table order; unknown names are a ConfigError naming them."""
+    names = [n.strip().lower() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in METRICS]
+    if bad or not names:
+        raise ConfigError(f"--metrics {text!r}: {'unknown ' + ', '.join(bad) if bad else 'empty'}; "
+                          f"expected a comma-separated list of {','.join(METRICS)}")
+    return [m for m in METRICS if m in names]
+
+
+def load_metrics(names: list[str], weights: MetricWeights | None = None,
+                 device: str = "cpu") -> tuple[dict[str, FrameMetric | SetMetric], dict[str, str]]:
+    """(loaded metrics, {name: why it was skipped}): missing weights or packages skip one metric only."""
+    weights = weights or MetricWeights()
+    loaded, skipped = {}, {}
+    for name in names:
+        try:
+            loaded[name] = _load_metric(name, weights, device)
+        except ConfigError:
+            raise
+        except NavwmError as exc:  # missing or unreadable weights, a package not installed
+            skipped[name] = str(exc)
+    return loaded, skipped
+
+
+# ---------------------------------------------------------------------------------------------
+# the benchmark
+
+
+@dataclass
+class MethodResult:
+    method: str
+    parameters: int
+    codec_parameters: int
+    latency_s: float | None  # median seconds to imagine L frames at batch 1
+    checkpoint: str | None
+    metrics: dict[str, dict[str, Any]]  # name -> {"per_index": [L values] or None, "overall": value}
+
+
+@dataclass
+class GenerationReport:
+    datasets: list[str]
+    windows: int
+    horizon: int
+    image_size: int
+    metrics: dict[str, dict[str, Any]]  # name -> {"higher_is_better", "skipped": reason or None}
+    methods: list[MethodResult]
+    settings: dict[str, Any] = field(default_factory=dict)
+    grid: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class _Samples:
+    """The windows kept for the comparison grid."""
+
+    positions: list[int]  # indices into the evaluated windows
+    context: list[np.ndarray] = field(default_factory=list)  # (H, W, 3) current frames
+    truth: list[np.ndarray] = field(default_factory=list)  # (L, H, W, 3)
+    pred: dict[str, list[np.ndarray]] = field(default_factory=dict)  # method -> [(L, H, W, 3)]
+
+
+def _frechet_results(truth: np.ndarray, pred: np.ndarray, per: str) -> dict[str, Any]:
+    from navwm_cli.metrics.fid import frechet_distance_features
+
+    if per == "clip":  # (N, D)
+        return {"per_index": None, "overall": frechet_distance_features(truth, pred)}
+    per_index = [frechet_distance_features(truth[:, k], pred[:, k]) for k in range(truth.shape[1])]  # (N, L, D)
+    overall = frechet_distance_features(truth.reshape(-1, truth.shape[-1]), pred.reshape(-1, pred.shape[-1]))
+    return {"per_index": per_index, "overall": overall}
+
+
+def _check_prediction(pred: np.ndarray, truth: np.ndarray, method: str) -> np.ndarray:
+    pred = np.asarray(pred)
+    if pred.shape != truth.shape or pred.dtype != np.uint8:
+        raise MetricError(f"method {method!r} returned frames {pred.shape} {pred.dtype}; expected {truth.shape} uint8")
+    return pred
+
+
+def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics: dict[str, FrameMetric | SetMetric],
+              skipped: dict[str, str] | None = None, batch: int = 16, samples: int = 4, latency_runs: int = 5,
+              progress: Callable[[int, int], None] | None = None) -> tuple[GenerationReport, _Samples]:
+    """Every metric per future-frame index for every method on the windows ``idx`` of ``ds``."""
+    roots = sorted({str(t.root) for t in ds.trajs})
+    if not idx:
+        raise DataError(f"no evaluation windows in {', '.join(roots)}")
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"two methods share a name: {names}")
+    skipped = dict(skipped or {})
+    if len(idx) < 2:  # a covariance needs two samples
+        skipped.update({k: f"{k.upper()} needs at least 2 windows, got {len(idx)}"
+                        for k, m in metrics.items() if isinstance(m, SetMetric)})
+        metrics = {k: m for k, m in metrics.items() if k not in skipped}
+    Tc, L = ds.cfg.context, ds.cfg.horizon
+    frame_m = {k: m for k, m in metrics.items() if isinstance(m, FrameMetric)}
+    set_m = {k: m for k, m in metrics.items() if isinstance(m, SetMetric)}
+    scores: dict[str, dict[str, list[np.ndarray]]] = {m: {k: [] for k in frame_m} for m in names}
+    feats: dict[str, dict[str, list[np.ndarray]]] = {m: {k: [] for k in set_m} for m in ["truth", *names]}
+    keep = _Samples(sorted({int(round(p)) for p in np.linspace(0, len(idx) - 1, min(samples, len(idx)))}))
+    keep.pred = {m: [] for m in names}
+    first: tuple[np.ndarray, np.ndarray] | None = None
+    done = 0
+    if progress is not None:
+        progress(0, len(idx))
+
+    def features(metric: SetMetric, current: np.ndarray, future: np.ndarray) -> np.ndarray:
+        n = len(future)
+        if metric.per == "clip":  # the current frame + L future frames
+            return metric.features(np.concatenate([current[:, None], future], axis=1))  # (n, D)
+        return metric.features(future.reshape(n * L, *future.shape[2:])).reshape(n, L, -1)  # (n, L, D)
+
+    for frames, actions in _window_batches(ds, idx, batch):
+        context, truth, n = frames[:, :Tc], frames[:, Tc:], len(frames)
+        first = first or (context[:1], actions[:1])
+        rows = [p - done for p in keep.positions if done <= p < done + n]
+        keep.context += [context[r, -1] for r in rows]
+        keep.truth += [truth[r] for r in rows]
+        for k, m in set_m.items():
+            feats["truth"][k].append(features(m, context[:, -1], truth))
+        for method in methods:
+            pred = _check_prediction(method.predict(context, actions), truth, method.name)  # (n, L, H, W, 3)
+            keep.pred[method.name] += [pred[r] for r in rows]
+            for k, m in frame_m.items():
+                scores[method.name][k].append(np.asarray(m.score(pred, truth), dtype=np.float64))  # (n, L)
+            for k, m in set_m.items():
+                feats[method.name][k].append(features(m, context[:, -1], pred))
+        done += n
+        if progress is not None:
+            progress(done, len(idx))
+
+    results = []
+    for method in methods:
+        res: dict[str, dict[str, Any]] = {}
+        for k in frame_m:
+            s = np.concatenate(scores[method.name][k])  # (windows, L)
+            res[k] = {"per_index": s.mean(0).tolist(), "overall": float(s.mean())}
+        for k, m in set_m.items():
+            res[k] = _frechet_results(np.concatenate(feats["truth"][k]), np.concatenate(feats[method.name][k]), m.per)
+        assert first is not None
+        lat = latency(method.predict, *first, runs=latency_runs) if latency_runs > 0 else None
+        results.append(MethodResult(method.name, method.parameters, method.codec_parameters, lat, method.checkpoint,
+                                    {k: res[k] for k in METRICS if k in res}))
+    info = {k: {"higher_is_better": HIGHER_IS_BETTER[k], "skipped": skipped.get(k)}
+            for k in METRICS if k in metrics or k in skipped}
+    report = GenerationReport(roots, len(idx), L, int(ds.image_size or frames.shape[-2]), info, results)
+    return report, keep
+
+
+# ---------------------------------------------------------------------------------------------
+# the comparison grid
+
+
+def grid_indices(horizon: int) -> list[int]:
+    """The future-frame indices (1-based) shown per cell: first, middle, last."""
+    return sorted({1, (horizon + 1) // 2, horizon})
+
+
+def comparison_grid(samples: _Samples, gap: int = 4) -> np.ndarray:
+    """Rows samples; columns: context, ground truth, each method (frames ``grid_indices``). -> (H, W, 3) uint8."""
+    from PIL import Image, ImageDraw
+
+    if not samples.context:
+        raise DataError("no samples to draw")
+    h, w = samples.context[0].shape[:2]
+    ks = grid_indices(len(samples.truth[0]))
+    cells = [("context", [0]), ("ground truth", ks), *[(m, ks) for m in samples.pred]]
+    head = 28  # two text lines: the column title, then the frame index over each frame
+    widths = [len(k) * w + (len(k) - 1) for _, k in cells]
+    width = sum(widths) + gap * (len(cells) + 1)
+    height = head + len(samples.context) * (h + gap) + gap
+    canvas = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(canvas)
+    x = gap
+    for (title, k), cw in zip(cells, widths, strict=True):
+        while len(title) > 1 and draw.textlength(title) > cw:
+            title = title[:-2] + "…"
+        draw.text((x, 1), title, fill=(0, 0, 0))
+        for j, kk in enumerate(k):
+            draw.text((x + j * (w + 1), 14), "t" if title == "context" else f"t+{kk}", fill=(90, 90, 90))
+        x += cw + gap
+    for r in range(len(samples.context)):
+        y, x = head + r * (h + gap), gap
+        strips = [samples.context[r][None], samples.truth[r], *[p[r] for p in samples.pred.values()]]
+        for (_, k), strip, cw in zip(cells, strips, widths, strict=True):
+            for j, kk in enumerate(k):
+                frame = strip[0] if len(strip) == 1 else strip[kk - 1]
+                canvas.paste(Image.fromarray(frame), (x + j * (w + 1), y))
+            x += cw + gap
+    return np.asarray(canvas)
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole command
+
+
+def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], out_dir: str | Path,
+                        metric_names: list[str] | None = None, weights: MetricWeights | None = None,
+                        limit: int | None = None, every: int = 8, steps: int = 1, mean: bool = False,
+                        seed: int = 0, device: str = "cpu", batch: int = 16, samples: int = 4,
+                        latency_runs: int = 5, progress: Callable[[int, int], None] | None = None) -> GenerationReport:
+    """``navwm evaluate generation``: copy-the-current-frame and each checkpoint on the same test windows.
+
+    Writes ``grid.png`` (rows samples; columns context, ground truth, each method) and
+    ``generation.json`` (the report) to ``out_dir``.
+    """
+    if not checkpoints:
+        raise ConfigError("give at least one --checkpoint")
+    if limit is not None and limit < 1:
+        raise ConfigError(f"--limit must be a positive number of windows, got {limit}")
+    if steps < 1:
+        raise ConfigError(f"--steps must be >= 1, got {steps}")
+    methods, models = [Method("copy-current-frame", copy_baseline)], []
+    for ck in checkpoints:
+        method, wm = world_model_method(ck, device=device, steps=steps, mean=mean, seed=seed)
+        taken = {m.name for m in methods}
+        base, k = method.name, 2
+        while method.name in taken:
+            method.name, k = f"{base}#{k}", k + 1
+        methods.append(method)
+        models.append((ck, wm))
+    ref_ck, ref = models[0]
+    for ck, wm in models[1:]:
+        if window_config(wm) != window_config(ref):
+            raise ConfigError(f"--checkpoint {ck} has {window_config(wm)} but --checkpoint {ref_ck} has "
+                              f"{window_config(ref)}; compare checkpoints that see the same windows")
+    ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit)
+    loaded, skipped = load_metrics(metric_names or list(METRICS), weights, device)
+    report, keep = benchmark(methods, ds, idx, loaded, skipped, batch=batch, samples=samples,
+                             latency_runs=latency_runs, progress=progress)
+    report.settings = {"steps": steps, "mean": mean, "seed": seed, "every": every, "limit": limit, "device": device,
+                       "sampler": "posterior mean" if mean else f"{steps}-step shortcut"}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from PIL import Image
+
+    grid = out / "grid.png"
+    Image.fromarray(comparison_grid(keep)).save(grid)
+    report.grid = str(grid)
+    (out / "generation.json").write_text(json.dumps(report.to_dict(), indent=1) + "\n")
+    return report

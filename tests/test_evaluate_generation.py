@@ -1,0 +1,148 @@
+"""`navwm evaluate generation`: the real command on a tiny trained checkpoint and the conftest dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from navwm_cli.config import load_config
+from navwm_cli.errors import ConfigError
+from navwm_cli.evaluation import generation as gen
+from navwm_cli.evaluation.generation import (
+    Method,
+    SetMetric,
+    benchmark,
+    copy_baseline,
+    evaluate,
+    evaluate_generation,
+    load_metrics,
+    world_model_method,
+)
+from navwm_cli.metrics.dreamsim import dreamsim_installed
+from navwm_cli.metrics.fid import frechet_distance_features
+from navwm_cli.metrics.testdata import INCEPTION_FILE
+from navwm_cli.scoring.lpips_testdata import save_lpips_weights
+from navwm_cli.training.loop import train
+from navwm_cli.training.world import WorldModelTask
+
+from .test_cli import navwm
+from .test_training import TINY
+
+NO_DEPTH = "model.codec_options={factor: 4, with_depth: false}"  # the conftest dataset's depth is 16 px
+
+
+def _train(data, run, *overrides: str):
+    cfg = load_config(None, [*TINY, NO_DEPTH, "train.steps=1", *overrides])
+    train(WorldModelTask(cfg, [data]), run, cfg.train)
+    return run
+
+
+@pytest.fixture
+def tiny_run(tiny_dataset, tmp_path):
+    """A 32-px unet3d trained for one step on the 3-trajectory conftest dataset (16-px frames, upscaled)."""
+    return _train(tiny_dataset, tmp_path / "run")
+
+
+def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
+    """JSON report, grid, skipped FID (no weights) with its reason, and numbers equal to independent ones."""
+    torch_home, out = tmp_path / "torch", tmp_path / "out"
+    monkeypatch.setenv("TORCH_HOME", str(torch_home))
+    alex, heads = save_lpips_weights(tmp_path / "lpips")
+    args = ["evaluate", "generation", "--checkpoint", str(tiny_run), "--data", str(tiny_dataset), "--out", str(out),
+            "--metrics", "lpips,psnr,ssim,fid", "--lpips-alexnet", str(alex), "--lpips-heads", str(heads)]
+    r = navwm(*args, "--json")
+    rep = json.loads(r.stdout)
+    assert rep == json.loads((out / "generation.json").read_text())
+    assert list(rep["metrics"]) == ["psnr", "ssim", "lpips", "fid"]  # table order, whatever the option's order
+    fid = rep["metrics"]["fid"]["skipped"]
+    assert str(torch_home / "hub" / "checkpoints" / INCEPTION_FILE) in fid and "--inception" in fid
+    assert [m["method"] for m in rep["methods"]] == ["copy-current-frame", "run"]
+    copy, model = rep["methods"]
+    assert rep["windows"] == 3 and rep["horizon"] == 11 and rep["image_size"] == 32  # test trajectory: t = 0, 8, 16
+    for m in (copy, model):
+        assert set(m["metrics"]) == {"psnr", "ssim", "lpips"}
+        assert all(len(v["per_index"]) == 11 for v in m["metrics"].values())
+        assert m["latency_s"] > 0
+    assert copy["parameters"] == 0 and model["parameters"] > 1000
+
+    # the same windows through the quick PSNR path, independently
+    method, wm = world_model_method(tiny_run)
+    ds, idx = gen.test_windows([tiny_dataset], wm.cfg.data, wm.image_size)
+    assert model["parameters"] == sum(p.numel() for p in wm.model.parameters()) == method.parameters
+    for row, predict in [(copy, copy_baseline), (model, method.predict)]:
+        quick = evaluate(predict, ds, idx, row["method"])
+        np.testing.assert_allclose(row["metrics"]["psnr"]["per_index"], quick.psnr_per_index, atol=1e-3)
+    assert copy["metrics"]["lpips"]["per_index"][0] < model["metrics"]["lpips"]["per_index"][0]  # untrained model
+
+    grid = np.asarray(Image.open(out / "grid.png"))
+    assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 3 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 3 x 3 frames
+
+    table = navwm(*args[:-4], "--metrics", "psnr,fvd").stdout
+    assert "PSNR dB ↑ per future frame" in table and "copy-current-frame" in table and "t+11" in table
+    assert "fvd skipped: I3D weights missing" in table
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--metrics", "psnr,fdi"], "--metrics 'psnr,fdi': unknown fdi"),
+     ([], "nowhere: no checkpoint there")],
+)
+def test_bad_options_are_one_line(tiny_dataset, extra, message):
+    r = navwm("evaluate", "generation", "--checkpoint", "nowhere", "--data", str(tiny_dataset), *extra, check=False)
+    assert r.returncode == 1 and message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_checkpoints_must_share_their_windows(tiny_run, tiny_dataset, tmp_path):
+    other = _train(tiny_dataset, tmp_path / "run64", "robot.image_size=64")
+    with pytest.raises(ConfigError, match=r"--checkpoint .*run64 has \{'image_size': 64.*but --checkpoint .*run has"):
+        evaluate_generation([tiny_run, other], [tiny_dataset], tmp_path / "o", ["psnr"])
+    with pytest.raises(ConfigError, match="--limit must be a positive number of windows, got 0"):
+        evaluate_generation([tiny_run], [tiny_dataset], tmp_path / "o", ["psnr"], limit=0)
+
+
+def test_set_metrics_per_index_pooled_and_per_clip(tiny_dataset):
+    """Fréchet distances per future frame, pooled, and per clip (current frame + L), on raw-pixel features."""
+    cfg = load_config(None, TINY)
+    ds, idx = gen.test_windows([tiny_dataset], cfg.data, 32)
+    seen = []
+
+    def pixels(x: np.ndarray) -> np.ndarray:
+        seen.append(x.shape)
+        return x.reshape(len(x), -1)[:, ::97].astype(np.float64)  # a few pixel values as features
+
+    def shifted(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return (copy_baseline(context, actions) // 2).astype(np.uint8)
+
+    metrics = {"fid": SetMetric("fid", pixels, "frame"), "fvd": SetMetric("fvd", pixels, "clip")}
+    rep, keep = benchmark([Method("half", shifted)], ds, idx, metrics, latency_runs=0)
+    frames = np.stack([ds[i]["frames"] for i in idx])  # (3, 12, 32, 32, 3)
+    truth, pred = frames[:, 1:], shifted(frames[:, :1], np.zeros((3, 11, 4)))
+    res = rep.methods[0].metrics
+    want = [frechet_distance_features(pixels(truth[:, k]), pixels(pred[:, k])) for k in range(11)]
+    np.testing.assert_allclose(res["fid"]["per_index"], want, rtol=1e-9)
+    pooled = frechet_distance_features(pixels(truth.reshape(-1, 32, 32, 3)), pixels(pred.reshape(-1, 32, 32, 3)))
+    assert res["fid"]["overall"] == pytest.approx(pooled, rel=1e-9)
+    clip_t, clip_p = np.concatenate([frames[:, :1], truth], 1), np.concatenate([frames[:, :1], pred], 1)
+    assert res["fvd"]["per_index"] is None and res["fvd"]["overall"] == pytest.approx(
+        frechet_distance_features(pixels(clip_t), pixels(clip_p)), rel=1e-9)
+    assert (3, 12, 32, 32, 3) in seen and (33, 32, 32, 3) in seen  # clips of 12 frames; all 11 frames of 3 windows
+    assert rep.methods[0].latency_s is None and len(keep.context) == 3
+
+    one, _ = benchmark([Method("half", shifted)], ds, idx[:1], metrics, latency_runs=0)
+    assert one.metrics["fid"]["skipped"] == "FID needs at least 2 windows, got 1" and one.methods[0].metrics == {}
+
+
+def test_missing_weights_skip_only_their_metric(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    loaded, skipped = load_metrics(["psnr", "ssim", "lpips", "dreamsim", "fid", "fvd"])
+    assert sorted(loaded) == ["psnr", "ssim"]
+    assert "alexnet-owt-7be5be79.pth" in skipped["lpips"] and "--lpips-alexnet" in skipped["lpips"]
+    if dreamsim_installed():
+        assert f"DreamSim weights missing: {tmp_path / 'hub' / 'dreamsim'} does not exist" in skipped["dreamsim"]
+    else:
+        assert "needs the dreamsim package" in skipped["dreamsim"]
+    assert "rgb_imagenet.pt" in skipped["fvd"] and INCEPTION_FILE in skipped["fid"]
