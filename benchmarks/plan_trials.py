@@ -163,6 +163,8 @@ def main() -> None:
     ap.add_argument("--inits", default="anchor,random")
     ap.add_argument("--image-scorer", default=None, help="a registered image scorer id instead of pooled-l2")
     ap.add_argument("--point-scorer", default=None, help="a registered point scorer id instead of endpoint-depth")
+    ap.add_argument("--mean", action="store_true", help="the world model imagines its posterior mean, not a sample")
+    ap.add_argument("--verbose", action="store_true", help="print every trial's outcome to stderr")
     args = ap.parse_args()
 
     from navwm_cli.plugins import get_registry
@@ -173,9 +175,9 @@ def main() -> None:
         "point": registry[args.point_scorer]() if args.point_scorer else EndpointDepth(),
     }
     if args.checkpoint:
-        model: Any = load_world_model(args.checkpoint)
+        model: Any = load_world_model(args.checkpoint, mean=args.mean)
         env = make_env(args.scene, image_size=model.image_size)
-        label = f"world model {args.checkpoint}"
+        label = f"world model {args.checkpoint} ({'posterior mean' if args.mean else 'one-step sample'})"
     else:
         env = make_env(args.scene)
         model = OracleModel(env, final_frame_only=not args.all_frames)
@@ -197,6 +199,10 @@ def main() -> None:
                                 iterations=args.iterations, init=init, seed=args.seed))
             records = [run_episode(env, ep, model, scorers[task], cem, mpc, seed=args.seed + i)[0]
                        for i, ep in enumerate(trials[task])]
+            if args.verbose:
+                for r in records:
+                    print(f"  {r.episode_id} {init}: {'ok' if r.success else 'FAIL'} final {r.final_distance:.2f} m "
+                          f"of {r.geodesic_distance:.2f}, {r.steps} steps, {r.collisions} collisions", file=sys.stderr)
             print(summarise(f"{task} (geodesic {geo:.1f} m) / {init}", records), flush=True)
     print(f"\n{time.perf_counter() - t0:.0f} s in all", file=sys.stderr)
 

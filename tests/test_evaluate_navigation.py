@@ -148,14 +148,15 @@ def test_run_records_every_pair_once_and_reports(tmp_path):
 
 
 def test_shards_split_the_episodes_and_merge_to_the_whole(tmp_path):
-    cfg = small_eval(methods=[parse_method("baseline")], tasks=["point", "image"], gifs=0)
+    cfg = small_eval(methods=[parse_method("baseline")], tasks=["point", "image", "language"], gifs=0)
     for i in range(2):
         run_navigation(cfg, tmp_path, shard=(i, 2))
     files = sorted(p.name for p in tmp_path.glob("records*.jsonl"))
     assert files == ["records-0of2.jsonl", "records-1of2.jsonl"]
     merged = sorted(r["episode_id"] for r in load_records(tmp_path))
     assert merged == sorted(e.episode_id for e in episode_list(cfg))
-    assert build_report(tmp_path, plots=False)["summary"]["baseline"]["point"]["episodes"] == 2
+    summary = build_report(tmp_path, plots=False)["summary"]["baseline"]
+    assert summary["point"]["episodes"] == summary["language"]["episodes"] == 2
 
 
 def test_killed_evaluation_resumes_without_redoing_or_losing_episodes(tmp_path):

@@ -179,3 +179,16 @@ def test_latent_l2_pool_forgives_a_small_shift_and_scorer_options_parse():
         LatentL2Scorer(pool=0)
     with pytest.raises(ScorerError, match="does not divide"):
         LatentL2Scorer(pool=7).score(imagination, LatentL2Scorer(pool=7).encode_goal(goal))
+
+
+def test_latent_l2_obstacle_term_penalises_looking_into_a_wall():
+    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+
+    goal = np.full((16, 16, 3), 100, np.uint8)
+    rgb = np.broadcast_to(goal, (2, 2, 16, 16, 3)).copy()  # both candidates see the goal exactly
+    depth = np.stack([np.full((2, 16, 16), 0.1), np.full((2, 16, 16), 3.0)])  # (2, L, H, W): a wall 0.1 m ahead / open
+    imagination = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3), depth=depth)
+    scorer = LatentL2Scorer(obstacle_weight=2.0)
+    np.testing.assert_allclose(scorer.score(imagination, scorer.encode_goal(goal)), [2.0 * 0.4, 0.0], atol=1e-9)
+    no_depth = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3))  # e.g. topological localisation
+    np.testing.assert_allclose(scorer.score(no_depth, scorer.encode_goal(goal)), [0.0, 0.0], atol=1e-9)

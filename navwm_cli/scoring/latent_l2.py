@@ -13,7 +13,10 @@ Which latents are compared:
 
 The codec must not expect depth (a goal image has none). Cost per candidate: the mean over
 (C, h, w) of the squared difference (after ``pool`` x ``pool`` average pooling of the latent maps
-when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), of the last imagined frame (``frames="last"``) or averaged
+when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), plus ``obstacle_weight`` times the point scorer's clearance penalty
+(:func:`~navwm_cli.scoring.point.clearance_penalty` of ``Imagination.depth``, which keeps the
+robot off walls while it matches the view; 0 by default; it applies where the imagination carries
+depth, i.e. the oracle or a world model with a depth channel, and not to topological localisation), of the last imagined frame (``frames="last"``) or averaged
 over all L frames (``frames="mean"``). No weights of its own.
 """
 
@@ -26,6 +29,7 @@ import torch
 
 from navwm_cli.codecs import Codec, CodecError, PixelCodec, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
+from navwm_cli.scoring.point import clearance_penalty
 
 FRAMES = ("last", "mean")
 
@@ -37,10 +41,14 @@ class LatentL2Scorer(GoalScorer):
     goal_kind: ClassVar[str] = "image"
 
     def __init__(self, factor: int = 1, codec: Codec | None = None, frames: str = "last",
-                 use_latents: bool = True, batch_size: int = 256, pool: int = 1) -> None:
+                 use_latents: bool = True, batch_size: int = 256, pool: int = 1, obstacle_weight: float = 0.0,
+                 min_clearance: float = 0.5) -> None:
         if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
             raise ScorerError(f"scorer 'latent-l2': pool must be a positive integer, got {pool!r}")
-        self.pool = pool
+        for name, value in [("obstacle_weight", obstacle_weight), ("min_clearance", min_clearance)]:
+            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
+                raise ScorerError(f"scorer 'latent-l2': {name} must be a finite number >= 0, got {value!r}")
+        self.pool, self.obstacle_weight, self.min_clearance = pool, float(obstacle_weight), float(min_clearance)
         if frames not in FRAMES:
             raise ScorerError(f"scorer 'latent-l2': frames must be one of {FRAMES}, got {frames!r}")
         if codec is None:
@@ -111,4 +119,7 @@ class LatentL2Scorer(GoalScorer):
                 z = torch.nn.functional.avg_pool2d(z.flatten(0, 1), self.pool).unflatten(0, (n, length))
                 goal = torch.nn.functional.avg_pool2d(goal, self.pool)
             d = ((z - goal[:, None]) ** 2).mean(dim=(2, 3, 4))  # (N, L')
-            return d.mean(dim=1).double().cpu().numpy()  # (N,)
+            cost = d.mean(dim=1).double().cpu().numpy()  # (N,)
+        if self.obstacle_weight > 0 and imagination.depth is not None:
+            cost = cost + self.obstacle_weight * clearance_penalty(np.asarray(imagination.depth), self.min_clearance)
+        return cost

@@ -31,6 +31,20 @@ from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 DEPTH_SOURCES = ("auto", "imagination", "provider")
 
 
+def clearance_penalty(depth: np.ndarray, min_clearance: float = 0.5, center: float = 0.5) -> np.ndarray:
+    """(N, L, H, W) metres -> (N,): mean over frames of relu(min_clearance - mean central depth).
+
+    The central ``center`` fraction (height and width) of each frame is averaged; NaN counts as
+    0 m (unknown is blocked), +inf as far away.
+    """
+    h, w = depth.shape[-2:]
+    dh, dw = max(1, round(h * center)), max(1, round(w * center))
+    top, left = (h - dh) // 2, (w - dw) // 2
+    central = np.nan_to_num(np.asarray(depth, dtype=np.float64)[:, :, top:top + dh, left:left + dw],
+                            nan=0.0, posinf=1e6)
+    return np.maximum(min_clearance - central.mean(axis=(2, 3)), 0.0).mean(axis=1)
+
+
 class PointScorer(GoalScorer):
     """Point goal: end-point distance plus ``obstacle_weight`` times the central-depth clearance term."""
 
@@ -95,13 +109,7 @@ class PointScorer(GoalScorer):
 
     def obstacle_term(self, imagination: Imagination) -> np.ndarray:
         """(N,) mean over frames of relu(min_clearance - mean central depth), metres."""
-        depth = self._depth(imagination)  # (N, L, H, W)
-        h, w = depth.shape[-2:]
-        dh, dw = max(1, round(h * self.center)), max(1, round(w * self.center))
-        top, left = (h - dh) // 2, (w - dw) // 2
-        central = np.nan_to_num(depth[:, :, top:top + dh, left:left + dw], nan=0.0, posinf=1e6)
-        clearance = central.mean(axis=(2, 3))  # (N, L)
-        return np.maximum(self.min_clearance - clearance, 0.0).mean(axis=1)  # (N,)
+        return clearance_penalty(self._depth(imagination), self.min_clearance, self.center)
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
         end = imagination.endpoints_odom()  # (N, 2)
