@@ -39,21 +39,24 @@ def commands(args: argparse.Namespace) -> list[list[str]]:
         cmds.append(["navwm", "collect", "--scene", scene, "--trajectories", str(args.trajectories),
                      "--out", str(data / scene)])
     pre_data = [x for s in train_scenes for x in ("--data", str(data / s))]
-    common = ["--model", "unet3d-tiny", "--steps", str(args.pretrain_steps), "--batch-size", "8",
-              "--set", "objective.loss_space=data"]
+
+    def train(verb: str, data_flags: list[str], steps: int, sampling: str, out_dir: Path, *extra: str) -> list[str]:
+        return ["navwm", verb, *data_flags, *extra, "--steps", str(steps), "--batch-size", "8",
+                "--set", "objective.loss_space=data", "--sampling", sampling, "--out", str(out_dir)]
+
     for sampling in ("random", "uniform"):
-        cmds.append(["navwm", "pretrain", *pre_data, *common, "--sampling", sampling,
-                     "--out", str(runs / f"pre-{sampling}")])
-    ft = ["--steps", str(args.finetune_steps), "--set", "objective.loss_space=data"]
+        cmds.append(train("pretrain", pre_data, args.pretrain_steps, sampling, runs / f"pre-{sampling}",
+                          "--model", "unet3d-tiny"))
     for scene in EVAL_SCENES:
+        scene_data = ["--data", str(data / scene)]
         for sampling in ("random", "uniform"):
-            cmds.append(["navwm", "finetune", "--from", str(runs / f"pre-{sampling}"), "--data", str(data / scene),
-                         *ft, "--sampling", sampling, "--out", str(runs / f"ft-{sampling}-{scene}")])
-        cmds.append(["navwm", "pretrain", "--data", str(data / scene), *common[:-2], "--steps",
-                     str(args.finetune_steps), "--set", "objective.loss_space=data", "--sampling", "random",
-                     "--out", str(runs / f"scratch-{scene}")])
+            cmds.append(train("finetune", scene_data, args.finetune_steps, sampling, runs / f"ft-{sampling}-{scene}",
+                              "--from", str(runs / f"pre-{sampling}")))
+        cmds.append(train("pretrain", scene_data, args.finetune_steps, "random", runs / f"scratch-{scene}",
+                          "--model", "unet3d-tiny"))
     nav = ["navwm", "evaluate", "navigation", "--episodes", str(args.episodes), "--image-scorer",
-           args.image_scorer, "--wm-mean", "--gifs", "1"]
+           args.image_scorer, "--wm-mean", "--gifs", "1", "--samples", str(args.samples),
+           "--iterations", str(args.iterations), "--max-steps", str(args.max_steps)]
     for scene in EVAL_SCENES:
         methods = [f"NOW=runs/ft-random-{scene}", "oracle", "baseline", f"no-random-sampling=runs/ft-uniform-{scene}",
                    f"no-pretraining=runs/scratch-{scene}"]
@@ -80,7 +83,11 @@ def main() -> None:
     ap.add_argument("--pretrain-steps", type=int, default=20000)
     ap.add_argument("--finetune-steps", type=int, default=1000)
     ap.add_argument("--episodes", type=int, default=6, help="per evaluation scene and task")
-    ap.add_argument("--image-scorer", default="lpips", help="latent-l2:pool=8 where no LPIPS weights exist")
+    ap.add_argument("--samples", type=int, default=32, help="CEM candidates")
+    ap.add_argument("--iterations", type=int, default=5, help="CEM iterations")
+    ap.add_argument("--max-steps", type=int, default=60, help="step budget per episode")
+    ap.add_argument("--image-scorer", default="lpips",
+                    help="latent-l2:pool=8,obstacle_weight=1 where no LPIPS weights exist")
     ap.add_argument("--language-scorers", default="", help="e.g. siglip=DIR,clip=DIR,blip=DIR (local weights)")
     ap.add_argument("--print", action="store_true", help="print the commands and exit")
     args = ap.parse_args()
