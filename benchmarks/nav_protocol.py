@@ -13,7 +13,8 @@ protocol can be stopped and restarted at will (hours on 2 CPU cores; minutes on 
    w/o random sampling, w/o pre-training, random CEM init;
 4. language goals with the BLIP / CLIP / SigLIP scorers where their weights are present
    (``--language-scorers siglip=DIR,clip=DIR,blip=DIR``; skipped otherwise);
-5. one report per evaluation (``navwm evaluate report``) under ``--out``.
+5. one report per evaluation over the 5 scenes (``navwm evaluate report DIR... --out``), in
+   ``OUT/eval/<evaluation>/all/report.md``, with per-scene rows.
 
     python benchmarks/nav_protocol.py --out runs/protocol            # run it
     python benchmarks/nav_protocol.py --out runs/protocol --print    # only print the commands
@@ -95,9 +96,11 @@ def main() -> None:
         print("$", shlex.join(cmd), flush=True)
         if not args.print:
             subprocess.run(cmd, check=True)
-    if not args.print:
-        for report_dir in sorted((Path(args.out) / "eval").glob("*/*")):
-            subprocess.run(["navwm", "evaluate", "report", str(report_dir)], check=True, stdout=sys.stdout)
+    if not args.print:  # one table per evaluation over all 5 scenes (per-scene rows inside)
+        for kind in sorted(p for p in (Path(args.out) / "eval").iterdir() if p.is_dir()):
+            scenes = [str(p) for p in sorted(kind.iterdir()) if p.is_dir() and p.name != "all"]
+            subprocess.run(["navwm", "evaluate", "report", *scenes, "--out", str(kind / "all")], check=True,
+                           stdout=sys.stdout)
 
 
 if __name__ == "__main__":

@@ -157,6 +157,11 @@ def test_shards_split_the_episodes_and_merge_to_the_whole(tmp_path):
     assert merged == sorted(e.episode_id for e in episode_list(cfg))
     summary = build_report(tmp_path, plots=False)["summary"]["baseline"]
     assert summary["point"]["episodes"] == summary["language"]["episodes"] == 2
+    # Separate evaluations (e.g. one per scene) merge into one report elsewhere.
+    other = tmp_path / "other"
+    run_navigation(small_eval(methods=[parse_method("baseline")], scenes=["apartment-3"], gifs=0), other)
+    merged = build_report(tmp_path / "all", plots=False, sources=[tmp_path, other])
+    assert merged["summary"]["baseline"]["point"]["episodes"] == 4 and "apartment-3/point" in merged["summary"]["baseline"]
 
 
 def test_killed_evaluation_resumes_without_redoing_or_losing_episodes(tmp_path):

@@ -102,10 +102,17 @@ def show_report(result: dict, out_dir: Path, json_: bool) -> None:
         out.print(f"report: {out_dir / 'report.md'}  plots: {out_dir / 'plots'}")
 
 
-def report(out_dir: Annotated[Path, typer.Argument(help="The evaluation's output directory (all shards' records).")],
+def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output directories (all shards' records in each).")],
+           out_dir: Annotated[Optional[Path], typer.Option("-o", "--out", help="Where the merged report goes (default: the only directory given).", show_default=False)] = None,
            plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write a top-down plot per episode.")] = True,
            json_: JsonOpt = False) -> None:
-    """Merge every records*.jsonl in OUT_DIR (all shards) and write report.md, report.json and plots/."""
+    """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene) and
+    write report.md, report.json and plots/."""
+    from navwm_cli.errors import ConfigError
     from navwm_cli.evaluation.navigation import build_report
 
-    show_report(build_report(out_dir, plots=plots), out_dir, json_)
+    if out_dir is None:
+        if len(dirs) > 1:
+            raise ConfigError(f"{len(dirs)} directories given: say where the merged report goes with --out")
+        out_dir = dirs[0]
+    show_report(build_report(out_dir, plots=plots, sources=list(dirs)), out_dir, json_)

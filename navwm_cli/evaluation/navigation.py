@@ -369,10 +369,14 @@ def report_markdown(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def build_report(out_dir: str | Path, plots: bool = True) -> dict[str, Any]:
-    """Merge ``out_dir``'s records and write report.md, report.json and plots/<episode>.png."""
+def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Path] | None = None) -> dict[str, Any]:
+    """Merge ``out_dir``'s records (or those of every directory in ``sources``, e.g. one evaluation
+    per scene) and write report.md, report.json and plots/<episode>.png into ``out_dir``."""
     out_dir = Path(out_dir)
-    records = load_records(out_dir)
+    records: list[dict[str, Any]] = []
+    for source in sources or [out_dir]:
+        records += load_records(Path(source))
+    out_dir.mkdir(parents=True, exist_ok=True)
     report = {"methods": _method_order(records), "summary": summary_table(records), "episodes": len(records)}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     (out_dir / "report.md").write_text(report_markdown(records))
