@@ -144,6 +144,10 @@ def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
     assert np.array_equal(a, b) and not np.array_equal(*(wm.imagine(ctx, actions, steps=2, seed=s)["rgb"] for s in (1, 2)))
     with pytest.raises(ConfigError, match="temperature"):
         wm.imagine(ctx, actions, temperature=2.0)
+    # Steps finer than d_min (untrained step sizes) integrate the flow-matching field instead.
+    wm.cfg.objective.d_min = 0.5
+    assert np.array_equal(wm.imagine(ctx, actions, steps=4, seed=3)["rgb"],
+                          wm.imagine(ctx, actions, steps=4, flow=True, seed=3)["rgb"])
 
 
 DDP_MAIN = """

@@ -208,7 +208,8 @@ class WorldModel:
             return self.model(x0, t, d, **cond)
         x0 = torch.randn(shape, generator=generator, device=self.device) * temperature
         model = self.model
-        if flow:  # plain flow-matching integration: the network is always told d = d_min
+        # Steps finer than d_min were never trained; they get the flow-matching conditioning d_min.
+        if flow or 1.0 / steps < self.cfg.objective.d_min - 1e-12:  # plain flow-matching integration: told d = d_min
             d_min = self.cfg.objective.d_min
 
             def model(x: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **c: Any) -> torch.Tensor:
@@ -229,6 +230,8 @@ class WorldModel:
         ``temperature`` scales the starting noise of the sampler (1 = the trained distribution).
         ``flow`` integrates the flow-matching field instead (every step told d = d_min): with the
         data parameterisation its 1-step result equals ``mean``; more steps trade PSNR for sharpness.
+        Asking for more steps than ``1 / d_min`` integrates the flow too (those step sizes were
+        never trained).
         """
         N, L = actions.shape[:2]
         if offsets is None:
