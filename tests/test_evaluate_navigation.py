@@ -87,6 +87,15 @@ def test_random_walk_is_seeded():
 # --------------------------------------------------------------------------------- inputs
 
 
+def test_shard_defaults_to_torchrun_rank(monkeypatch):
+    monkeypatch.delenv("RANK", raising=False)
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert parse_shard(None) == (0, 1)
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("WORLD_SIZE", "3")
+    assert parse_shard(None) == (1, 3)
+
+
 def test_parse_method_and_shard():
     assert parse_method("oracle").kind == "oracle"
     assert parse_method("runs/apt7/").name == "apt7"
