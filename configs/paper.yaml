@@ -11,3 +11,6 @@ data:
   horizon: 11
   sampling: random
   max_offset: 20
+objective:
+  d_min: 0.0078125  # 1/128: the paper's and the official shortcut code's seven levels
+  loss_space: velocity

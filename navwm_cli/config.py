@@ -66,10 +66,10 @@ class ModelSection:
 class ObjectiveSection:
     name: Literal["shortcut", "flow"] = "shortcut"  # shortcut (one-step) or plain flow matching (ablation)
     bootstrap_fraction: float = 0.25  # share of the batch with self-consistency targets (NOW 1/4, official 1/8)
-    d_min: float = 1.0 / 128  # smallest shortcut step
+    d_min: float = 0.5  # smallest shortcut step, 1 / 2**K; CPU scale: 1/2 (docs/results.md), the paper: 1/128
     teacher: Literal["ema", "online"] = "online"  # bootstrap targets from the EMA or a stop-gradient copy
     parameterization: Literal["velocity", "data"] = "data"  # what the network outputs
-    loss_space: Literal["velocity", "data"] = "velocity"  # where the squared error is taken
+    loss_space: Literal["velocity", "data"] = "data"  # where the squared error is taken (the paper's code: velocity)
     clip: float = 4.0  # clip of bootstrap targets
 
 
