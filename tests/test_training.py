@@ -176,7 +176,9 @@ res = loop.train(task, RUN, cfg.train)
 flat = torch.cat([p.detach().flatten() for p in wrapped["model"].parameters()])
 both = [torch.zeros_like(flat) for _ in range(2)]
 dist.all_gather(both, flat)
-print("RESULT", dist.get_rank(), seen[0][0], seen[0][1], float((both[0] - both[1]).abs().max()), res["steps"])
+# Each rank writes its own file: two processes printing to one pipe can lose or merge lines under load.
+with open(f"{RUN}/result-{dist.get_rank()}.txt", "w") as f:
+    f.write(f"RESULT {dist.get_rank()} {seen[0][0]} {seen[0][1]} {float((both[0] - both[1]).abs().max())} {res['steps']}")
 dist.destroy_process_group()
 """
 
@@ -190,7 +192,7 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
                         str(main)], capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
-    rows = sorted(line.split()[1:] for line in r.stdout.splitlines() if line.startswith("RESULT"))
+    rows = sorted(p.read_text().split()[1:] for p in (tmp_path / "run").glob("result-*.txt"))
     assert [row[0] for row in rows] == ["0", "1"]
     assert all(int(row[1]) == 2 for row in rows)  # each rank trains half of the global batch of 4
     assert rows[0][2] != rows[1][2]  # ... on different windows
