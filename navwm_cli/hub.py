@@ -88,3 +88,14 @@ def load_pretrained(owner: str, loader: Any, source: ModelSource, error: type[Ex
     except OSError as exc:
         where = source.location if source.cache_dir is None else f"{source.location} in {source.cache_dir}"
         raise error(f"{owner}: cannot load {getattr(loader, '__name__', loader)} from {where}: {exc}") from exc
+
+
+def image_processor_dict(owner: str, source: ModelSource, error: type[Exception] = ModelNotFoundError) -> dict[str, Any]:
+    """The model's ``preprocessor_config.json`` as a dict (no image-processor class is built)."""
+    from transformers.image_processing_utils import ImageProcessingMixin
+
+    try:
+        config, _ = ImageProcessingMixin.get_image_processor_dict(source.location, **source.from_pretrained_kwargs())
+    except OSError as exc:
+        raise error(f"{owner}: no preprocessor_config.json for {source.location}: {exc}") from exc
+    return config

@@ -8,7 +8,6 @@ already in the Hugging Face cache, and ``from_pretrained`` always runs with
 from __future__ import annotations
 
 import functools
-from typing import Any
 
 from navwm_cli import hub
 from navwm_cli.hub import ModelSource, default_cache_dir, quiet_loading  # noqa: F401  (re-exported)
@@ -26,14 +25,4 @@ class ModelNotFoundError(DepthError, hub.ModelNotFoundError):
 # navwm's offline resolver, raising this plugin's own ModelNotFoundError.
 resolve_source = functools.partial(hub.resolve_source, error=ModelNotFoundError)
 load_pretrained = functools.partial(hub.load_pretrained, error=ModelNotFoundError)
-
-
-def image_processor_dict(owner: str, source: ModelSource) -> dict[str, Any]:
-    """The model's ``preprocessor_config.json`` as a dict (no image-processor class is built)."""
-    from transformers.image_processing_utils import ImageProcessingMixin
-
-    try:
-        config, _ = ImageProcessingMixin.get_image_processor_dict(source.location, **source.from_pretrained_kwargs())
-    except OSError as exc:
-        raise ModelNotFoundError(f"{owner}: no preprocessor_config.json for {source.location}: {exc}") from exc
-    return config
+image_processor_dict = functools.partial(hub.image_processor_dict, error=ModelNotFoundError)

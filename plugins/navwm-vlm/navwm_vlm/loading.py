@@ -27,17 +27,7 @@ class ModelNotFoundError(ScorerError, hub.ModelNotFoundError):
 # navwm's offline resolver, raising this plugin's own ModelNotFoundError.
 resolve_source = functools.partial(hub.resolve_source, error=ModelNotFoundError)
 load_pretrained = functools.partial(hub.load_pretrained, error=ModelNotFoundError)
-
-
-def image_processor_dict(owner: str, source: ModelSource) -> dict[str, Any]:
-    """The model's ``preprocessor_config.json`` as a dict (no image-processor class is built)."""
-    from transformers.image_processing_utils import ImageProcessingMixin
-
-    try:
-        config, _ = ImageProcessingMixin.get_image_processor_dict(source.location, **source.from_pretrained_kwargs())
-    except OSError as exc:
-        raise ModelNotFoundError(f"{owner}: no preprocessor_config.json for {source.location}: {exc}") from exc
-    return config
+image_processor_dict = functools.partial(hub.image_processor_dict, error=ModelNotFoundError)
 
 
 _RESAMPLE = {0: "nearest", 1: "bilinear", 2: "bilinear", 3: "bicubic", 4: "bilinear", 5: "bicubic"}
