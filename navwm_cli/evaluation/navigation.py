@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -241,7 +242,7 @@ class _Runner:
         from navwm_cli.planning.topomap import TopologicalMap, TopoNavigator, scorer_distance
         from navwm_cli.sim.expert import rollout_expert
 
-        rng = np.random.default_rng([self.cfg.seed, abs(hash(episode.episode_id)) % 2**31])
+        rng = np.random.default_rng([self.cfg.seed, zlib.crc32(episode.episode_id.encode())])  # hash() is salted per process
         traversal = rollout_expert(env, episode.start_pose, episode.goal_pose[:2], rng)
         frames = [*traversal.rgb, episode_goal(env, episode)]
         poses = np.concatenate([traversal.poses, np.asarray(episode.goal_pose)[None]])
