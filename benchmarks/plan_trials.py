@@ -161,18 +161,17 @@ def main() -> None:
     ap.add_argument("--all-frames", action="store_true", help="oracle renders all L frames (default: final only)")
     ap.add_argument("--tasks", default="image,point")
     ap.add_argument("--inits", default="anchor,random")
-    ap.add_argument("--image-scorer", default=None, help="a registered image scorer id instead of pooled-l2")
-    ap.add_argument("--point-scorer", default=None, help="a registered point scorer id instead of endpoint-depth")
+    ap.add_argument("--image-scorer", default=None, help="a registered image scorer (ID or ID:key=value,...) instead of pooled-l2")
+    ap.add_argument("--point-scorer", default=None, help="a registered point scorer (ID or ID:key=value,...) instead of endpoint-depth")
     ap.add_argument("--mean", action="store_true", help="the world model imagines its posterior mean, not a sample")
     ap.add_argument("--verbose", action="store_true", help="print every trial's outcome to stderr")
     args = ap.parse_args()
 
-    from navwm_cli.plugins import get_registry
+    from navwm_cli.planning.command import resolve_scorer
 
-    registry = get_registry().scorers
     scorers: dict[str, GoalScorer] = {
-        "image": registry[args.image_scorer]() if args.image_scorer else PooledL2Depth(),
-        "point": registry[args.point_scorer]() if args.point_scorer else EndpointDepth(),
+        "image": resolve_scorer(args.image_scorer, "image") if args.image_scorer else PooledL2Depth(),
+        "point": resolve_scorer(args.point_scorer, "point") if args.point_scorer else EndpointDepth(),
     }
     if args.checkpoint:
         model: Any = load_world_model(args.checkpoint, mean=args.mean)
@@ -188,7 +187,7 @@ def main() -> None:
     print(f"# plan trials: {args.scene}, {label}")
     print(f"CEM samples={args.samples} elites={args.elites} iterations={args.iterations}; execute {args.execute} "
           f"commands per plan; budget {args.max_steps} steps; scorers: "
-          f"image={scorers['image'].scorer_id}, point={scorers['point'].scorer_id}")
+          f"image={args.image_scorer or scorers['image'].scorer_id}, point={args.point_scorer or scorers['point'].scorer_id}")
     print("| task / init | trials | success | SPL | collisions | steps | s / plan step |")
     print("|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()

@@ -38,6 +38,12 @@ def test_latent_l2_is_mse_in_pixel_space_whatever_the_factor():
     mean = LatentL2Scorer(frames="mean")
     want_mean = ((rgb.astype(float) / 127.5 - goal.astype(float) / 127.5) ** 2).mean(axis=(2, 3, 4)).mean(axis=1)
     np.testing.assert_allclose(mean.score(imagination(rgb), mean.encode_goal(goal)), want_mean, rtol=1e-5)
+    closest = LatentL2Scorer(frames="min")
+    rgb[0, 0] = goal  # candidate 0 passes through the goal view on its way
+    want_min = ((rgb.astype(float) / 127.5 - goal.astype(float) / 127.5) ** 2).mean(axis=(2, 3, 4)).min(axis=1)
+    got = closest.score(imagination(rgb), closest.encode_goal(goal))
+    np.testing.assert_allclose(got, want_min, rtol=1e-5, atol=1e-9)
+    assert got[0] == 0.0 and got[1] > 0
 
 
 def test_latent_l2_uses_imagination_latents_only_with_a_codec():

@@ -91,7 +91,8 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     scorer, pose=, warm_start=, seed=) -> PlanResult`` (the no-model baselines of
     :mod:`navwm_cli.planning.baselines` take ``model=None`` and ``scorer=None`` and get the raw goal).
     ``goal_state`` defaults to ``scorer.encode_goal(episode_goal(env, episode))``; plan ``i`` uses
-    seed ``seed * 100003 + i``. With a ``navigator`` (a :class:`~navwm_cli.planning.topomap.TopoNavigator`)
+    seed ``seed * 100003 + i``. The scorer is ``reset()`` first and ``observe``s the real frame (RGB,
+    depth, odometry pose) before every plan. With a ``navigator`` (a :class:`~navwm_cli.planning.topomap.TopoNavigator`)
     every plan aims at the subgoal image it picks for the current frame instead. A plan with no
     commands is a stop: the episode ends there. ``progress(plan_step, steps, goal_distance)`` and
     ``on_plan(plan, frame)`` are called after each plan.
@@ -111,11 +112,14 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         tc = int(model.context_frames)
     env.set_pose(episode.start_pose)
     env.reset_collisions()
+    if scorer is not None:
+        scorer.reset()
     if goal_state is None:
         goal = episode_goal(env, episode)
         goal_state = goal if scorer is None else scorer.encode_goal(goal)
     start = np.asarray(episode.start_pose, dtype=np.float64)
-    history = [env.render().rgb]  # observed frames, newest last
+    observation = env.render()
+    history = [observation.rgb]  # observed frames, newest last
     trajectory = [env.pose]
     path = 0.0
     steps = 0
@@ -125,9 +129,12 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     while not success and not stopped and steps < config.max_steps:
         warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
         context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
+        pose = odometry_pose(start, env.pose)
+        if scorer is not None:
+            scorer.observe(observation.rgb, observation.depth, pose, env.robot)
         if navigator is not None:
             goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
-        plan = cem.plan(model, context, goal_state, scorer, pose=odometry_pose(start, env.pose),
+        plan = cem.plan(model, context, goal_state, scorer, pose=pose,
                         warm_start=warm, seed=seed * 100003 + len(plans))
         plans.append(plan)
         stopped = len(plan.velocities) == 0
@@ -139,7 +146,8 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
             path += float(np.hypot(*(pose[:2] - trajectory[-1][:2])))
             trajectory.append(pose)
             if tc > 1:
-                history = [*history[-(tc - 1):], env.render().rgb]
+                observation = env.render()
+                history = [*history[-(tc - 1):], observation.rgb]
             if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
                 success = True
                 break
@@ -147,7 +155,8 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
                 stopped = True
                 break
         if tc == 1 and not success:
-            history = [env.render().rgb]
+            observation = env.render()
+            history = [observation.rgb]
         if on_plan is not None:
             on_plan(plan, history[-1])
         if progress is not None:

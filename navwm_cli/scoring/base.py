@@ -11,6 +11,12 @@ A scorer is a class with
 - ``encode_goal(goal) -> goal_state``: run once per goal (embed the goal image or sentence);
 - ``score(imagination, goal_state) -> costs``: (N,) float costs, lower is better, one per candidate.
 
+A scorer that keeps per-episode state (the ``point`` scorer's map of what the robot has seen)
+also overrides ``reset()``, called at the start of every episode, and ``observe(rgb, depth, pose,
+robot)``, called with the robot's real camera frame before every plan step (rgb (H, W, 3) uint8,
+depth (H, W) metres or None, pose (3,) in the odometry frame, robot the ``RobotConfig`` with the
+camera's height and field of view). Both do nothing by default.
+
 The planner calls ``score`` once per CEM iteration with all N candidates. A scorer must give each
 candidate the same cost whether it is scored alone or in a batch (the contract test checks that
 chunked scoring equals unchunked), except scorers whose cost is defined relative to the batch
@@ -76,6 +82,12 @@ class GoalScorer:
 
     def encode_goal(self, goal: Any) -> Any:
         raise NotImplementedError
+
+    def reset(self) -> None:
+        """A new episode starts: forget per-episode state (nothing by default)."""
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """The robot's real frame before a plan step (nothing by default; see the module docstring)."""
 
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
         raise NotImplementedError

@@ -95,6 +95,18 @@ class WeightedScorer(GoalScorer):
         """Nothing to encode: every term holds its own goal state."""
         return None
 
+    def reset(self) -> None:
+        """Reset every term (see ``GoalScorer.reset``)."""
+        for scorer, *_ in self.terms:
+            if hasattr(scorer, "reset"):
+                scorer.reset()
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """Pass the real frame to every term (see ``GoalScorer.observe``)."""
+        for scorer, *_ in self.terms:
+            if hasattr(scorer, "observe"):
+                scorer.observe(rgb, depth, pose, robot)
+
     def parts(self, imagination: Imagination) -> np.ndarray:
         """(K, N) raw costs of the K terms, before normalisation and weights (for logs and plots)."""
         n = len(imagination)

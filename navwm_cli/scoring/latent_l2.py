@@ -16,8 +16,9 @@ The codec must not expect depth (a goal image has none). Cost per candidate: the
 when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), plus ``obstacle_weight`` times the point scorer's clearance penalty
 (:func:`~navwm_cli.scoring.point.clearance_penalty` of ``Imagination.depth``, which keeps the
 robot off walls while it matches the view; 0 by default; it applies where the imagination carries
-depth, i.e. the oracle or a world model with a depth channel, and not to topological localisation), of the last imagined frame (``frames="last"``) or averaged
-over all L frames (``frames="mean"``). No weights of its own.
+depth, i.e. the oracle or a world model with a depth channel, and not to topological localisation), of the last imagined frame (``frames="last"``), averaged
+over all L frames (``frames="mean"``), or the closest of the L frames (``frames="min"``: a
+trajectory that passes the goal view on its way counts as reaching it). No weights of its own.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from navwm_cli.codecs import Codec, CodecError, PixelCodec, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.point import clearance_penalty
 
-FRAMES = ("last", "mean")
+FRAMES = ("last", "mean", "min")
 
 
 class LatentL2Scorer(GoalScorer):
@@ -119,7 +120,7 @@ class LatentL2Scorer(GoalScorer):
                 z = torch.nn.functional.avg_pool2d(z.flatten(0, 1), self.pool).unflatten(0, (n, length))
                 goal = torch.nn.functional.avg_pool2d(goal, self.pool)
             d = ((z - goal[:, None]) ** 2).mean(dim=(2, 3, 4))  # (N, L')
-            cost = d.mean(dim=1).double().cpu().numpy()  # (N,)
+            cost = (d.amin(dim=1) if self.frames == "min" else d.mean(dim=1)).double().cpu().numpy()  # (N,)
         if self.obstacle_weight > 0 and imagination.depth is not None:
             cost = cost + self.obstacle_weight * clearance_penalty(np.asarray(imagination.depth), self.min_clearance)
         return cost

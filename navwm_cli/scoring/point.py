@@ -5,6 +5,15 @@ Cost per candidate::
     distance_weight * || end_xy - goal_xy ||                    (odometry frame, metres)
   + obstacle_weight * mean_t relu(min_clearance - centre_depth_t)
 
+With ``memory=true`` the first term is instead the shortest-path length from ``end_xy`` to the goal
+on the occupancy map the robot builds from its own depth frames as it drives
+(:class:`navwm_cli.scoring.memory.DepthMap`, filled through ``observe``): the straight line has a
+local minimum against any wall between the robot and the goal, the map's path goes round what has
+been seen. Candidates whose imagined waypoints cross mapped obstacles also pay
+``map_collision_weight`` times the fraction of their waypoints that do (a world model may imagine
+driving through a wall; the real robot stops there). Before anything is observed the map is
+empty and the cost equals the straight-line one.
+
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
 ``centre_depth_t`` is the mean metric depth of the central ``center`` fraction (height and width)
 of imagined frame t: a frame that looks straight into something close is penalised in
@@ -27,6 +36,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
+from navwm_cli.scoring.memory import DepthMap
 
 DEPTH_SOURCES = ("auto", "imagination", "provider")
 
@@ -52,9 +62,12 @@ class PointScorer(GoalScorer):
     goal_kind: ClassVar[str] = "point"
 
     def __init__(self, distance_weight: float = 1.0, obstacle_weight: float = 1.0, min_clearance: float = 0.5,
-                 center: float = 0.5, depth_source: str = "auto", depth_provider: Any = None) -> None:
+                 center: float = 0.5, depth_source: str = "auto", depth_provider: Any = None,
+                 memory: bool = False, map_resolution: float = 0.1, map_collision_weight: float = 1.0) -> None:
+        if not isinstance(memory, bool):
+            raise ScorerError(f"scorer 'point': memory must be true or false, got {memory!r}")
         for name, value in [("distance_weight", distance_weight), ("obstacle_weight", obstacle_weight),
-                            ("min_clearance", min_clearance)]:
+                            ("min_clearance", min_clearance), ("map_collision_weight", map_collision_weight)]:
             if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
                 raise ScorerError(f"scorer 'point': {name} must be a finite number >= 0, got {value!r}")
         if isinstance(center, bool) or not isinstance(center, int | float) or not 0 < center <= 1:
@@ -69,6 +82,24 @@ class PointScorer(GoalScorer):
         self.distance_weight, self.obstacle_weight = float(distance_weight), float(obstacle_weight)
         self.min_clearance, self.center = float(min_clearance), float(center)
         self.depth_source, self.depth_provider = depth_source, depth_provider
+        self.map_collision_weight = float(map_collision_weight)
+        self.map = DepthMap(resolution=map_resolution) if memory else None
+
+    def reset(self) -> None:
+        if self.map is not None:
+            self.map.reset()
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """Add the real frame's obstacles to the map (``memory=true``); depth from the frame, else the provider."""
+        if self.map is None:
+            return
+        if depth is None and self.depth_provider is not None:
+            predict = getattr(self.depth_provider, "predict", self.depth_provider)
+            depth = np.asarray(predict(np.asarray(rgb)[None]), dtype=np.float64)[0]
+        if depth is None:
+            raise ScorerError("scorer 'point': memory=true maps the robot's depth frames, but the observation has "
+                              "no depth and no depth_provider was given")
+        self.map.integrate(depth, pose, robot)
 
     @classmethod
     def for_tests(cls, tmp_path: Any = None, **options: Any) -> PointScorer:
@@ -107,13 +138,32 @@ class PointScorer(GoalScorer):
             raise ScorerError(f"scorer 'point': depth must be (N, L, H, W) = ({n}, {length}, H, W), got {depth.shape}")
         return depth
 
+    def map_collisions(self, imagination: Imagination) -> np.ndarray:
+        """(N,) fraction of each candidate's waypoints inside mapped obstacles (inflated by the robot's radius)."""
+        assert self.map is not None
+        x, y, yaw = imagination.pose
+        c, s = np.cos(yaw), np.sin(yaw)
+        local = imagination.waypoints[..., :2]  # (N, L, 2) in the current robot frame
+        odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
+        blocked = self.map.blocked()
+        n = blocked.shape[0]
+        cells = np.clip(np.floor((odom - np.asarray(self.map.origin)) / self.map.resolution + 0.5), 0, n - 1)
+        cells = cells.astype(np.int64)
+        return blocked[cells[..., 1], cells[..., 0]].mean(axis=1)
+
     def obstacle_term(self, imagination: Imagination) -> np.ndarray:
         """(N,) mean over frames of relu(min_clearance - mean central depth), metres."""
         return clearance_penalty(self._depth(imagination), self.min_clearance, self.center)
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
         end = imagination.endpoints_odom()  # (N, 2)
-        cost = self.distance_weight * np.linalg.norm(end - goal_state[None], axis=1)
+        if self.map is None:
+            distance = np.linalg.norm(end - goal_state[None], axis=1)
+        else:
+            distance = self.map.lookup(self.map.cost_to_go(goal_state), end)
+        cost = self.distance_weight * distance
+        if self.map is not None and self.map_collision_weight > 0:
+            cost = cost + self.map_collision_weight * self.map_collisions(imagination)
         if self.obstacle_weight > 0:
             cost = cost + self.obstacle_weight * self.obstacle_term(imagination)
         return cost.astype(np.float64)

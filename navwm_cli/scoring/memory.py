@@ -1,0 +1,155 @@
+"""An occupancy map the robot builds from its own depth frames, and the cost-to-go to a goal on it.
+
+The straight-line distance of the ``point`` scorer has a local minimum wherever a wall stands
+between the robot and its goal: the robot presses against the wall. With ``memory=true`` the
+scorer instead measures each candidate's end by the shortest-path length to the goal on a map of
+everything the robot has seen so far (unseen space counts as free, the usual optimistic rule of
+map-based point-goal navigation). Once the wall is in view, the way round it is cheaper than the
+way through.
+
+``DepthMap`` keeps the map in the odometry frame (the episode's start pose; x forward, y left):
+
+- ``integrate(depth, pose, robot)`` back-projects a metric z-depth frame from a level pinhole
+  camera ``robot.camera_height`` m up with ``robot.fov_deg`` horizontal field of view. Points
+  between ``min_height`` and ``max_height`` above the floor, nearer than ``max_range``, mark their
+  cell occupied; nothing is ever marked free again (the scenes are static).
+- ``cost_to_go(goal)`` is the 16-connected shortest-path length (metres) from every cell to the
+  goal's cell on the map inflated by the robot's radius plus ``margin``. Blocked cells are not
+  walls to the search but cost ``blocked_cost`` times as much to cross, so the field is finite
+  everywhere and still steers round anything seen. It is recomputed only when the map or the
+  goal changed.
+- ``lookup(field, xy)`` interpolates the field bilinearly at any (N, 2) points; outside the grid
+  it adds the straight distance to the grid's edge.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from navwm_cli.scoring.base import ScorerError
+from navwm_cli.sim.occupancy import OccupancyGrid
+
+# 16-connected: the 8 neighbours plus the knight's moves, so path lengths are within 3 % of
+# Euclidean in every direction (8-connected alone overestimates by up to 8 %).
+_MOVES = [(dr, dc, math.hypot(dr, dc)) for dr in range(-2, 3) for dc in range(-2, 3)
+          if max(abs(dr), abs(dc)) == 1 or {abs(dr), abs(dc)} == {1, 2}]
+
+
+class DepthMap:
+    """An occupancy grid in the odometry frame, filled from depth frames (module docstring)."""
+
+    def __init__(self, resolution: float = 0.1, half_extent: float = 8.0, max_range: float = 3.0,
+                 min_height: float = 0.05, max_height: float = 2.0, margin: float = 0.05,
+                 blocked_cost: float = 25.0) -> None:
+        for name, value in [("resolution", resolution), ("half_extent", half_extent), ("max_range", max_range),
+                            ("blocked_cost", blocked_cost)]:
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ScorerError(f"depth map: {name} must be a positive number, got {value!r}")
+        if not 0 <= min_height < max_height:
+            raise ScorerError(f"depth map: need 0 <= min_height < max_height, got {min_height} and {max_height}")
+        self.resolution, self.half_extent, self.max_range = float(resolution), float(half_extent), float(max_range)
+        self.min_height, self.max_height = float(min_height), float(max_height)
+        self.margin, self.blocked_cost = float(margin), float(blocked_cost)
+        n = 2 * int(math.ceil(self.half_extent / self.resolution)) + 1
+        self.origin = (-(n // 2) * self.resolution, -(n // 2) * self.resolution)  # cell (0, 0) centre; odom (0, 0) is the middle cell
+        self.occupied = np.zeros((n, n), dtype=bool)
+        self.robot_radius = 0.18
+        self._version = 0  # bumps whenever a new cell turns occupied
+        self._field_key: tuple[int, float, float] | None = None
+        self._field: np.ndarray | None = None
+        self._blocked: tuple[int, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Forget everything seen (a new episode)."""
+        self.occupied[:] = False
+        self._version += 1
+
+    @property
+    def grid(self) -> OccupancyGrid:
+        """The raw (uninflated) map as an :class:`OccupancyGrid` in the odometry frame."""
+        return OccupancyGrid(self.occupied, self.resolution, self.origin)
+
+    def points(self, depth: np.ndarray, pose: Any, fov_deg: float, camera_height: float) -> np.ndarray:
+        """(M, 2) odometry-frame xy of the obstacle points in one z-depth frame (H, W) metres."""
+        depth = np.asarray(depth, dtype=np.float64)
+        if depth.ndim != 2:
+            raise ScorerError(f"depth map: a depth frame must be (H, W) metres, got shape {depth.shape}")
+        H, W = depth.shape
+        focal_x = (W / 2) / math.tan(math.radians(fov_deg) / 2)
+        focal_y = focal_x  # square pixels
+        cols = np.arange(W) + 0.5 - W / 2  # + is right
+        rows = np.arange(H) + 0.5 - H / 2  # + is down
+        z = depth
+        left = -cols[None, :] * z / focal_x  # (H, W) metres left of the camera axis
+        up = camera_height - rows[:, None] * z / focal_y  # (H, W) height above the floor
+        keep = np.isfinite(z) & (z > 0) & (z < self.max_range) & (up > self.min_height) & (up < self.max_height)
+        fwd, lat = z[keep], left[keep]
+        x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.stack([x + c * fwd - s * lat, y + s * fwd + c * lat], axis=1)
+
+    def integrate(self, depth: np.ndarray, pose: Any, robot: Any) -> int:
+        """Mark the obstacles seen in ``depth`` (H, W) from odometry ``pose``; returns how many cells turned occupied.
+
+        ``robot``: anything with ``fov_deg``, ``camera_height`` and ``radius`` (a ``RobotConfig``).
+        """
+        self.robot_radius = float(robot.radius)
+        xy = self.points(depth, pose, float(robot.fov_deg), float(robot.camera_height))
+        cells = np.floor((xy - np.asarray(self.origin)) / self.resolution + 0.5).astype(np.int64)  # (M, 2) col, row
+        n = self.occupied.shape[0]
+        inside = (cells >= 0).all(axis=1) & (cells < n).all(axis=1)
+        rows, cols = cells[inside, 1], cells[inside, 0]
+        new = int(np.count_nonzero(~self.occupied[rows, cols]))
+        if new:
+            self.occupied[rows, cols] = True
+            self._version += 1
+        return new
+
+    def blocked(self) -> np.ndarray:
+        """(n, n) bool: cells the robot's centre cannot occupy (the map inflated by radius + margin)."""
+        if self._blocked is None or self._blocked[0] != self._version:
+            self._blocked = (self._version, self.grid.inflate(self.robot_radius + self.margin).occupied)
+        return self._blocked[1]
+
+    def cost_to_go(self, goal: Any) -> np.ndarray:
+        """(n, n) metres of the cheapest 16-connected path from each cell to ``goal`` (odometry xy)."""
+        gx, gy = (float(v) for v in np.asarray(goal, dtype=np.float64).reshape(2))
+        key = (self._version, gx, gy)
+        if self._field_key == key and self._field is not None:
+            return self._field
+        n = self.occupied.shape[0]
+        step = np.where(self.blocked(), self.blocked_cost, 1.0) * self.resolution  # (n, n) metres per cell crossed
+        col, row = (int(np.clip(np.floor((v - o) / self.resolution + 0.5), 0, n - 1))
+                    for v, o in zip((gx, gy), self.origin, strict=True))
+        p = 2  # padding, so that shifted views need no bounds checks
+        field = np.full((n + 2 * p, n + 2 * p), np.inf)
+        edge = np.pad(step, p, constant_values=np.inf)
+        field[row + p, col + p] = 0.0
+        inner = (slice(p, n + p), slice(p, n + p))
+        costs = [(dr, dc, 0.5 * length * (step + edge[p + dr:n + p + dr, p + dc:n + p + dc])) for dr, dc, length in _MOVES]
+        for _ in range(8 * n):  # Bellman-Ford sweeps; converges in (moves on the longest shortest path) sweeps
+            best = field[inner].copy()
+            for dr, dc, cost in costs:
+                np.minimum(best, field[p + dr:n + p + dr, p + dc:n + p + dc] + cost, out=best)
+            if np.array_equal(best, field[inner]):
+                break
+            field[inner] = best
+        self._field_key, self._field = key, field[inner].copy()
+        return self._field
+
+    def lookup(self, field: np.ndarray, xy: Any) -> np.ndarray:
+        """(N,) ``field`` interpolated bilinearly at odometry points ``xy`` (N, 2)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        n = field.shape[0]
+        u = (xy - np.asarray(self.origin)) / self.resolution  # (N, 2) fractional col, row
+        clamped = np.clip(u, 0.0, n - 1.0)
+        outside = np.linalg.norm(u - clamped, axis=1) * self.resolution  # metres beyond the grid's edge
+        c0 = np.minimum(np.floor(clamped).astype(np.int64), n - 2)
+        fc, fr = (clamped - c0).T
+        col, row = c0.T
+        value = ((1 - fr) * ((1 - fc) * field[row, col] + fc * field[row, col + 1])
+                 + fr * ((1 - fc) * field[row + 1, col] + fc * field[row + 1, col + 1]))
+        return value + outside

@@ -1,0 +1,130 @@
+"""The depth map (occupancy memory) and the ``point`` scorer's ``memory=true`` cost-to-go."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, run_episode
+from navwm_cli.scoring.base import Imagination, ScorerError
+from navwm_cli.scoring.memory import DepthMap
+from navwm_cli.scoring.point import PointScorer
+from navwm_cli.sim import make_env
+from navwm_cli.sim.env import NavEnv
+from navwm_cli.sim.robot import RobotConfig
+from navwm_cli.sim.scene import empty_room
+from navwm_cli.sim.tasks import Episode
+
+
+def wall_map(x: float = 1.0, half_length: float = 1.0) -> DepthMap:
+    """A map with one seen wall at odometry x = ``x``, from y = -half_length to +half_length."""
+    m = DepthMap()
+    ys = np.arange(-half_length, half_length + 1e-9, m.resolution / 2)
+    for y in ys:
+        col, row = (int(np.floor((v - o) / m.resolution + 0.5)) for v, o in zip((x, y), m.origin, strict=True))
+        m.occupied[row, col] = True
+    m._version += 1
+    return m
+
+
+def test_cost_to_go_is_euclidean_on_an_empty_map_and_goes_round_a_seen_wall():
+    empty = DepthMap()
+    field = empty.cost_to_go([2.0, 0.5])
+    points = np.array([[0.0, 0.0], [2.0, 0.5], [-1.0, 3.0], [3.3, -2.1]])
+    straight = np.linalg.norm(points - [2.0, 0.5], axis=1)
+    np.testing.assert_allclose(empty.lookup(field, points), straight, rtol=0.03, atol=1e-9)
+    assert empty.lookup(field, [[2.0, 0.5]])[0] == 0.0
+
+    walled = wall_map(1.0, 1.0)
+    around = walled.lookup(walled.cost_to_go([2.0, 0.0]), [[0.0, 0.0]])[0]
+    # Round either end of the wall, whose ends grow by the robot's radius + margin (0.23 m).
+    detour = 2 * np.hypot(1.0, 1.0 + 0.23)
+    assert 2.0 + 0.5 < around < detour * 1.1
+    assert walled.lookup(walled.cost_to_go([2.0, 0.0]), [[40.0, 0.0]])[0] > 38.0  # off the grid: + distance to it
+
+
+def test_rendered_depth_maps_only_real_obstacles_in_the_odometry_frame():
+    with make_env("apartment-7") as env:
+        rng = np.random.default_rng(3)
+        start = env.sample_free_pose(rng)
+        m = DepthMap()
+        for k in range(8):  # look all round
+            env.set_pose([start[0], start[1], start[2] + k * np.pi / 4])
+            assert m.integrate(env.render().depth, [0.0, 0.0, k * np.pi / 4], env.robot) >= 0
+        cells = np.argwhere(m.occupied)
+        assert len(cells) > 100
+        c, s = np.cos(start[2]), np.sin(start[2])
+        truth = env.occupancy.inflate(0.1)  # a mapped cell lies within a cell of a real obstacle
+        for row, col in cells:
+            ox, oy = m.origin[0] + col * m.resolution, m.origin[1] + row * m.resolution
+            world = (start[0] + c * ox - s * oy, start[1] + s * ox + c * oy)
+            assert not truth.is_free(world), f"cell {ox:.2f}, {oy:.2f} (odometry) is mapped but free"
+
+
+def test_a_wall_ahead_is_mapped_where_it_stands():
+    with NavEnv(empty_room(4.0, 4.0)) as env:  # walls at x = 0 and 4
+        env.set_pose([2.0, 2.0, 0.0])  # facing the wall at x = 4, 2 m ahead
+        m = DepthMap()
+        m.integrate(env.render().depth, [0.0, 0.0, 0.0], env.robot)
+        xy = np.argwhere(m.occupied)[:, ::-1] * m.resolution + np.asarray(m.origin)  # (M, 2) x, y
+        assert len(xy) > 20
+        assert np.all(np.abs(xy[:, 0] - 2.0) <= 0.1)  # the wall's face, seen
+        assert np.all(np.abs(xy[:, 1]) <= 2.0 + 0.1)  # within the 90 degree field of view
+
+
+def imagination_ending_at(ends: np.ndarray) -> Imagination:
+    n = len(ends)
+    waypoints = np.zeros((n, 3, 3))
+    waypoints[:, :, :2] = np.linspace(0, 1, 3)[None, :, None] * ends[:, None, :]
+    return Imagination(rgb=np.zeros((n, 3, 8, 8, 3), np.uint8), waypoints=waypoints, pose=np.zeros(3),
+                       depth=np.full((n, 3, 8, 8), 5.0))
+
+
+def test_point_memory_prefers_the_way_round_a_seen_wall():
+    goal = np.array([2.0, 0.0])
+    ends = np.array([[0.7, 0.0], [0.6, 1.4]])  # into the wall (1.3 m straight) / towards its end (2.0 m)
+    plain = PointScorer(obstacle_weight=0.0)
+    mapped = PointScorer(obstacle_weight=0.0, memory=True)
+    np.testing.assert_allclose(mapped.score(imagination_ending_at(ends), goal),  # nothing seen yet: straight
+                               plain.score(imagination_ending_at(ends), goal), rtol=0.03)
+    mapped.map = wall_map(1.0, 1.0)
+    assert np.argmin(plain.score(imagination_ending_at(ends), goal)) == 0
+    assert np.argmin(mapped.score(imagination_ending_at(ends), goal)) == 1
+    through = np.array([[2.0, 0.0]])  # straight through the wall to the goal
+    assert mapped.map_collisions(imagination_ending_at(through))[0] > 0
+    mapped.reset()
+    assert not mapped.map.occupied.any()
+    with pytest.raises(ScorerError, match="memory must be true or false"):
+        PointScorer(memory="yes")
+    with pytest.raises(ScorerError, match="no depth"):
+        PointScorer(memory=True).observe(np.zeros((8, 8, 3), np.uint8), None, np.zeros(3), RobotConfig())
+
+
+class RecordingPoint(PointScorer):
+    def __init__(self) -> None:
+        super().__init__(memory=True)
+        self.resets, self.seen = 0, []
+
+    def reset(self) -> None:
+        self.resets += 1
+        super().reset()
+
+    def observe(self, rgb, depth, pose, robot) -> None:
+        self.seen.append((rgb.shape, None if depth is None else depth.shape, np.array(pose)))
+        super().observe(rgb, depth, pose, robot)
+
+
+def test_run_episode_resets_the_scorer_and_shows_it_every_real_frame():
+    with NavEnv(empty_room(4.0, 4.0)) as env:
+        episode = Episode(episode_id="e", scene=env.spec.name, task="point", seed=0, start_pose=[1.0, 2.0, 0.0],
+                          goal_pose=[3.0, 2.0, 0.0], goal_point=[2.0, 0.0], target=None, instruction="",
+                          geodesic_distance=2.0, success_radius=0.5)
+        scorer = RecordingPoint()
+        record, _ = run_episode(env, episode, OracleModel(env, final_frame_only=True), scorer,
+                                CEM(CEMConfig(samples=8, elites=2, iterations=2)), MPCConfig(max_steps=8))
+        assert scorer.resets == 1
+        assert len(scorer.seen) == record.plan_steps >= 2
+        assert scorer.seen[0][0] == (64, 64, 3) and scorer.seen[0][1] == (64, 64)
+        np.testing.assert_allclose(scorer.seen[0][2], [0.0, 0.0, 0.0], atol=1e-12)  # odometry: start is the origin
+        assert scorer.seen[1][2][0] > 0.1  # it drove forward, towards the goal
+        assert scorer.map.occupied.any()  # the far wall was seen
