@@ -28,6 +28,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
+
 EVAL_SCENES = ["apartment-101", "apartment-102", "apartment-103", "apartment-104", "apartment-105"]
 
 
@@ -88,7 +91,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=5, help="CEM iterations")
     ap.add_argument("--max-steps", type=int, default=60, help="step budget per episode")
     ap.add_argument("--image-scorer", default="lpips",
-                    help="latent-l2:pool=8,obstacle_weight=1 where no LPIPS weights exist")
+                    help=f"{WEIGHT_FREE_IMAGE_SCORER} where no LPIPS weights exist")
     ap.add_argument("--language-scorers", default="", help="e.g. siglip=DIR,clip=DIR,blip=DIR (local weights)")
     ap.add_argument("--print", action="store_true", help="print the commands and exit")
     args = ap.parse_args()

@@ -8,12 +8,15 @@ rate, SPL, collisions, steps and time per plan step is printed.
     python benchmarks/plan_trials.py                       # the oracle world model (upper bound)
     python benchmarks/plan_trials.py --checkpoint runs/unet3d-tiny-apt7
 
-Scorers: the registered ``lpips`` / ``point`` when asked for with --image-scorer / --point-scorer,
-else this file's weight-free ones (printed in the output): ``pooled-l2`` = mean squared error of
-8x8-average-pooled final frames against the goal frame, + 0.1 x an obstacle term
-(``pooled-l2+depth``); ``endpoint-depth`` = distance from the trajectory's end to the goal point
-+ 3 x the obstacle term. The obstacle term (``near_obstacle``) is how far the nearest non-floor depth
-straight ahead in each imagined frame falls inside 0.5 m (0 in the open, 1 at 0 m).
+Scorers (printed in the output): by default the registered, weight-free
+``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05`` for image goals and ``point`` (with its
+occupancy memory) for point goals; any registered scorer spec with --image-scorer /
+--point-scorer. This file's own scorers reproduce earlier tables of docs/results.md:
+``pooled-l2`` = mean squared error of 8x8-average-pooled final frames (pixels in [0, 1]) against
+the goal frame, + 0.1 x the obstacle term (``pooled-l2+depth``); ``endpoint-depth`` = distance from
+the trajectory's end to the goal point + 3 x the obstacle term. The obstacle term is
+``scoring.point.nearest_obstacle_penalty``: how far the nearest non-floor depth straight ahead in
+each imagined frame falls inside 0.5 m (0 in the open, 1 at 0 m).
 """
 
 from __future__ import annotations
@@ -31,7 +34,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, load_world_model, run_episode
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
 from navwm_cli.scoring.base import GoalScorer, Imagination
+from navwm_cli.scoring.point import nearest_obstacle_penalty
 from navwm_cli.sim import make_env
 from navwm_cli.sim.expert import line_of_sight, plan_path, planning_grid
 from navwm_cli.sim.tasks import Episode, align_to_path, make_episodes
@@ -59,25 +64,9 @@ class PooledL2(GoalScorer):
         return ((last - goal_state) ** 2).mean(axis=(1, 2, 3))
 
 
-def near_obstacle(depth: np.ndarray | None, clearance: float = 0.5, camera_height: float = 0.5) -> np.ndarray | float:
-    """(N, L', H, W) depth -> (N,): mean over frames of how far the nearest obstacle straight
-    ahead falls inside ``clearance`` m (0 in the open, 1 at 0 m); 0 without depth.
-
-    "Straight ahead" is the central half of the columns (about the robot's width at 0.5 m). A
-    pixel is an obstacle unless it is floor: below the horizon, the floor of a level camera
-    ``camera_height`` m up with a 90 degree field of view lies at z-depth
-    camera_height * (H / 2) / (row - H / 2 + 0.5); pixels nearer than 85 % of that are obstacles
-    (walls, and low furniture that the image centre would miss).
-    """
-    if depth is None:
-        return 0.0
-    H, W = depth.shape[-2:]
-    rows = np.arange(H) - H / 2 + 0.5  # (H,) pixel rows from the horizon, + is down
-    floor = np.where(rows > 0, camera_height * (H / 2) / np.maximum(rows, 1e-6), np.inf)  # (H,)
-    ahead = np.nan_to_num(depth[..., W // 4: 3 * W // 4], nan=0.0)  # (N, L', H, w)
-    obstacle = ahead < 0.85 * floor[:, None]  # (N, L', H, w)
-    nearest = np.where(obstacle, ahead, np.inf).reshape(*ahead.shape[:2], -1).min(axis=-1)  # (N, L')
-    return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
+def obstacle(imagination: Imagination) -> np.ndarray | float:
+    """``scoring.point.nearest_obstacle_penalty`` of the imagined depth (0 without depth)."""
+    return 0.0 if imagination.depth is None else nearest_obstacle_penalty(imagination.depth)
 
 
 class PooledL2Depth(PooledL2):
@@ -86,7 +75,7 @@ class PooledL2Depth(PooledL2):
     scorer_id = "pooled-l2+depth"
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
-        return super().score(imagination, goal_state) + 0.1 * near_obstacle(imagination.depth)
+        return super().score(imagination, goal_state) + 0.1 * obstacle(imagination)
 
 
 class EndpointDepth(GoalScorer):
@@ -101,7 +90,16 @@ class EndpointDepth(GoalScorer):
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
         distance = np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)  # (N,)
-        return distance + 3.0 * near_obstacle(imagination.depth)
+        return distance + 3.0 * obstacle(imagination)
+
+
+#: The registered scorers the trials use by default (weight-free: no LPIPS weights on a bare machine).
+#: In latent-l2's units (pixels in [-1, 1]), 0.4 x the obstacle term and 0.05 per revisit are
+#: ``pooled-l2+depth``'s 0.1 and 0.0125 in its [0, 1] units: the same costs, times 4.
+IMAGE_SCORER = WEIGHT_FREE_IMAGE_SCORER
+POINT_SCORER = "point"
+#: This file's own scorers, as the earlier tables of docs/results.md used them.
+LEGACY: dict[str, type[GoalScorer]] = {}
 
 
 def image_trials(spec: Any, n: int, seed: int) -> list[Episode]:
@@ -138,6 +136,9 @@ def corner_trials(spec: Any, n: int, seed: int) -> list[Episode]:
     raise SystemExit(f"only {len(picked)} corner trials found in {spec.name}; lower --trials")
 
 
+LEGACY.update({"pooled-l2": PooledL2, "pooled-l2+depth": PooledL2Depth, "endpoint-depth": EndpointDepth})
+
+
 def summarise(name: str, records: list[Any]) -> str:
     sr = np.mean([r.success for r in records])
     spl = np.mean([r.spl for r in records])
@@ -161,8 +162,10 @@ def main() -> None:
     ap.add_argument("--all-frames", action="store_true", help="oracle renders all L frames (default: final only)")
     ap.add_argument("--tasks", default="image,point")
     ap.add_argument("--inits", default="anchor,random")
-    ap.add_argument("--image-scorer", default=None, help="a registered image scorer (ID or ID:key=value,...) instead of pooled-l2")
-    ap.add_argument("--point-scorer", default=None, help="a registered point scorer (ID or ID:key=value,...) instead of endpoint-depth")
+    ap.add_argument("--image-scorer", default=IMAGE_SCORER,
+                    help=f"a registered image scorer, ID or ID:key=value,... (default {IMAGE_SCORER}), or {LEGACY}")
+    ap.add_argument("--point-scorer", default=POINT_SCORER,
+                    help=f"a registered point scorer (default {POINT_SCORER}), or endpoint-depth")
     ap.add_argument("--mean", action="store_true", help="the world model imagines its posterior mean, not a sample")
     ap.add_argument("--verbose", action="store_true", help="print every trial's outcome to stderr")
     args = ap.parse_args()
@@ -170,8 +173,8 @@ def main() -> None:
     from navwm_cli.planning.command import resolve_scorer
 
     scorers: dict[str, GoalScorer] = {
-        "image": resolve_scorer(args.image_scorer, "image") if args.image_scorer else PooledL2Depth(),
-        "point": resolve_scorer(args.point_scorer, "point") if args.point_scorer else EndpointDepth(),
+        kind: LEGACY[spec]() if spec in LEGACY else resolve_scorer(spec, kind)
+        for kind, spec in (("image", args.image_scorer), ("point", args.point_scorer))
     }
     if args.checkpoint:
         model: Any = load_world_model(args.checkpoint, mean=args.mean)
@@ -187,7 +190,7 @@ def main() -> None:
     print(f"# plan trials: {args.scene}, {label}")
     print(f"CEM samples={args.samples} elites={args.elites} iterations={args.iterations}; execute {args.execute} "
           f"commands per plan; budget {args.max_steps} steps; scorers: "
-          f"image={args.image_scorer or scorers['image'].scorer_id}, point={args.point_scorer or scorers['point'].scorer_id}")
+          f"image={args.image_scorer}, point={args.point_scorer}")
     print("| task / init | trials | success | SPL | collisions | steps | s / plan step |")
     print("|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()

@@ -195,6 +195,26 @@ def test_latent_l2_obstacle_term_penalises_looking_into_a_wall():
     depth = np.stack([np.full((2, 16, 16), 0.1), np.full((2, 16, 16), 3.0)])  # (2, L, H, W): a wall 0.1 m ahead / open
     imagination = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3), depth=depth)
     scorer = LatentL2Scorer(obstacle_weight=2.0)
-    np.testing.assert_allclose(scorer.score(imagination, scorer.encode_goal(goal)), [2.0 * 0.4, 0.0], atol=1e-9)
+    # A wall 0.1 m ahead is 0.4 m inside the 0.5 m clearance: 0.8 of it.
+    np.testing.assert_allclose(scorer.score(imagination, scorer.encode_goal(goal)), [2.0 * 0.8, 0.0], atol=1e-9)
     no_depth = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3))  # e.g. topological localisation
     np.testing.assert_allclose(scorer.score(no_depth, scorer.encode_goal(goal)), [0.0, 0.0], atol=1e-9)
+
+
+def test_nearest_obstacle_penalty_sees_walls_not_the_floor_in_real_depth():
+    from navwm_cli.scoring.point import nearest_obstacle_penalty
+    from navwm_cli.sim.env import NavEnv
+    from navwm_cli.sim.scene import empty_room
+
+    with NavEnv(empty_room(4.0, 4.0)) as env:  # walls at x = 0 and 4
+        frames = []
+        for x in (2.0, 3.7):  # the wall 2 m / 0.3 m ahead
+            env.set_pose([x, 2.0, 0.0])
+            frames.append(env.render().depth)
+        depth = np.stack(frames)[:, None]  # (2, 1, H, W)
+        cam = dict(camera_height=env.robot.camera_height, fov_deg=env.robot.fov_deg)
+        far, near = (float(d[0, 32, 32]) for d in depth)  # z-depth to the wall's face (a plane facing the camera)
+        assert 1.8 < far < 2.0 and 0.2 < near < 0.3
+        np.testing.assert_allclose(nearest_obstacle_penalty(depth, 0.5, **cam), [0.0, (0.5 - near) / 0.5], atol=0.01)
+        # With a 2.5 m clearance the floor right in front (nearer than 1 m at the bottom rows) must not count.
+        np.testing.assert_allclose(nearest_obstacle_penalty(depth[:1], 2.5, **cam), [(2.5 - far) / 2.5], atol=0.01)

@@ -33,7 +33,9 @@ def test_cost_to_go_is_euclidean_on_an_empty_map_and_goes_round_a_seen_wall():
     points = np.array([[0.0, 0.0], [2.0, 0.5], [-1.0, 3.0], [3.3, -2.1]])
     straight = np.linalg.norm(points - [2.0, 0.5], axis=1)
     np.testing.assert_allclose(empty.lookup(field, points), straight, rtol=0.03, atol=1e-9)
-    assert empty.lookup(field, [[2.0, 0.5]])[0] == 0.0
+    assert empty.lookup(field, [[2.0, 0.5]])[0] < 1e-9
+    near = np.array([[2.07, 0.46], [1.9, 0.55]])  # within the exactly seeded cells round the goal
+    np.testing.assert_allclose(empty.lookup(field, near), np.linalg.norm(near - [2.0, 0.5], axis=1), atol=0.02)
 
     walled = wall_map(1.0, 1.0)
     around = walled.lookup(walled.cost_to_go([2.0, 0.0]), [[0.0, 0.0]])[0]
@@ -83,10 +85,10 @@ def imagination_ending_at(ends: np.ndarray) -> Imagination:
 def test_point_memory_prefers_the_way_round_a_seen_wall():
     goal = np.array([2.0, 0.0])
     ends = np.array([[0.7, 0.0], [0.6, 1.4]])  # into the wall (1.3 m straight) / towards its end (2.0 m)
-    plain = PointScorer(obstacle_weight=0.0)
-    mapped = PointScorer(obstacle_weight=0.0, memory=True)
-    np.testing.assert_allclose(mapped.score(imagination_ending_at(ends), goal),  # nothing seen yet: straight
-                               plain.score(imagination_ending_at(ends), goal), rtol=0.03)
+    plain = PointScorer(obstacle_weight=0.0, memory=False)
+    mapped = PointScorer(obstacle_weight=0.0)  # memory=true is the default
+    np.testing.assert_array_equal(mapped.score(imagination_ending_at(ends), goal),  # nothing seen yet: straight
+                                  plain.score(imagination_ending_at(ends), goal))
     mapped.map = wall_map(1.0, 1.0)
     assert np.argmin(plain.score(imagination_ending_at(ends), goal)) == 0
     assert np.argmin(mapped.score(imagination_ending_at(ends), goal)) == 1
@@ -128,3 +130,35 @@ def test_run_episode_resets_the_scorer_and_shows_it_every_real_frame():
         np.testing.assert_allclose(scorer.seen[0][2], [0.0, 0.0, 0.0], atol=1e-12)  # odometry: start is the origin
         assert scorer.seen[1][2][0] > 0.1  # it drove forward, towards the goal
         assert scorer.map.occupied.any()  # the far wall was seen
+
+
+def test_visit_memory_and_the_revisit_option_push_the_robot_on():
+    from navwm_cli.planning.command import resolve_scorer
+    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+    from navwm_cli.scoring.memory import VisitMemory
+    from navwm_cli.scoring.revisit import Revisit
+
+    visits = VisitMemory(radius=0.3)
+    assert visits.density([[0.0, 0.0]])[0] == 0.0
+    visits.add([0.0, 0.0, 1.0])
+    visits.add([0.0, 0.0, 2.0])
+    np.testing.assert_allclose(visits.density([[0.0, 0.0], [0.3, 0.0], [3.0, 0.0]]),
+                               [2.0, 2 * np.exp(-0.5), 0.0], atol=1e-12)
+
+    scorer = resolve_scorer("latent-l2:pool=8,revisit=0.5,revisit_radius=0.3", "image")
+    assert isinstance(scorer, Revisit) and isinstance(scorer.inner, LatentL2Scorer)
+    assert scorer.scorer_id == "latent-l2" and scorer.goal_kind == "image" and scorer.inner.pool == 8
+    rng = np.random.default_rng(0)
+    goal = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    ends = np.array([[0.0, 0.0], [2.0, 0.0]])  # stay where it planned from / move on
+    im = imagination_ending_at(ends)
+    im.rgb = rng.integers(0, 256, (*im.rgb.shape[:2], 64, 64, 3), dtype=np.uint8)
+    state = scorer.encode_goal(goal)
+    plain = scorer.inner.score(im, state)
+    np.testing.assert_array_equal(scorer.score(im, state), plain)  # nothing visited yet
+    scorer.observe(goal, None, np.zeros(3), RobotConfig())
+    np.testing.assert_allclose(scorer.score(im, state) - plain, [0.5, 0.5 * np.exp(-2.0**2 / 0.18)], atol=1e-12)
+    scorer.reset()
+    np.testing.assert_array_equal(scorer.score(im, state), plain)
+    with pytest.raises(ScorerError, match="revisit must be"):
+        resolve_scorer("latent-l2:revisit=-1", "image")

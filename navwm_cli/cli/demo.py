@@ -36,6 +36,7 @@ def demo(
     from navwm_cli.data.collect import collect as run_collect
     from navwm_cli.evaluation.navigation import NavigationEval, build_report, parse_method, run_navigation
     from navwm_cli.planning.cem import CEMConfig
+    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
     from navwm_cli.planning.mpc import MPCConfig
     from navwm_cli.training.loop import train
     from navwm_cli.training.world import WorldModelTask, finetune_setup
@@ -75,7 +76,7 @@ def demo(
     methods = [parse_method(f"finetuned={run_dir}"), parse_method("oracle"), parse_method("baseline")]
     nav = NavigationEval(
         methods=methods, tasks=["image", "point"], scenes=[scene], episodes=size["episodes"], seed=1000,
-        scorers={"image": "latent-l2:pool=8,obstacle_weight=1", "point": "point"}, wm_mean=True, gifs=size["gifs"],
+        scorers={"image": WEIGHT_FREE_IMAGE_SCORER, "point": "point"}, wm_mean=True, gifs=size["gifs"],
         cem=CEMConfig(samples=size["samples"], elites=min(5, size["samples"]), iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=cfg.robot.image_size)

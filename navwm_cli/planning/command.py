@@ -16,6 +16,9 @@ from navwm_cli.planning.plot import plan_picture
 from navwm_cli.scoring.base import GoalScorer
 
 DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
+#: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the plan trials):
+#: 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit.
+WEIGHT_FREE_IMAGE_SCORER = "latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05"
 
 
 def parse_scorer_spec(spec: str) -> tuple[str, dict[str, Any]]:
@@ -36,7 +39,8 @@ def parse_scorer_spec(spec: str) -> tuple[str, dict[str, Any]]:
 def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
     """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated.
 
-    ``scorer_id`` may carry constructor options: ``latent-l2:pool=8``.
+    ``scorer_id`` may carry constructor options: ``latent-l2:pool=8``. The options ``revisit`` and
+    ``revisit_radius`` belong to no scorer: they wrap it in :class:`~navwm_cli.scoring.revisit.Revisit`.
     """
     from navwm_cli.plugins import get_registry
 
@@ -48,10 +52,16 @@ def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
     cls = scorers[scorer_id]
     if cls.goal_kind != goal_kind:
         raise PlanningError(f"--scorer {scorer_id!r} scores {cls.goal_kind} goals, but a {goal_kind} goal was given")
+    revisit = {k: options.pop(k) for k in ("revisit", "revisit_radius") if k in options}
     try:
-        return cls(**options)
+        scorer = cls(**options)
     except TypeError as exc:
         raise PlanningError(f"--scorer {scorer_id!r}: bad options {options}: {exc}") from None
+    if revisit:
+        from navwm_cli.scoring.revisit import Revisit
+
+        scorer = Revisit(scorer, revisit.get("revisit", 0.0), revisit.get("revisit_radius", 0.3))
+    return scorer
 
 
 def parse_numbers(text: str, count: int, option: str) -> np.ndarray:

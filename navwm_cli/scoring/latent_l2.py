@@ -13,10 +13,14 @@ Which latents are compared:
 
 The codec must not expect depth (a goal image has none). Cost per candidate: the mean over
 (C, h, w) of the squared difference (after ``pool`` x ``pool`` average pooling of the latent maps
-when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), plus ``obstacle_weight`` times the point scorer's clearance penalty
-(:func:`~navwm_cli.scoring.point.clearance_penalty` of ``Imagination.depth``, which keeps the
-robot off walls while it matches the view; 0 by default; it applies where the imagination carries
-depth, i.e. the oracle or a world model with a depth channel, and not to topological localisation), of the last imagined frame (``frames="last"``), averaged
+when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), plus
+``obstacle_weight`` times :func:`~navwm_cli.scoring.point.nearest_obstacle_penalty` of
+``Imagination.depth`` (how far the nearest non-floor point straight ahead falls inside
+``min_clearance``, 0 to 1, averaged over the imagined frames; the camera's height and field of
+view come from the last ``observe``d robot, else the default robot), which keeps the robot off
+walls while it matches the view. It is 0 by default, and applies where the imagination carries
+depth (the oracle, or a world model with a depth channel), not to topological localisation.
+The image part is of the last imagined frame (``frames="last"``), averaged
 over all L frames (``frames="mean"``), or the closest of the L frames (``frames="min"``: a
 trajectory that passes the goal view on its way counts as reaching it). No weights of its own.
 """
@@ -30,7 +34,8 @@ import torch
 
 from navwm_cli.codecs import Codec, CodecError, PixelCodec, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.point import clearance_penalty
+from navwm_cli.scoring.point import nearest_obstacle_penalty
+from navwm_cli.sim.robot import RobotConfig
 
 FRAMES = ("last", "mean", "min")
 
@@ -68,6 +73,10 @@ class LatentL2Scorer(GoalScorer):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ScorerError(f"scorer 'latent-l2': batch_size must be a positive integer, got {batch_size!r}")
         self.codec, self.frames, self.use_latents, self.batch_size = codec, frames, use_latents, batch_size
+        self.robot: Any = RobotConfig()  # camera geometry for the obstacle term; updated by observe
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        self.robot = robot
 
     @classmethod
     def for_tests(cls, tmp_path: Any = None, **options: Any) -> LatentL2Scorer:
@@ -122,5 +131,7 @@ class LatentL2Scorer(GoalScorer):
             d = ((z - goal[:, None]) ** 2).mean(dim=(2, 3, 4))  # (N, L')
             cost = (d.amin(dim=1) if self.frames == "min" else d.mean(dim=1)).double().cpu().numpy()  # (N,)
         if self.obstacle_weight > 0 and imagination.depth is not None:
-            cost = cost + self.obstacle_weight * clearance_penalty(np.asarray(imagination.depth), self.min_clearance)
+            cost = cost + self.obstacle_weight * nearest_obstacle_penalty(
+                np.asarray(imagination.depth), self.min_clearance, float(self.robot.camera_height),
+                float(self.robot.fov_deg))
         return cost

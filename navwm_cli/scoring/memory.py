@@ -127,7 +127,14 @@ class DepthMap:
         p = 2  # padding, so that shifted views need no bounds checks
         field = np.full((n + 2 * p, n + 2 * p), np.inf)
         edge = np.pad(step, p, constant_values=np.inf)
-        field[row + p, col + p] = 0.0
+        # Seed the cells round the goal with their exact distance to it, so the field is exact
+        # near the goal rather than measured from the goal cell's centre.
+        for dr in range(-p, p + 1):
+            for dc in range(-p, p + 1):
+                r, c = row + dr, col + dc
+                if 0 <= r < n and 0 <= c < n:
+                    centre = np.asarray(self.origin) + self.resolution * np.array([c, r])
+                    field[r + p, c + p] = float(np.hypot(centre[0] - gx, centre[1] - gy)) * step[r, c] / self.resolution
         inner = (slice(p, n + p), slice(p, n + p))
         costs = [(dr, dc, 0.5 * length * (step + edge[p + dr:n + p + dr, p + dc:n + p + dc])) for dr, dc, length in _MOVES]
         for _ in range(8 * n):  # Bellman-Ford sweeps; converges in (moves on the longest shortest path) sweeps
@@ -153,3 +160,35 @@ class DepthMap:
         value = ((1 - fr) * ((1 - fc) * field[row, col] + fc * field[row, col + 1])
                  + fr * ((1 - fc) * field[row + 1, col] + fc * field[row + 1, col + 1]))
         return value + outside
+
+
+class VisitMemory:
+    """Where the robot has been this episode, for a penalty on going back (odometry frame).
+
+    An image cost has local minima wherever a view resembles the goal (a blank wall looks like
+    every other blank wall). A robot that settles in one keeps re-planning from the same spot;
+    ``density(xy)`` grows by one Gaussian bump of ``radius`` m for every plan made at a place,
+    so a scorer that adds ``weight * density`` to its cost pushes the robot on to the next
+    candidate view after a few plans instead of waiting there for the rest of its budget.
+    """
+
+    def __init__(self, radius: float = 0.3) -> None:
+        if not (isinstance(radius, int | float) and math.isfinite(radius) and radius > 0):
+            raise ScorerError(f"visit memory: radius must be a positive number of metres, got {radius!r}")
+        self.radius = float(radius)
+        self.visits: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self.visits.clear()
+
+    def add(self, pose: Any) -> None:
+        """Record a plan made at odometry ``pose`` (x, y[, yaw])."""
+        self.visits.append(np.asarray(pose, dtype=np.float64).reshape(-1)[:2].copy())
+
+    def density(self, xy: Any) -> np.ndarray:
+        """(N,) sum over recorded visits of exp(-d^2 / (2 radius^2)) at points ``xy`` (N, 2)."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if not self.visits:
+            return np.zeros(len(xy))
+        d2 = ((xy[:, None, :] - np.stack(self.visits)[None]) ** 2).sum(axis=-1)  # (N, V)
+        return np.exp(-d2 / (2 * self.radius**2)).sum(axis=1)

@@ -5,14 +5,14 @@ Cost per candidate::
     distance_weight * || end_xy - goal_xy ||                    (odometry frame, metres)
   + obstacle_weight * mean_t relu(min_clearance - centre_depth_t)
 
-With ``memory=true`` the first term is instead the shortest-path length from ``end_xy`` to the goal
+With ``memory=true`` (the default; ``memory=false`` is the paper's straight-line cost) the first term is instead the shortest-path length from ``end_xy`` to the goal
 on the occupancy map the robot builds from its own depth frames as it drives
 (:class:`navwm_cli.scoring.memory.DepthMap`, filled through ``observe``): the straight line has a
 local minimum against any wall between the robot and the goal, the map's path goes round what has
 been seen. Candidates whose imagined waypoints cross mapped obstacles also pay
 ``map_collision_weight`` times the fraction of their waypoints that do (a world model may imagine
-driving through a wall; the real robot stops there). Before anything is observed the map is
-empty and the cost equals the straight-line one.
+driving through a wall; the real robot stops there). Until a frame with an obstacle in it is
+observed (and in a one-off ``navwm plan``) the cost equals the straight-line one.
 
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
 ``centre_depth_t`` is the mean metric depth of the central ``center`` fraction (height and width)
@@ -55,6 +55,28 @@ def clearance_penalty(depth: np.ndarray, min_clearance: float = 0.5, center: flo
     return np.maximum(min_clearance - central.mean(axis=(2, 3)), 0.0).mean(axis=1)
 
 
+def nearest_obstacle_penalty(depth: np.ndarray, clearance: float = 0.5, camera_height: float = 0.5,
+                             fov_deg: float = 90.0) -> np.ndarray:
+    """(N, L, H, W) z-depth metres -> (N,): mean over frames of how far the nearest obstacle
+    straight ahead falls inside ``clearance`` m (0 in the open, 1 at 0 m).
+
+    "Straight ahead" is the central half of the columns (about the robot's width at 0.5 m). A
+    pixel is an obstacle unless it is floor: below the horizon, the floor seen by a level camera
+    ``camera_height`` m up lies at z-depth camera_height * focal / (row - H / 2 + 0.5), and pixels
+    nearer than 85 % of that are obstacles (walls, and low furniture that the image centre would
+    miss). Unlike :func:`clearance_penalty`, the open floor in front of a wall does not dilute it.
+    NaN counts as 0 m (blocked).
+    """
+    H, W = depth.shape[-2:]
+    focal = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
+    rows = np.arange(H) - H / 2 + 0.5  # (H,) pixel rows from the horizon, + is down
+    floor = np.where(rows > 0, camera_height * focal / np.maximum(rows, 1e-6), np.inf)  # (H,)
+    ahead = np.nan_to_num(np.asarray(depth, dtype=np.float64)[..., W // 4: 3 * W // 4], nan=0.0)  # (N, L, H, w)
+    obstacle = ahead < 0.85 * floor[:, None]
+    nearest = np.where(obstacle, ahead, np.inf).reshape(*ahead.shape[:2], -1).min(axis=-1)  # (N, L)
+    return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
+
+
 class PointScorer(GoalScorer):
     """Point goal: end-point distance plus ``obstacle_weight`` times the central-depth clearance term."""
 
@@ -63,7 +85,7 @@ class PointScorer(GoalScorer):
 
     def __init__(self, distance_weight: float = 1.0, obstacle_weight: float = 1.0, min_clearance: float = 0.5,
                  center: float = 0.5, depth_source: str = "auto", depth_provider: Any = None,
-                 memory: bool = False, map_resolution: float = 0.1, map_collision_weight: float = 1.0) -> None:
+                 memory: bool = True, map_resolution: float = 0.1, map_collision_weight: float = 1.0) -> None:
         if not isinstance(memory, bool):
             raise ScorerError(f"scorer 'point': memory must be true or false, got {memory!r}")
         for name, value in [("distance_weight", distance_weight), ("obstacle_weight", obstacle_weight),
@@ -157,7 +179,7 @@ class PointScorer(GoalScorer):
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
         end = imagination.endpoints_odom()  # (N, 2)
-        if self.map is None:
+        if self.map is None or not self.map.occupied.any():  # nothing seen (yet): the straight line
             distance = np.linalg.norm(end - goal_state[None], axis=1)
         else:
             distance = self.map.lookup(self.map.cost_to_go(goal_state), end)
