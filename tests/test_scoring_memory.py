@@ -162,3 +162,14 @@ def test_visit_memory_and_the_revisit_option_push_the_robot_on():
     np.testing.assert_array_equal(scorer.score(im, state), plain)
     with pytest.raises(ScorerError, match="revisit must be"):
         resolve_scorer("latent-l2:revisit=-1", "image")
+
+
+def test_localisation_ignores_the_revisit_penalty():
+    from navwm_cli.planning.command import resolve_scorer
+    from navwm_cli.planning.topomap import scorer_distance
+
+    rng = np.random.default_rng(1)
+    frame, nodes = rng.integers(0, 256, (64, 64, 3), np.uint8), rng.integers(0, 256, (3, 64, 64, 3), np.uint8)
+    wrapped = resolve_scorer("latent-l2:pool=8,revisit=1.0", "image")
+    wrapped.observe(frame, None, np.zeros(3), RobotConfig())  # a visit at the origin, where localisation "ends"
+    np.testing.assert_array_equal(scorer_distance(wrapped)(frame, nodes), scorer_distance(wrapped.inner)(frame, nodes))
