@@ -112,10 +112,14 @@ class PointScorer(GoalScorer):
             self.map.reset()
 
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
-        """Add the real frame's obstacles to the map (``memory=true``); depth from the frame, else the provider."""
+        """Add the real frame's obstacles to the map (``memory=true``).
+
+        Depth is the frame's own (the robot's depth camera) unless there is none or
+        ``depth_source="provider"``, when the depth provider estimates it from the frame's RGB.
+        """
         if self.map is None:
             return
-        if depth is None and self.depth_provider is not None:
+        if (depth is None or self.depth_source == "provider") and self.depth_provider is not None:
             predict = getattr(self.depth_provider, "predict", self.depth_provider)
             depth = np.asarray(predict(np.asarray(rgb)[None]), dtype=np.float64)[0]
         if depth is None:

@@ -54,5 +54,12 @@ class PointDepthAnythingScorer(GoalScorer):
     def encode_goal(self, goal: Any) -> Any:
         return self.point.encode_goal(goal)
 
+    def reset(self) -> None:
+        self.point.reset()
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """The point scorer's occupancy memory; with ``depth_source="provider"`` mapped from Depth-Anything's depth."""
+        self.point.observe(rgb, depth, pose, robot)
+
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
         return self.point.score(imagination, goal_state)

@@ -153,3 +153,22 @@ def test_point_da_without_point_scorer_says_so(tiny_depth, monkeypatch):
     monkeypatch.setitem(sys.modules, "navwm_cli.scoring.point", None)  # importing it now raises ImportError
     with pytest.raises(ScorerError, match="needs navwm's built-in point scorer"):
         PointDepthAnythingScorer(model_path=str(tiny_depth))
+
+
+def test_point_da_maps_what_it_observes(tiny_depth):
+    _point_scorer()
+    from navwm_cli.sim.robot import RobotConfig
+
+    scorer = PointDepthAnythingScorer(model_path=str(tiny_depth), device="cpu", depth_source="provider")
+    wall = np.full((32, 32), 1.0)  # the camera's own depth: a wall 1 m ahead
+    scorer.observe(frames(1, 32, 32)[0], wall, np.zeros(3), RobotConfig())
+    # depth_source="provider": the map comes from Depth-Anything's estimate, not the camera's depth
+    estimated = scorer.point.map
+    expected = type(estimated)()
+    expected.integrate(scorer.depth.predict(frames(1, 32, 32))[0], np.zeros(3), RobotConfig())
+    np.testing.assert_array_equal(estimated.occupied, expected.occupied)
+    from_camera = type(estimated)()
+    from_camera.integrate(wall, np.zeros(3), RobotConfig())
+    assert from_camera.occupied.any() and not np.array_equal(from_camera.occupied, estimated.occupied)
+    scorer.reset()
+    assert not scorer.point.map.occupied.any()
