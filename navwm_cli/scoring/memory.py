@@ -20,6 +20,10 @@ way through.
   goal changed.
 - ``lookup(field, xy)`` interpolates the field bilinearly at any (N, 2) points; outside the grid
   it adds the straight distance to the grid's edge.
+
+The grid is square, ``half_extent`` (8 m) each way from the start; a goal beyond it is aimed at
+through the nearest edge cell, seeded with its straight distance to the goal. Recomputing the
+field takes about 70 ms on one CPU core at the default 0.1 m cells.
 """
 
 from __future__ import annotations
