@@ -92,8 +92,16 @@ def test_point_memory_prefers_the_way_round_a_seen_wall():
     mapped.map = wall_map(1.0, 1.0)
     assert np.argmin(plain.score(imagination_ending_at(ends), goal)) == 0
     assert np.argmin(mapped.score(imagination_ending_at(ends), goal)) == 1
-    through = np.array([[2.0, 0.0]])  # straight through the wall to the goal
+    through = np.array([[2.0, 0.0]])  # straight through the wall to the goal, as a world model may imagine
     assert mapped.map_collisions(imagination_ending_at(through))[0] > 0
+    stop = mapped.stopping_points(imagination_ending_at(through))[0]  # judged where it would hit the wall
+    assert stop[0] < 1.0 - 0.18 + 0.05 and abs(stop[1]) < 1e-9
+    both = imagination_ending_at(np.array([[2.0, 0.0], [0.6, 1.4]]))
+    assert np.argmin(mapped.score(both, goal)) == 1  # going round beats imagining a way through
+    # Already touching the wall (0.85 m in front of it): sliding along it is not "driving in".
+    along = imagination_ending_at(np.array([[0.0, 0.6]]))
+    along.pose = np.array([0.85, 0.0, 0.0])
+    np.testing.assert_allclose(mapped.stopping_points(along)[0], [0.85, 0.6], atol=1e-9)
     mapped.reset()
     assert not mapped.map.occupied.any()
     with pytest.raises(ScorerError, match="memory must be true or false"):

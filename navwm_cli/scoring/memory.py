@@ -64,7 +64,7 @@ class DepthMap:
         self._version = 0  # bumps whenever a new cell turns occupied
         self._field_key: tuple[int, float, float] | None = None
         self._field: np.ndarray | None = None
-        self._blocked: tuple[int, np.ndarray] | None = None
+        self._blocked: tuple[int, dict[float, np.ndarray]] | None = None
 
     def reset(self) -> None:
         """Forget everything seen (a new episode)."""
@@ -112,11 +112,23 @@ class DepthMap:
             self._version += 1
         return new
 
-    def blocked(self) -> np.ndarray:
-        """(n, n) bool: cells the robot's centre cannot occupy (the map inflated by radius + margin)."""
+    def blocked(self, margin: float | None = None) -> np.ndarray:
+        """(n, n) bool: cells the robot's centre cannot occupy (the map inflated by radius + ``margin``,
+        default the map's own; ``margin=0``: where the robot touches what was seen)."""
+        margin = self.margin if margin is None else float(margin)
         if self._blocked is None or self._blocked[0] != self._version:
-            self._blocked = (self._version, self.grid.inflate(self.robot_radius + self.margin).occupied)
-        return self._blocked[1]
+            self._blocked = (self._version, {})
+        cache = self._blocked[1]
+        if margin not in cache:
+            cache[margin] = self.grid.inflate(self.robot_radius + margin).occupied
+        return cache[margin]
+
+    def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) of odometry points ``xy`` (..., 2), clipped to the grid."""
+        n = self.occupied.shape[0]
+        c = np.clip(np.floor((np.asarray(xy) - np.asarray(self.origin)) / self.resolution + 0.5), 0, n - 1)
+        c = c.astype(np.int64)
+        return c[..., 1], c[..., 0]
 
     def cost_to_go(self, goal: Any) -> np.ndarray:
         """(n, n) metres of the cheapest 16-connected path from each cell to ``goal`` (odometry xy)."""

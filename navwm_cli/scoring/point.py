@@ -9,9 +9,10 @@ With ``memory=true`` (the default; ``memory=false`` is the paper's straight-line
 on the occupancy map the robot builds from its own depth frames as it drives
 (:class:`navwm_cli.scoring.memory.DepthMap`, filled through ``observe``): the straight line has a
 local minimum against any wall between the robot and the goal, the map's path goes round what has
-been seen. Candidates whose imagined waypoints cross mapped obstacles also pay
-``map_collision_weight`` times the fraction of their waypoints that do (a world model may imagine
-driving through a wall; the real robot stops there). Until a frame with an obstacle in it is
+been seen. A candidate whose imagined waypoints drive into a mapped obstacle is measured from
+where it would stop, its last waypoint before it (a world model may imagine driving through a
+wall to the goal's side of it; the real robot stops there), and pays ``map_collision_weight``
+times the fraction of its waypoints inside obstacles inflated by the robot's radius + 5 cm. Until a frame with an obstacle in it is
 observed (and in a one-off ``navwm plan``) the cost equals the straight-line one.
 
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
@@ -164,18 +165,35 @@ class PointScorer(GoalScorer):
             raise ScorerError(f"scorer 'point': depth must be (N, L, H, W) = ({n}, {length}, H, W), got {depth.shape}")
         return depth
 
-    def map_collisions(self, imagination: Imagination) -> np.ndarray:
-        """(N,) fraction of each candidate's waypoints inside mapped obstacles (inflated by the robot's radius)."""
-        assert self.map is not None
+    @staticmethod
+    def _odometry_path(imagination: Imagination) -> np.ndarray:
+        """(N, L + 1, 2): the current position, then each candidate's waypoints, in the odometry frame."""
         x, y, yaw = imagination.pose
         c, s = np.cos(yaw), np.sin(yaw)
         local = imagination.waypoints[..., :2]  # (N, L, 2) in the current robot frame
         odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
-        blocked = self.map.blocked()
-        n = blocked.shape[0]
-        cells = np.clip(np.floor((odom - np.asarray(self.map.origin)) / self.map.resolution + 0.5), 0, n - 1)
-        cells = cells.astype(np.int64)
-        return blocked[cells[..., 1], cells[..., 0]].mean(axis=1)
+        here = np.broadcast_to(np.array([x, y]), (len(odom), 1, 2))
+        return np.concatenate([here, odom], axis=1)
+
+    def map_collisions(self, imagination: Imagination) -> np.ndarray:
+        """(N,) fraction of each candidate's waypoints inside mapped obstacles (inflated by radius + margin)."""
+        assert self.map is not None
+        return self.map.blocked()[self.map.cells(self._odometry_path(imagination)[:, 1:])].mean(axis=1)
+
+    def stopping_points(self, imagination: Imagination) -> np.ndarray:
+        """(N, 2) where each candidate would stop on the map: its last waypoint before it first drives
+        into something seen (the map inflated by the robot's radius alone), else its end.
+
+        A world model may imagine driving through a wall, and the far side of a wall is close to a
+        goal behind it; the real robot stops at the wall, so that is where the candidate is judged.
+        Waypoints that stay in contact from the current position on do not count as driving in.
+        """
+        assert self.map is not None
+        path = self._odometry_path(imagination)  # (N, L + 1, 2)
+        contact = self.map.blocked(margin=0.0)[self.map.cells(path)]  # (N, L + 1)
+        entering = contact[:, 1:] & ~contact[:, :-1]  # (N, L): waypoint t enters from free space
+        stop = np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)  # index into path
+        return path[np.arange(len(path)), stop]
 
     def obstacle_term(self, imagination: Imagination) -> np.ndarray:
         """(N,) mean over frames of relu(min_clearance - mean central depth), metres."""
@@ -186,7 +204,7 @@ class PointScorer(GoalScorer):
         if self.map is None or not self.map.occupied.any():  # nothing seen (yet): the straight line
             distance = np.linalg.norm(end - goal_state[None], axis=1)
         else:
-            distance = self.map.lookup(self.map.cost_to_go(goal_state), end)
+            distance = self.map.lookup(self.map.cost_to_go(goal_state), self.stopping_points(imagination))
         cost = self.distance_weight * distance
         if self.map is not None and self.map_collision_weight > 0:
             cost = cost + self.map_collision_weight * self.map_collisions(imagination)
