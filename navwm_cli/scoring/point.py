@@ -5,15 +5,16 @@ Cost per candidate::
     distance_weight * || end_xy - goal_xy ||                    (odometry frame, metres)
   + obstacle_weight * mean_t relu(min_clearance - centre_depth_t)
 
-With ``memory=true`` (the default; ``memory=false`` is the paper's straight-line cost) the first term is instead the shortest-path length from ``end_xy`` to the goal
-on the occupancy map the robot builds from its own depth frames as it drives
-(:class:`navwm_cli.scoring.memory.DepthMap`, filled through ``observe``): the straight line has a
-local minimum against any wall between the robot and the goal, the map's path goes round what has
-been seen. A candidate whose imagined waypoints drive into a mapped obstacle is measured from
-where it would stop, its last waypoint before it (a world model may imagine driving through a
-wall to the goal's side of it; the real robot stops there), and pays ``map_collision_weight``
-times the fraction of its waypoints inside obstacles inflated by the robot's radius + 5 cm. Until a frame with an obstacle in it is
-observed (and in a one-off ``navwm plan``) the cost equals the straight-line one.
+With ``memory=true`` (the default; ``memory=false`` is the paper's straight-line cost) the first
+term is instead the shortest-path length to the goal on the occupancy map the robot builds from
+its own depth frames as it drives (:class:`navwm_cli.scoring.memory.DepthMap`, filled through
+``observe``): the straight line has a local minimum against any wall between the robot and the
+goal, the map's path goes round what has been seen. A candidate whose imagined waypoints drive
+into a mapped obstacle is measured from where it would stop, its last waypoint before it (a
+world model may imagine driving through a wall to the goal's side of it; the real robot stops
+there), and pays ``map_collision_weight`` times the fraction of its waypoints inside obstacles
+inflated by the robot's radius + 5 cm. Until a frame with an obstacle in it is observed (and in
+a one-off ``navwm plan``) the cost equals the straight-line one.
 
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
 ``centre_depth_t`` is the mean metric depth of the central ``center`` fraction (height and width)
