@@ -181,3 +181,29 @@ def test_localisation_ignores_the_revisit_penalty():
     wrapped = resolve_scorer("latent-l2:pool=8,revisit=1.0", "image")
     wrapped.observe(frame, None, np.zeros(3), RobotConfig())  # a visit at the origin, where localisation "ends"
     np.testing.assert_array_equal(scorer_distance(wrapped)(frame, nodes), scorer_distance(wrapped.inner)(frame, nodes))
+
+
+def test_avoid_seen_penalises_driving_into_what_the_depth_camera_showed():
+    from navwm_cli.planning.command import resolve_scorer
+    from navwm_cli.scoring.revisit import AvoidSeen, Revisit
+
+    scorer = resolve_scorer("latent-l2:pool=8,revisit=0.05,avoid_seen=1", "image")
+    assert isinstance(scorer, AvoidSeen) and isinstance(scorer.inner, Revisit) and scorer.scorer_id == "latent-l2"
+    rng = np.random.default_rng(2)
+    goal = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    im = imagination_ending_at(np.array([[2.0, 0.0], [0.0, 2.0]]))  # into the wall at x = 1 / along it
+    im.pose = np.array([0.0, 0.0, 0.0])
+    im.rgb = np.broadcast_to(goal, (2, 3, 64, 64, 3)).copy()  # both look like the goal
+    state = scorer.encode_goal(goal)
+    np.testing.assert_array_equal(scorer.score(im, state), scorer.inner.score(im, state))  # nothing seen yet
+    scorer.map = wall_map(1.0, 0.5)
+    extra = scorer.score(im, state) - scorer.inner.score(im, state)
+    # waypoints at x = 0, 1, 2: the one at x = 1 drives in, and so does everything after it
+    np.testing.assert_allclose(extra, [2 / 3, 0.0], atol=1e-12)
+    with NavEnv(empty_room(4.0, 4.0)) as env:
+        env.set_pose([2.0, 2.0, 0.0])
+        obs = env.render()
+        scorer.reset()
+        assert not scorer.map.occupied.any()
+        scorer.observe(obs.rgb, obs.depth, np.zeros(3), env.robot)  # the far wall, 2 m ahead
+        assert scorer.map.occupied.any()

@@ -40,7 +40,8 @@ def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
     """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated.
 
     ``scorer_id`` may carry constructor options: ``latent-l2:pool=8``. The options ``revisit`` and
-    ``revisit_radius`` belong to no scorer: they wrap it in :class:`~navwm_cli.scoring.revisit.Revisit`.
+    ``revisit_radius`` belong to no scorer: they wrap it in :class:`~navwm_cli.scoring.revisit.Revisit`;
+    ``avoid_seen`` wraps it (outermost) in :class:`~navwm_cli.scoring.revisit.AvoidSeen`.
     """
     from navwm_cli.plugins import get_registry
 
@@ -53,6 +54,7 @@ def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
     if cls.goal_kind != goal_kind:
         raise PlanningError(f"--scorer {scorer_id!r} scores {cls.goal_kind} goals, but a {goal_kind} goal was given")
     revisit = {k: options.pop(k) for k in ("revisit", "revisit_radius") if k in options}
+    avoid_seen = options.pop("avoid_seen", None)
     try:
         scorer = cls(**options)
     except TypeError as exc:
@@ -61,6 +63,10 @@ def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
         from navwm_cli.scoring.revisit import Revisit
 
         scorer = Revisit(scorer, revisit.get("revisit", 0.0), revisit.get("revisit_radius", 0.3))
+    if avoid_seen is not None:
+        from navwm_cli.scoring.revisit import AvoidSeen
+
+        scorer = AvoidSeen(scorer, avoid_seen)
     return scorer
 
 

@@ -123,6 +123,13 @@ class DepthMap:
             cache[margin] = self.grid.inflate(self.robot_radius + margin).occupied
         return cache[margin]
 
+    def entering(self, path: np.ndarray) -> np.ndarray:
+        """(N, L) bool for odometry paths (N, L + 1, 2) that start at the robot: True where a waypoint
+        drives into something seen (the map inflated by the robot's radius alone) from free space.
+        Waypoints that stay in contact from the current position on do not count."""
+        contact = self.blocked(margin=0.0)[self.cells(path)]  # (N, L + 1)
+        return contact[:, 1:] & ~contact[:, :-1]
+
     def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) of odometry points ``xy`` (..., 2), clipped to the grid."""
         n = self.occupied.shape[0]
@@ -176,6 +183,16 @@ class DepthMap:
         value = ((1 - fr) * ((1 - fc) * field[row, col] + fc * field[row, col + 1])
                  + fr * ((1 - fc) * field[row + 1, col] + fc * field[row + 1, col + 1]))
         return value + outside
+
+
+def odometry_path(imagination: Any) -> np.ndarray:
+    """(N, L + 1, 2): the current position, then each candidate's waypoints, in the odometry frame."""
+    x, y, yaw = imagination.pose
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = imagination.waypoints[..., :2]  # (N, L, 2) in the current robot frame
+    odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
+    here = np.broadcast_to(np.array([x, y]), (len(odom), 1, 2))
+    return np.concatenate([here, odom], axis=1)
 
 
 class VisitMemory:

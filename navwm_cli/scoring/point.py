@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.memory import DepthMap
+from navwm_cli.scoring.memory import DepthMap, odometry_path
 
 DEPTH_SOURCES = ("auto", "imagination", "provider")
 
@@ -166,20 +166,10 @@ class PointScorer(GoalScorer):
             raise ScorerError(f"scorer 'point': depth must be (N, L, H, W) = ({n}, {length}, H, W), got {depth.shape}")
         return depth
 
-    @staticmethod
-    def _odometry_path(imagination: Imagination) -> np.ndarray:
-        """(N, L + 1, 2): the current position, then each candidate's waypoints, in the odometry frame."""
-        x, y, yaw = imagination.pose
-        c, s = np.cos(yaw), np.sin(yaw)
-        local = imagination.waypoints[..., :2]  # (N, L, 2) in the current robot frame
-        odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
-        here = np.broadcast_to(np.array([x, y]), (len(odom), 1, 2))
-        return np.concatenate([here, odom], axis=1)
-
     def map_collisions(self, imagination: Imagination) -> np.ndarray:
         """(N,) fraction of each candidate's waypoints inside mapped obstacles (inflated by radius + margin)."""
         assert self.map is not None
-        return self.map.blocked()[self.map.cells(self._odometry_path(imagination)[:, 1:])].mean(axis=1)
+        return self.map.blocked()[self.map.cells(odometry_path(imagination)[:, 1:])].mean(axis=1)
 
     def stopping_points(self, imagination: Imagination) -> np.ndarray:
         """(N, 2) where each candidate would stop on the map: its last waypoint before it first drives
@@ -190,9 +180,8 @@ class PointScorer(GoalScorer):
         Waypoints that stay in contact from the current position on do not count as driving in.
         """
         assert self.map is not None
-        path = self._odometry_path(imagination)  # (N, L + 1, 2)
-        contact = self.map.blocked(margin=0.0)[self.map.cells(path)]  # (N, L + 1)
-        entering = contact[:, 1:] & ~contact[:, :-1]  # (N, L): waypoint t enters from free space
+        path = odometry_path(imagination)  # (N, L + 1, 2)
+        entering = self.map.entering(path)  # (N, L)
         stop = np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)  # index into path
         return path[np.arange(len(path)), stop]
 
