@@ -31,11 +31,11 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 def scorer_distance(scorer: GoalScorer) -> Distance:
     """An image scorer's cost as a frame-to-nodes distance (a ``revisit`` wrapper's penalty left out)."""
-    from navwm_cli.scoring.revisit import AvoidSeen, Revisit
+    from navwm_cli.scoring.revisit import EpisodeWrapper
 
     if scorer.goal_kind != "image":
         raise PlanningError(f"localisation needs an image scorer, but {scorer.scorer_id!r} scores {scorer.goal_kind} goals")
-    while isinstance(scorer, Revisit | AvoidSeen):  # where the robot was says nothing about which node a frame shows
+    while isinstance(scorer, EpisodeWrapper):  # where the robot was says nothing about which node a frame shows
         scorer = scorer.inner
 
     def distance(frame: np.ndarray, images: np.ndarray) -> np.ndarray:

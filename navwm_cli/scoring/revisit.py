@@ -26,48 +26,20 @@ from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.memory import DepthMap, VisitMemory, odometry_path
 
 
-class Revisit(GoalScorer):
-    """``scorer``'s cost + ``weight`` x the visit density at each candidate's end point."""
+class EpisodeWrapper(GoalScorer):
+    """A scorer wrapped with a weighted penalty from a per-episode memory; reports as the scorer it wraps.
 
-    scorer_id: ClassVar[str] = "revisit"
+    Subclasses set ``option`` (the spec option's name), build their memory in ``__init__`` and
+    implement ``forget``, ``remember`` and ``penalty``.
+    """
 
-    def __init__(self, scorer: GoalScorer, weight: float, radius: float = 0.3) -> None:
-        if isinstance(weight, bool) or not isinstance(weight, int | float) or not np.isfinite(weight) or weight < 0:
-            raise ScorerError(f"scorer {getattr(scorer, 'scorer_id', '?')!r}: revisit must be a finite weight >= 0, "
-                              f"got {weight!r}")
-        self.inner, self.weight = scorer, float(weight)
-        self.visits = VisitMemory(radius)
-        self.scorer_id = scorer.scorer_id  # type: ignore[misc]  # reports as the scorer it wraps
-        self.goal_kind = scorer.goal_kind  # type: ignore[misc]
-        self.batch_relative = getattr(scorer, "batch_relative", False)  # type: ignore[misc]
-
-    def encode_goal(self, goal: Any) -> Any:
-        return self.inner.encode_goal(goal)
-
-    def reset(self) -> None:
-        self.inner.reset()
-        self.visits.reset()
-
-    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
-        self.inner.observe(rgb, depth, pose, robot)
-        self.visits.add(pose)
-
-    def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
-        costs = np.asarray(self.inner.score(imagination, goal_state), dtype=np.float64)
-        return costs + self.weight * self.visits.density(imagination.endpoints_odom())
-
-
-class AvoidSeen(GoalScorer):
-    """``scorer``'s cost + ``weight`` x the share of each candidate's waypoints from its first drive into a seen obstacle."""
-
-    scorer_id: ClassVar[str] = "avoid-seen"
+    option: ClassVar[str]
 
     def __init__(self, scorer: GoalScorer, weight: float) -> None:
         if isinstance(weight, bool) or not isinstance(weight, int | float) or not np.isfinite(weight) or weight < 0:
-            raise ScorerError(f"scorer {getattr(scorer, 'scorer_id', '?')!r}: avoid_seen must be a finite weight >= 0, "
-                              f"got {weight!r}")
+            raise ScorerError(f"scorer {getattr(scorer, 'scorer_id', '?')!r}: {self.option} must be a finite "
+                              f"weight >= 0, got {weight!r}")
         self.inner, self.weight = scorer, float(weight)
-        self.map = DepthMap()
         self.scorer_id = scorer.scorer_id  # type: ignore[misc]
         self.goal_kind = scorer.goal_kind  # type: ignore[misc]
         self.batch_relative = getattr(scorer, "batch_relative", False)  # type: ignore[misc]
@@ -77,16 +49,63 @@ class AvoidSeen(GoalScorer):
 
     def reset(self) -> None:
         self.inner.reset()
-        self.map.reset()
+        self.forget()
 
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         self.inner.observe(rgb, depth, pose, robot)
-        if depth is not None:
-            self.map.integrate(depth, pose, robot)
+        self.remember(depth, pose, robot)
 
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
         costs = np.asarray(self.inner.score(imagination, goal_state), dtype=np.float64)
+        return costs + self.weight * self.penalty(imagination)
+
+    def forget(self) -> None:
+        raise NotImplementedError
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        raise NotImplementedError
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Revisit(EpisodeWrapper):
+    """``scorer``'s cost + ``weight`` x the visit density at each candidate's end point."""
+
+    option: ClassVar[str] = "revisit"
+
+    def __init__(self, scorer: GoalScorer, weight: float, radius: float = 0.3) -> None:
+        super().__init__(scorer, weight)
+        self.visits = VisitMemory(radius)
+
+    def forget(self) -> None:
+        self.visits.reset()
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        self.visits.add(pose)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        return self.visits.density(imagination.endpoints_odom())
+
+
+class AvoidSeen(EpisodeWrapper):
+    """``scorer``'s cost + ``weight`` x the share of each candidate's waypoints from its first drive into a seen obstacle."""
+
+    option: ClassVar[str] = "avoid_seen"
+
+    def __init__(self, scorer: GoalScorer, weight: float) -> None:
+        super().__init__(scorer, weight)
+        self.map = DepthMap()
+
+    def forget(self) -> None:
+        self.map.reset()
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        if depth is not None:
+            self.map.integrate(depth, pose, robot)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
         if not self.map.occupied.any():
-            return costs
+            return np.zeros(len(imagination))
         hit = np.maximum.accumulate(self.map.entering(odometry_path(imagination)), axis=1)  # (N, L) from the first hit on
-        return costs + self.weight * hit.mean(axis=1)
+        return hit.mean(axis=1)
