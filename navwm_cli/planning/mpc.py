@@ -129,12 +129,12 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     while not success and not stopped and steps < config.max_steps:
         warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
         context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
-        pose = odometry_pose(start, env.pose)
+        odom = odometry_pose(start, env.pose)
         if scorer is not None:
-            scorer.observe(observation.rgb, observation.depth, pose, env.robot)
+            scorer.observe(observation.rgb, observation.depth, odom, env.robot)
         if navigator is not None:
             goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
-        plan = cem.plan(model, context, goal_state, scorer, pose=pose,
+        plan = cem.plan(model, context, goal_state, scorer, pose=odom,
                         warm_start=warm, seed=seed * 100003 + len(plans))
         plans.append(plan)
         stopped = len(plan.velocities) == 0
