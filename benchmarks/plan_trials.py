@@ -9,7 +9,7 @@ rate, SPL, collisions, steps and time per plan step is printed.
     python benchmarks/plan_trials.py --checkpoint runs/unet3d-tiny-apt7
 
 Scorers (printed in the output): by default the registered, weight-free
-``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05`` for image goals and ``point`` (with its
+``navwm_cli.planning.command.WEIGHT_FREE_IMAGE_SCORER`` for image goals and ``point`` (with its
 occupancy memory) for point goals; any registered scorer spec with --image-scorer /
 --point-scorer. This file's own scorers reproduce earlier tables of docs/results.md:
 ``pooled-l2`` = mean squared error of 8x8-average-pooled final frames (pixels in [0, 1]) against

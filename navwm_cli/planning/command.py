@@ -17,8 +17,9 @@ from navwm_cli.scoring.base import GoalScorer
 
 DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
 #: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the plan trials):
-#: 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit.
-WEIGHT_FREE_IMAGE_SCORER = "latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05"
+#: 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit + 1 x the
+#: share of waypoints driven into obstacles the real depth has shown.
+WEIGHT_FREE_IMAGE_SCORER = "latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1"
 
 
 def parse_scorer_spec(spec: str) -> tuple[str, dict[str, Any]]:
