@@ -102,7 +102,7 @@ class DepthMap:
         """
         self.robot_radius = float(robot.radius)
         xy = self.points(depth, pose, float(robot.fov_deg), float(robot.camera_height))
-        cells = np.floor((xy - np.asarray(self.origin)) / self.resolution + 0.5).astype(np.int64)  # (M, 2) col, row
+        cells = self._index(xy)  # (M, 2) col, row
         n = self.occupied.shape[0]
         inside = (cells >= 0).all(axis=1) & (cells < n).all(axis=1)
         rows, cols = cells[inside, 1], cells[inside, 0]
@@ -130,11 +130,13 @@ class DepthMap:
         contact = self.blocked(margin=0.0)[self.cells(path)]  # (N, L + 1)
         return contact[:, 1:] & ~contact[:, :-1]
 
+    def _index(self, xy: Any) -> np.ndarray:
+        """(..., 2) integer (col, row) of the cells containing odometry points ``xy`` (..., 2), unclipped."""
+        return np.floor((np.asarray(xy, dtype=np.float64) - np.asarray(self.origin)) / self.resolution + 0.5).astype(np.int64)
+
     def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) of odometry points ``xy`` (..., 2), clipped to the grid."""
-        n = self.occupied.shape[0]
-        c = np.clip(np.floor((np.asarray(xy) - np.asarray(self.origin)) / self.resolution + 0.5), 0, n - 1)
-        c = c.astype(np.int64)
+        c = np.clip(self._index(xy), 0, self.occupied.shape[0] - 1)
         return c[..., 1], c[..., 0]
 
     def cost_to_go(self, goal: Any) -> np.ndarray:
@@ -145,8 +147,8 @@ class DepthMap:
             return self._field
         n = self.occupied.shape[0]
         step = np.where(self.blocked(), self.blocked_cost, 1.0) * self.resolution  # (n, n) metres per cell crossed
-        col, row = (int(np.clip(np.floor((v - o) / self.resolution + 0.5), 0, n - 1))
-                    for v, o in zip((gx, gy), self.origin, strict=True))
+        rows, cols = self.cells(np.array([gx, gy]))
+        row, col = int(rows), int(cols)
         p = 2  # padding, so that shifted views need no bounds checks
         field = np.full((n + 2 * p, n + 2 * p), np.inf)
         edge = np.pad(step, p, constant_values=np.inf)
