@@ -61,12 +61,18 @@ class Imagination:
             None if self.latents is None else self.latents[index], self.current,
         )
 
+    def path_odom(self) -> np.ndarray:
+        """(N, L + 1, 2): the current position, then each candidate's waypoints, in the odometry frame."""
+        x, y, yaw = self.pose
+        c, s = np.cos(yaw), np.sin(yaw)
+        local = self.waypoints[..., :2]  # (N, L, 2) in the current robot frame
+        odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
+        here = np.broadcast_to(np.array([x, y], dtype=odom.dtype), (len(odom), 1, 2))
+        return np.concatenate([here, odom], axis=1)
+
     def endpoints_odom(self) -> np.ndarray:
         """(N, 2) final positions of the candidates in the odometry frame."""
-        x, y, yaw = self.pose
-        end = self.waypoints[:, -1, :2]  # (N, 2) in the current robot frame
-        c, s = np.cos(yaw), np.sin(yaw)
-        return np.stack([x + c * end[:, 0] - s * end[:, 1], y + s * end[:, 0] + c * end[:, 1]], axis=1)
+        return self.path_odom()[:, -1]
 
 
 class GoalScorer:

@@ -187,16 +187,6 @@ class DepthMap:
         return value + outside
 
 
-def odometry_path(imagination: Any) -> np.ndarray:
-    """(N, L + 1, 2): the current position, then each candidate's waypoints, in the odometry frame."""
-    x, y, yaw = imagination.pose
-    c, s = np.cos(yaw), np.sin(yaw)
-    local = imagination.waypoints[..., :2]  # (N, L, 2) in the current robot frame
-    odom = np.stack([x + c * local[..., 0] - s * local[..., 1], y + s * local[..., 0] + c * local[..., 1]], -1)
-    here = np.broadcast_to(np.array([x, y]), (len(odom), 1, 2))
-    return np.concatenate([here, odom], axis=1)
-
-
 class VisitMemory:
     """Where the robot has been this episode, for a penalty on going back (odometry frame).
 

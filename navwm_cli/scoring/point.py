@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.memory import DepthMap, odometry_path
+from navwm_cli.scoring.memory import DepthMap
 
 DEPTH_SOURCES = ("auto", "imagination", "provider")
 
@@ -169,7 +169,7 @@ class PointScorer(GoalScorer):
     def map_collisions(self, imagination: Imagination) -> np.ndarray:
         """(N,) fraction of each candidate's waypoints inside mapped obstacles (inflated by radius + margin)."""
         assert self.map is not None
-        return self.map.blocked()[self.map.cells(odometry_path(imagination)[:, 1:])].mean(axis=1)
+        return self.map.blocked()[self.map.cells(imagination.path_odom()[:, 1:])].mean(axis=1)
 
     def stopping_points(self, imagination: Imagination) -> np.ndarray:
         """(N, 2) where each candidate would stop on the map: its last waypoint before it first drives
@@ -180,7 +180,7 @@ class PointScorer(GoalScorer):
         Waypoints that stay in contact from the current position on do not count as driving in.
         """
         assert self.map is not None
-        path = odometry_path(imagination)  # (N, L + 1, 2)
+        path = imagination.path_odom()  # (N, L + 1, 2)
         entering = self.map.entering(path)  # (N, L)
         stop = np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)  # index into path
         return path[np.arange(len(path)), stop]

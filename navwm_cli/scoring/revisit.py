@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.memory import DepthMap, VisitMemory, odometry_path
+from navwm_cli.scoring.memory import DepthMap, VisitMemory
 
 
 class EpisodeWrapper(GoalScorer):
@@ -107,5 +107,5 @@ class AvoidSeen(EpisodeWrapper):
     def penalty(self, imagination: Imagination) -> np.ndarray:
         if not self.map.occupied.any():
             return np.zeros(len(imagination))
-        hit = np.maximum.accumulate(self.map.entering(odometry_path(imagination)), axis=1)  # (N, L) from the first hit on
+        hit = np.maximum.accumulate(self.map.entering(imagination.path_odom()), axis=1)  # (N, L) from the first hit on
         return hit.mean(axis=1)
