@@ -58,7 +58,7 @@ def main() -> None:
         env = make_env(args.scene)
         model: Any = OracleModel(env)
     else:
-        from navwm_cli.training.world import WorldModel
+        from navwm_cli.world.model import WorldModel
 
         model = WorldModelAdapter(WorldModel.from_checkpoint(args.checkpoint, device=args.device))
         env = make_env(args.scene, image_size=model.image_size)

@@ -9,7 +9,7 @@ import argparse
 import json
 
 from navwm_cli.evaluation.generation import copy_baseline, evaluate, test_windows
-from navwm_cli.training.world import WorldModel
+from navwm_cli.world.model import WorldModel
 
 
 def main() -> None:

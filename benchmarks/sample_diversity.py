@@ -14,7 +14,7 @@ import json
 import numpy as np
 
 from navwm_cli.evaluation.generation import test_windows
-from navwm_cli.training.world import WorldModel
+from navwm_cli.world.model import WorldModel
 
 
 def main() -> None:

@@ -37,6 +37,7 @@ class CollectSection:
     max_goal_distance: float = 9.0
     noise_v: float = 0.08  # std of Gaussian noise on the expert's v (m/s), for action diversity
     noise_w: float = 0.35  # std of Gaussian noise on the expert's w (rad/s)
+    explore: float = 0.1  # per-step chance of a 2-8 step detour: stop, turn in place or a random arc (sim.expert.Excursions)
     test_fraction: float = 0.1  # share of trajectories in the test split
     jpeg_quality: int = 95  # JPEG quality of the saved frames
     workers: int = 2  # worker processes (0 = in this process)
@@ -59,7 +60,8 @@ class ModelSection:
     overrides: dict[str, Any] = field(default_factory=dict)  # preset fields to change, e.g. {heads: 2}
     codec: str = "pixel"  # image <-> latent codec id (pixel, sd-vae, taesd, or a plugin's)
     codec_options: dict[str, Any] = field(default_factory=lambda: {"factor": 4, "with_depth": True})
-    predict_delta: bool = True  # the model's data are the change from the current frame's latent
+    predict_delta: bool = True  # the model's data are the change from the current frame's latent (or its warp)
+    geometric_prior: bool = False  # unet3d reads the current RGB-D frame reprojected into each future pose (models/prior.py)
 
 
 @dataclass
@@ -88,6 +90,8 @@ class TrainSection:
     keep_last: int = 3  # checkpoints kept
     bf16: Literal["auto", "on", "off"] = "auto"  # auto: CUDA, or a CPU with AMX / AVX512-BF16
     latent_cache: bool = True  # encode each dataset once into a memory-mapped latent store
+    probe_every: int = 100  # steps between action-gain probes on held-out windows (metrics.jsonl); 0 = off
+    probe_windows: int = 32  # held-out windows (the datasets' test split) the probe scores
     seed: int = 0  # batches and noise of step s are a pure function of (seed, s, rank)
 
 
@@ -291,6 +295,9 @@ def check_config(config: Config) -> None:
     _require(t.batch_size >= 1, "train.batch_size", t.batch_size, "at least 1")
     _require(t.lr > 0, "train.lr", t.lr, "a positive learning rate")
     _require(0.0 <= t.ema_decay < 1.0, "train.ema_decay", t.ema_decay, "in [0, 1)")
+    _require(t.probe_every >= 0, "train.probe_every", t.probe_every, "0 (off) or more steps")
+    _require(t.probe_windows >= 2, "train.probe_windows", t.probe_windows, "at least 2 (actions are permuted among them)")
+    _require(0.0 <= c.explore <= 1.0, "collect.explore", c.explore, "a probability in [0, 1]")
     _require(t.log_every >= 1 and t.ckpt_every >= 1, "train.log_every/ckpt_every", (t.log_every, t.ckpt_every), "at least 1")
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")

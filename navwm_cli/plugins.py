@@ -21,7 +21,7 @@ from typing import Any
 import pluggy
 
 from navwm_cli import hookspecs
-from navwm_cli.errors import PluginError
+from navwm_cli.errors import ConfigError, PluginError
 
 log = logging.getLogger(__name__)
 
@@ -187,3 +187,11 @@ def env_factory(name: str) -> Callable[..., Any]:
 def make_env(name: str, **options: Any) -> Any:
     """Build the environment for a scene name such as ``apartment-7``."""
     return env_factory(name)(name, **options)
+
+
+def make_codec(codec_id: str, **options: Any) -> Any:
+    """Build the registered codec ``codec_id`` (``pixel``, ``sd-vae``, ``taesd`` or a plugin's) with its options."""
+    codecs = get_registry().codecs
+    if codec_id not in codecs:
+        raise ConfigError(f"model.codec: got {codec_id!r}, expected one of {sorted(codecs)}")
+    return codecs[codec_id](**options)

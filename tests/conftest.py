@@ -28,6 +28,23 @@ def make_poses(T: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([xy, yaw[:, None]], axis=1)
 
 
+@pytest.fixture(scope="session")
+def sim_dataset(tmp_path_factory):
+    """6 real trajectories of apartment-7 at 32 px, collected by the simulator's expert (with its detours).
+
+    Shared by the tests that need real geometry (the warp baseline, the geometric prior): random
+    pixels cannot tell a model that follows its actions from one that does not.
+    """
+    from navwm_cli.config import load_config
+    from navwm_cli.data.collect import collect
+
+    root = tmp_path_factory.mktemp("sim") / "apartment-7"
+    cfg = load_config(None, ["robot.image_size=32", "collect.trajectories=6", "collect.workers=0",
+                             "collect.min_steps=30", "collect.test_fraction=0.34"])
+    collect(["apartment-7"], root, cfg)
+    return root
+
+
 @pytest.fixture
 def tiny_dataset(tmp_path):
     """A 3-trajectory GNM dataset (no simulator), with splits and dataset.yaml."""

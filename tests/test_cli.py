@@ -57,7 +57,7 @@ def test_collect_then_check(tmp_path):
     out = tmp_path / "apt"
     r = navwm("collect", "--scene", "apartment-3", "-n", "3", "-j", "0", "--out", str(out), "--json", *SMALL)
     [result] = json.loads(r.stdout)
-    assert result["trajectories"] == 3 and 0.05 < result["metric_waypoint_spacing"] < 0.2
+    assert result["trajectories"] == 3 and 0.02 < result["metric_waypoint_spacing"] < 0.2  # detours stop and turn
     for f in ("dataset.yaml", "preview.png", "contact_sheet.png", "splits/train/traj_names.txt"):
         assert (out / f).exists(), f
     names = fmt.list_trajectories(out)

@@ -59,29 +59,39 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
     assert list(rep["metrics"]) == ["psnr", "ssim", "lpips", "fid"]  # table order, whatever the option's order
     fid = rep["metrics"]["fid"]["skipped"]
     assert str(torch_home / "hub" / "checkpoints" / INCEPTION_FILE) in fid and "--inception" in fid
-    assert [m["method"] for m in rep["methods"]] == ["copy-current-frame", "run"]
-    copy, model = rep["methods"]
+    assert [m["method"] for m in rep["methods"]] == ["copy-current-frame", "warp", "run"]  # the data have depth
+    copy, warp, model = rep["methods"]
     assert rep["windows"] == 3 and rep["horizon"] == 11 and rep["image_size"] == 32  # test trajectory: t = 0, 8, 16
-    for m in (copy, model):
+    for m in (copy, warp, model):
         assert set(m["metrics"]) == {"psnr", "ssim", "lpips"}
         assert all(len(v["per_index"]) == 11 for v in m["metrics"].values())
         assert m["latency_s"] > 0
-    assert copy["parameters"] == 0 and model["parameters"] > 1000
+    assert copy["parameters"] == 0 and warp["parameters"] == 0 and model["parameters"] > 1000
+    assert copy["action_gain"] is None  # copy reads no actions
+    for m in (warp, model):
+        assert set(m["action_gain"]) == {"psnr", "ssim", "lpips"}
+        assert len(m["action_gain"]["psnr"]["per_index"]) == 11
 
     # the same windows through the quick PSNR path, independently
     method, wm = world_model_method(tiny_run)
     ds, idx = gen.test_windows([tiny_dataset], wm.cfg.data, wm.image_size)
     assert model["parameters"] == sum(p.numel() for p in wm.model.parameters()) == method.parameters
-    for row, predict in [(copy, copy_baseline), (model, method.predict)]:
+    for row, predict in [(copy, copy_baseline), (model, method.predict), (warp, gen.warp_method(wm.cfg).predict)]:
         quick = evaluate(predict, ds, idx, row["method"])
         np.testing.assert_allclose(row["metrics"]["psnr"]["per_index"], quick.psnr_per_index, atol=1e-3)
+        if row is not copy:  # the action gain is exactly true minus permuted, on the same windows
+            wrong = evaluate(predict, ds, idx, row["method"], shuffle_actions=True)
+            np.testing.assert_allclose(row["action_gain"]["psnr"]["per_index"],
+                                       np.subtract(quick.psnr_per_index, wrong.psnr_per_index), atol=2e-3)
     assert copy["metrics"]["lpips"]["per_index"][0] < model["metrics"]["lpips"]["per_index"][0]  # untrained model
 
     grid = np.asarray(Image.open(out / "grid.png"))
-    assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 3 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 3 x 3 frames
+    assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 4 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 4 x 3 frames
 
     table = navwm(*args[:-4], "--metrics", "psnr,fvd").stdout
     assert "PSNR dB ↑ per future frame" in table and "copy-current-frame" in table and "t+11" in table
+    flat = " ".join(table.split())  # rich wraps headers in a narrow terminal
+    assert "action gain per future frame" in flat and "0 means the actions are ignored" in flat
     assert "fvd skipped: I3D weights missing" in table
 
 
@@ -114,7 +124,7 @@ def test_set_metrics_per_index_pooled_and_per_clip(tiny_dataset):
         seen.append(x.shape)
         return x.reshape(len(x), -1)[:, ::97].astype(np.float64)  # a few pixel values as features
 
-    def shifted(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def shifted(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
         return (copy_baseline(context, actions) // 2).astype(np.uint8)
 
     metrics = {"fid": SetMetric("fid", pixels, "frame"), "fvd": SetMetric("fvd", pixels, "clip")}
@@ -146,3 +156,25 @@ def test_missing_weights_skip_only_their_metric(tmp_path, monkeypatch):
     else:
         assert "needs the dreamsim package" in skipped["dreamsim"]
     assert "rgb_imagenet.pt" in skipped["fvd"] and INCEPTION_FILE in skipped["fid"]
+
+
+def test_action_gain_is_zero_for_a_model_that_ignores_actions_and_positive_for_geometry(sim_dataset):
+    """The control that exposes an action-blind model: copy scored as if it read actions gains exactly 0;
+    the warp, which follows its actions by construction, gains on the real simulator's windows."""
+    cfg = load_config(None, ["robot.image_size=32"])
+    ds, idx = gen.test_windows([sim_dataset], cfg.data, 32, every=4, split="all")
+    assert ds.with_depth and len(idx) >= 4
+    methods = [Method("blind", copy_baseline), gen.warp_method(cfg)]
+    rep, _ = benchmark(methods, ds, idx, load_metrics(["psnr"])[0], latency_runs=0)
+    blind, warp = rep.methods
+    assert blind.action_gain["psnr"]["overall"] == 0.0 and blind.action_gain["psnr"]["late"] == 0.0
+    assert warp.action_gain["psnr"]["overall"] > 1.0
+    assert warp.metrics["psnr"]["overall"] > blind.metrics["psnr"]["overall"]
+
+
+def test_derangement_moves_every_window():
+    for n in (2, 3, 10, 97):
+        perm = gen.derangement(n, seed=n)
+        assert sorted(perm) == list(range(n)) and not np.any(perm == np.arange(n))
+    with pytest.raises(Exception, match="at least 2 windows"):
+        gen.derangement(1)

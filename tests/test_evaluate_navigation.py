@@ -103,6 +103,16 @@ def test_parse_method_and_shard():
     assert (m.name, m.kind, m.checkpoint) == ("tiny", "world-model", "shipped")
     with pytest.raises(ConfigError, match="reserved"):
         parse_method("oracle=runs/x")
+    assert (parse_method("warp").kind, parse_method("copy").kind) == ("warp", "copy")
+    m = parse_method("blind=runs/x")
+    assert (m.name, m.kind, m.checkpoint) == ("blind", "blind", "runs/x")
+    m = parse_method("b2=blind:shipped")
+    assert (m.name, m.kind, m.checkpoint, m.learned) == ("b2", "blind", "shipped", True)
+    for reserved in ("warp=runs/x", "copy=runs/x"):
+        with pytest.raises(ConfigError, match="reserved"):
+            parse_method(reserved)
+    with pytest.raises(ConfigError, match="no checkpoint after blind"):
+        parse_method("b=blind:")
     assert parse_shard("1/3") == (1, 3)
     for bad in ("3/3", "a/b", "1"):
         with pytest.raises(ConfigError, match="--shard"):
@@ -195,3 +205,16 @@ def test_killed_evaluation_resumes_without_redoing_or_losing_episodes(tmp_path):
     ids = [json.loads(line)["episode_id"] for line in lines]
     assert len(ids) == 3 and len(set(ids)) == 3
     assert json.loads(r.stdout)["summary"]["oracle"]["point"]["episodes"] == 3
+
+
+def test_the_controls_drive_the_same_episodes(tmp_path):
+    """warp and copy (no weights) and the shipped model's blind control, through the real planner and simulator."""
+    cfg = small_eval(methods=[parse_method(m) for m in ("warp", "copy", "blind=shipped")], tasks=["point"],
+                     episodes=1, gifs=0, wm_mean=True)
+    run_navigation(cfg, tmp_path)
+    records = {r["method"]: r for r in load_records(tmp_path)}
+    assert set(records) == {"warp", "copy", "blind"}
+    assert {r["kind"] for r in records.values()} == {"warp", "copy", "blind"}
+    assert len({r["episode_id"] for r in records.values()}) == 1
+    for r in records.values():
+        assert r["plan_steps"] >= 1 and len(r["trajectory"]) == r["steps"] + 1

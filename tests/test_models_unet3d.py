@@ -115,9 +115,9 @@ def test_temporal_attention_is_windowed_and_global_on_small_maps():
         block = TemporalTransformer(8, 2, window, 4, 0.0)
         torch.nn.init.normal_(block.proj_out.weight, std=0.3)
         block.norm = torch.nn.Identity()  # its per-frame statistics couple all pixels of a frame
-        x = torch.randn(1, 8, 3, 8, 8, requires_grad=True)
-        (grad,) = torch.autograd.grad(block(x, times)[:, :, 2, 0, 0].sum(), x)
-        return grad.abs().sum(dim=1)[0]  # (T, H, W)
+        x = torch.randn(3, 8, 8, 8, requires_grad=True)  # (B*T, C, H, W): frames travel as the batch
+        (grad,) = torch.autograd.grad(block(x, times)[2, :, 0, 0].sum(), x)
+        return grad.abs().sum(dim=1)  # (T, H, W)
 
     local = reach(4)
     assert local[0, :4, :4].sum() > 0  # same window, another frame

@@ -146,3 +146,25 @@ def test_world_model_adapter_scales_positions_and_ignores_velocities():
     assert seen["mean"] is False
     WorldModelAdapter(FakeWorldModel(), action_scale=0.25, mean=True).imagine(np.zeros((1, 1, 4, 4, 3), np.uint8), actions[:1])
     assert seen["mean"] is True
+
+
+def test_context_depth_reaches_the_model_only_when_given():
+    """RGB-D models get the observations' depth (aligned with the padded context); depth-free fakes get nothing."""
+    seen = {}
+
+    class DepthModel(SpyModel):
+        context_frames = 2
+
+        def imagine(self, context, actions, velocities=None, seed=0, **kw):
+            seen.update(kw)
+            n = len(actions)
+            return {"rgb": np.zeros((n, 11, 4, 4, 3), np.uint8), "depth": None, "latents": None}
+
+    scorer = EndpointScorer()
+    CEM(CEMConfig(iterations=1)).plan(DepthModel(), FRAME, np.zeros(2), scorer)
+    assert seen == {}
+    depth = np.full((4, 4), 1.5, np.float32)
+    CEM(CEMConfig(iterations=1, samples=6)).plan(DepthModel(), FRAME, np.zeros(2), scorer, context_depth=depth)
+    assert seen["context_depth"].shape == (6, 2, 4, 4) and np.all(seen["context_depth"] == 1.5)  # padded to Tc = 2
+    with pytest.raises(PlanningError, match="context_depth must be"):
+        CEM().plan(DepthModel(), FRAME, np.zeros(2), scorer, context_depth=np.zeros((3, 3)))

@@ -91,3 +91,10 @@ def test_mjcf_has_textured_floors_lights_and_no_shadows() -> None:
 def test_negative_seed_rejected() -> None:
     with pytest.raises(SimError, match="seed"):
         generate_apartment(-1)
+
+
+def test_every_seed_to_200_generates_with_doors_that_fit_their_walls() -> None:
+    """apartment-18 once crashed: a 1.5-1.7 m shared wall had no room for a 1.1 m door and its margins."""
+    for seed in range(200):
+        spec = generate_apartment(seed)
+        assert all(0.9 <= d.width <= 1.1 for d in spec.doors), seed

@@ -20,7 +20,8 @@ from navwm_cli.evaluation.imagine import parse_velocities
 from navwm_cli.training import checkpoint as ckpt
 from navwm_cli.training.checkpoint import CheckpointError
 from navwm_cli.training.loop import lr_at, train
-from navwm_cli.training.world import WorldModel, WorldModelTask, finetune_setup
+from navwm_cli.training.world import WorldModelTask, finetune_setup
+from navwm_cli.world.model import WorldModel
 
 from .test_cli import navwm
 

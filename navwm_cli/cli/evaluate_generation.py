@@ -21,6 +21,7 @@ PathOpt = Optional[Path]
 def generation(
     checkpoint: Annotated[list[str], typer.Option("--checkpoint", help="World-model checkpoint or run directory (`shipped` for navwm's); repeat to compare.")],
     data: Annotated[list[Path], typer.Option("--data", help="GNM dataset whose test split is evaluated (repeatable).")],
+    split: Annotated[str, typer.Option("--split", help="Trajectories evaluated: test, train, or all (for scenes no model saw).")] = "test",
     out_dir: OutOpt = Path("out/evaluate-generation"),
     limit: Annotated[Optional[int], typer.Option("--limit", help="At most this many windows (default: all).", show_default=False)] = None,
     every: Annotated[int, typer.Option("--every", help="One window every N frames of each test trajectory.")] = 8,
@@ -38,9 +39,11 @@ def generation(
     seed: Annotated[int, typer.Option("--seed")] = 0,
     json_: JsonOpt = False,
 ) -> None:
-    """Every metric per future frame, parameters and 11-frame latency for each checkpoint and the copy baseline.
+    """Every metric per future frame, parameters and 11-frame latency for each checkpoint, copy and warp.
 
-    Writes OUT/grid.png (context, ground truth, each method) and OUT/generation.json.
+    Beside each metric, the action gain: the metric with each window's own actions minus with
+    another window's (a model that ignores its actions gains 0). Writes OUT/grid.png (context,
+    ground truth, each method) and OUT/generation.json.
     """
     from navwm_cli.evaluation.generation import MetricWeights, evaluate_generation, parse_metrics
 
@@ -57,7 +60,7 @@ def generation(
 
         report = evaluate_generation(checkpoint, data, out_dir, names, weights, limit=limit, every=every,
                                      steps=steps, mean=mean, seed=seed, device=device, batch=batch, samples=samples,
-                                     progress=progress)
+                                     progress=progress, split=split)
     result = report.to_dict()
     if json_:
         print_json(result)
@@ -81,20 +84,34 @@ def _latency(seconds: float | None) -> str:
 def render_report(r: dict[str, Any]) -> None:
     ran = [k for k, v in r["metrics"].items() if not v["skipped"]]
     horizon = r["horizon"]
+    gains = [k for k in ran if any((m.get("action_gain") or {}).get(k) for m in r["methods"])]
     table = Table("method", "params", f"latency ({horizon} frames)", *[LABELS[k] for k in ran],
+                  *[f"{LABELS[k].split()[0]} action gain (6-{horizon})" for k in gains],
                   title=f"{r['windows']} windows, {horizon} future frames at {r['image_size']} px, "
                         f"{r['settings']['sampler']}")
     for m in r["methods"]:
         params = f"{m['parameters'] / 1e6:.2f}M" if m["parameters"] else "0"
+        gain = m.get("action_gain") or {}
         table.add_row(escape(m["method"]), params, _latency(m["latency_s"]),
-                      *[_fmt(m["metrics"][k]["overall"], k) for k in ran])
+                      *[_fmt(m["metrics"][k]["overall"], k) for k in ran],
+                      *[f"{_fmt(gain[k]['overall'], k)} ({_fmt(gain[k]['late'], k)})" if k in gain else "-"
+                        for k in gains])
     out.print(table)
+    if gains:
+        out.print("action gain: the metric with each window's own actions minus with another window's "
+                  "(all frames; frames 6-11 in brackets); 0 means the actions are ignored")
     for k in ran:
         if r["methods"][0]["metrics"][k]["per_index"] is None:
             continue
         per = Table("frame", *[escape(m["method"]) for m in r["methods"]], title=f"{LABELS[k]} per future frame")
         for i in range(horizon):
             per.add_row(f"t+{i + 1}", *[_fmt(m["metrics"][k]["per_index"][i], k) for m in r["methods"]])
+        out.print(per)
+    for k in gains:
+        with_gain = [m for m in r["methods"] if (m.get("action_gain") or {}).get(k)]
+        per = Table("frame", *[escape(m["method"]) for m in with_gain], title=f"{LABELS[k]} action gain per future frame")
+        for i in range(horizon):
+            per.add_row(f"t+{i + 1}", *[_fmt(m["action_gain"][k]["per_index"][i], k) for m in with_gain])
         out.print(per)
     for k, v in r["metrics"].items():
         if v["skipped"]:

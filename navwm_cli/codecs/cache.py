@@ -26,10 +26,9 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from navwm_cli.codecs.base import Codec, CodecError, images_from_uint8
-from navwm_cli.data.format import count_frames, list_trajectories, load_frame, read_depth
+from navwm_cli.data.format import count_frames, list_trajectories, load_frame, read_depth, resize_depth
 
 CACHE_VERSION = 1
 CACHE_DIR = Path(".cache") / "latents"
@@ -69,11 +68,8 @@ def _remove_leftovers(base: Path, key: str) -> None:
 
 
 def _resize_depth(depth: np.ndarray, size: int) -> torch.Tensor:
-    """(T, H, W) metres -> (T, size, size), nearest neighbour (no depth is invented at edges)."""
-    d = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[:, None]  # (T, 1, H, W)
-    if d.shape[-2:] != (size, size):
-        d = F.interpolate(d, size=(size, size), mode="nearest")
-    return d[:, 0]  # (T, size, size)
+    """(T, H, W) metres -> (T, size, size) tensor, nearest neighbour (:func:`navwm_cli.data.format.resize_depth`)."""
+    return torch.from_numpy(resize_depth(depth, size))
 
 
 class LatentCache:

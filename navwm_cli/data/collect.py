@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, int, int], None]  # (scene, done, total)
 
 # Settings that change what trajectory i contains; a resumed run must match them.
-_STABLE_KEYS = ("min_steps", "max_steps", "min_goal_distance", "max_goal_distance", "noise_v", "noise_w", "seed")
+_STABLE_KEYS = ("min_steps", "max_steps", "min_goal_distance", "max_goal_distance", "noise_v", "noise_w", "explore", "seed")
 
 
 def parse_scenes(spec: str, prefix: str = "apartment") -> list[str]:
@@ -108,7 +108,7 @@ def collect_one(env: Any, scene: str, i: int, cfg: CollectSection, out: Path) ->
                 break
         if goal is None:
             continue
-        roll = rollout_expert(env, start, goal, rng, cfg.noise_v, cfg.noise_w, cfg.max_steps)
+        roll = rollout_expert(env, start, goal, rng, cfg.noise_v, cfg.noise_w, cfg.max_steps, explore=cfg.explore)
         if best is None or len(roll.poses) > len(best.poses):
             best, best_goal = roll, goal
         if len(roll.poses) >= cfg.min_steps:
@@ -198,6 +198,7 @@ def _prepare(out: Path, scene: str, config: Config) -> None:
     for key, value in asdict(config.robot).items():
         if key in old_robot and old_robot[key] != value:
             raise DataError(f"{out}: collected with robot.{key}={old_robot[key]!r}, now {value!r}; use another --out")
+    old_collect = {"explore": 0.0, **old_collect}  # collections from before collect.explore had no detours
     for key in _STABLE_KEYS:
         value = getattr(config.collect, key)
         if key in old_collect and old_collect[key] != value:

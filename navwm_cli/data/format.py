@@ -157,6 +157,20 @@ def read_depth(traj_dir: str | Path) -> np.ndarray | None:
         return z["depth"].astype(np.float32)
 
 
+def resize_depth(depth: np.ndarray, size: int | None) -> np.ndarray:
+    """(..., H, W) metres -> (..., size, size) float32, nearest neighbour (no depth is invented at edges).
+
+    Frames are resized on load (:func:`load_frame`); their depth must follow, or geometry breaks.
+    """
+    depth = np.asarray(depth, dtype=np.float32)
+    if size is None or depth.shape[-2:] == (size, size):
+        return depth
+    h, w = depth.shape[-2:]
+    rows = np.minimum(np.floor(np.arange(size) * (h / size)), h - 1).astype(np.int64)  # torch's "nearest" rule
+    cols = np.minimum(np.floor(np.arange(size) * (w / size)), w - 1).astype(np.int64)
+    return np.ascontiguousarray(depth[..., rows[:, None], cols[None, :]])
+
+
 def load_image(path: str | Path, size: int | None = None, what: str = "") -> np.ndarray:
     """Any image file as (H, W, 3) uint8, resized to ``size`` x ``size`` when given.
 

@@ -151,5 +151,5 @@ class WindowDataset:
             depth = fmt.read_depth(traj_dir)
             if depth is None:
                 raise DataError(f"{traj_dir}: with_depth asked but there is no depth.npz")
-            item["depth"] = depth[np.concatenate([w.context, w.future])]  # (C + L, H, W)
+            item["depth"] = fmt.resize_depth(depth[np.concatenate([w.context, w.future])], self.image_size)  # (C + L, H, W)
         return item

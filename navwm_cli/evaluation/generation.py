@@ -1,9 +1,15 @@
-"""Generation quality on held-out windows, for world models side by side and copy-the-current-frame.
+"""Generation quality on held-out windows, for world models side by side with their controls.
 
-The windows are the dataset's test split with uniform sampling (stride 1), taken at a fixed
-stride along each trajectory so that every method sees exactly the same windows. The
-copy baseline predicts every future frame to equal the current one; a world model that does
-not beat it has learned nothing about motion.
+The windows are the dataset's test split (or every trajectory, ``split="all"``, for scenes no
+model saw) with uniform sampling (stride 1), taken at a fixed stride along each trajectory so
+that every method sees exactly the same windows. Two controls sit beside every checkpoint:
+copy-the-current-frame (a world model that does not beat it has learned nothing about motion)
+and, where the data have depth, ``warp``: the current RGB-D frame reprojected into each future
+pose with no weights (a learned RGB-D model that cannot beat it has not learned anything worth
+its cost). Each method that reads actions is also run with the actions permuted across windows
+(a fixed seeded derangement): its *action gain*, metric with true actions minus metric with
+another window's, says whether it follows its commands at all. A model that predicts the
+average future scores the same either way.
 
 ``evaluate`` is the quick PSNR-only pass (``benchmarks/quick_eval.py``); ``benchmark`` runs
 every metric of ``navwm_cli.metrics`` per future-frame index, the parameter count and the
@@ -32,9 +38,13 @@ from navwm_cli.metrics import HIGHER_IS_BETTER, MetricError
 from navwm_cli.metrics.image import psnr
 
 __all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "comparison_grid",
-           "copy_baseline", "evaluate", "evaluate_generation", "load_metrics", "psnr", "test_windows", "world_model_method"]
+           "copy_baseline", "derangement", "evaluate", "evaluate_generation", "load_metrics", "psnr", "test_windows",
+           "warp_method", "world_model_method"]
 
-Predict = Callable[[np.ndarray, np.ndarray], np.ndarray]  # context (N, Tc, H, W, 3), actions (N, L, 4) -> (N, L, H, W, 3)
+#: context (N, Tc, H, W, 3) uint8, actions (N, L, 4), context depth (N, Tc, H, W) metres or None -> (N, L, H, W, 3)
+Predict = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], np.ndarray]
+LATE = slice(5, None)  # future frames 6-11: where following the actions matters most
+SPLITS = ("test", "train", "all")
 
 
 @dataclass
@@ -49,33 +59,66 @@ class GenerationResult:
         return float(np.mean(self.psnr_per_index))
 
 
+def _has_depth(root: Path) -> bool:
+    from navwm_cli.data import format as fmt
+
+    names = fmt.list_trajectories(root)
+    return bool(names) and all((root / n / fmt.DEPTH_FILE).exists() for n in names[:3])
+
+
 def test_windows(roots: list[str | Path], data: DataSection, image_size: int, every: int = 8,
-                 limit: int | None = None) -> tuple[WindowDataset, list[int]]:
-    """The fixed evaluation windows: test split, uniform stride 1, one window every ``every`` frames."""
-    ds = WindowDataset(list(roots), "test", replace(data, sampling="uniform", stride=1), image_size=image_size)
+                 limit: int | None = None, split: str = "test") -> tuple[WindowDataset, list[int]]:
+    """The fixed evaluation windows: ``split`` (test, train or all), uniform stride 1, one window every
+    ``every`` frames. Windows carry the context depth when every dataset has depth."""
+    if split not in SPLITS:
+        raise ConfigError(f"--split {split!r}: expected one of {', '.join(SPLITS)}")
+    with_depth = all(_has_depth(Path(r)) for r in roots)
+    ds = WindowDataset(list(roots), None if split == "all" else split, replace(data, sampling="uniform", stride=1),
+                       image_size=image_size, with_depth=with_depth)
     idx = [i for i, (_k, t) in enumerate(ds.index) if (t - ds.index[0][1]) % every == 0]
     return ds, idx[:limit] if limit else idx
 
 
-def _window_batches(ds: WindowDataset, idx: list[int], batch: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """(frames (N, Tc + L, H, W, 3) uint8, actions (N, L, 4)) for consecutive chunks of ``idx``."""
+def _window_batches(ds: WindowDataset, idx: list[int],
+                    batch: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+    """(frames (N, Tc + L, H, W, 3) uint8, actions (N, L, 4), context depth (N, Tc, H, W) or None)
+    for consecutive chunks of ``idx``."""
+    Tc = ds.cfg.context
     for start in range(0, len(idx), batch):
         items = [ds[i] for i in idx[start:start + batch]]
-        yield np.stack([it["frames"] for it in items]), np.stack([it["actions"] for it in items])
+        depth = np.stack([it["depth"][:Tc] for it in items]).astype(np.float32) if ds.with_depth else None
+        yield np.stack([it["frames"] for it in items]), np.stack([it["actions"] for it in items]), depth
 
 
-def evaluate(predict: Predict, ds: WindowDataset, idx: list[int], method: str, batch: int = 16) -> GenerationResult:
-    """``predict(context (N, Tc, H, W, 3) uint8, actions (N, L, 4)) -> (N, L, H, W, 3) uint8``."""
+def derangement(n: int, seed: int = 0) -> np.ndarray:
+    """A fixed permutation of range(n) with no fixed point (n >= 2): window i gets window perm[i]'s actions."""
+    if n < 2:
+        raise DataError(f"permuting actions across windows needs at least 2 windows, got {n}")
+    order = np.random.default_rng(seed).permutation(n)
+    perm = np.empty(n, dtype=np.int64)
+    perm[order] = np.roll(order, 1)
+    return perm
+
+
+def evaluate(predict: Predict, ds: WindowDataset, idx: list[int], method: str, batch: int = 16,
+             shuffle_actions: bool = False) -> GenerationResult:
+    """Mean PSNR per future frame of ``predict`` on the windows ``idx``; with ``shuffle_actions`` each
+    window gets another window's actions (:func:`derangement`)."""
     scores = []
     Tc = ds.cfg.context
-    for frames, actions in _window_batches(ds, idx, batch):
-        pred = predict(frames[:, :Tc], actions)  # (N, L, H, W, 3)
+    actions_all = np.stack([ds.spec(i).actions for i in idx])  # (windows, L, 4)
+    perm = derangement(len(idx)) if shuffle_actions else np.arange(len(idx))
+    done = 0
+    for frames, _actions, depth in _window_batches(ds, idx, batch):
+        acts = actions_all[perm[done:done + len(frames)]]
+        pred = predict(frames[:, :Tc], acts, depth)  # (N, L, H, W, 3)
         scores.append(psnr(pred, frames[:, Tc:]))  # (N, L)
+        done += len(frames)
     s = np.concatenate(scores)  # (windows, L)
     return GenerationResult(method, s.mean(0).round(3).tolist(), len(s))
 
 
-def copy_baseline(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def copy_baseline(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
     """Every future frame equals the current frame."""
     return np.repeat(context[:, -1:], actions.shape[1], axis=1)
 
@@ -91,21 +134,34 @@ class Method:
     parameters: int = 0  # world-model network parameters (0 for the baseline)
     codec_parameters: int = 0  # image <-> latent codec parameters
     checkpoint: str | None = None
+    reads_actions: bool = True  # also scored with permuted actions (the action gain); copy does not read them
 
 
 def world_model_method(checkpoint: str | Path, name: str | None = None, device: str = "cpu", steps: int = 1,
                        mean: bool = False, seed: int = 0) -> tuple[Method, Any]:
     """A Method imagining with the world model at ``checkpoint``; also returns the WorldModel."""
-    from navwm_cli.training.world import WorldModel
+    from navwm_cli.world.model import WorldModel
 
     wm = WorldModel.from_checkpoint(checkpoint, device=device)
     codec_params = sum(p.numel() for p in wm.codec.parameters()) if hasattr(wm.codec, "parameters") else 0
 
-    def predict(context: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean)["rgb"]
+    def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+        return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean, context_depth=depth)["rgb"]
 
     params = sum(p.numel() for p in wm.model.parameters())
     return Method(name or checkpoint_name(checkpoint), predict, params, codec_params, str(checkpoint)), wm
+
+
+def warp_method(cfg: Any, supersample: int = 2) -> Method:
+    """The ``warp`` baseline for frames like ``cfg``'s (its robot's field of view): no weights."""
+    from navwm_cli.world.controls import WarpWorldModel
+
+    wm = WarpWorldModel(cfg, supersample=supersample)
+
+    def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+        return wm.imagine(context, actions, context_depth=depth)["rgb"]
+
+    return Method("warp", predict)
 
 
 def checkpoint_name(checkpoint: str | Path) -> str:
@@ -125,14 +181,15 @@ def window_config(wm: Any) -> dict[str, Any]:
     return {"image_size": wm.image_size, "context": d.context, "horizon": d.horizon, "normalize": d.normalize}
 
 
-def latency(predict: Predict, context: np.ndarray, actions: np.ndarray, runs: int = 5, warmup: int = 1) -> float:
+def latency(predict: Predict, context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None,
+            runs: int = 5, warmup: int = 1) -> float:
     """Median seconds of ``predict`` on one window (batch 1) over ``runs`` timed calls after ``warmup``."""
     for _ in range(warmup):
-        predict(context, actions)
+        predict(context, actions, depth)
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
-        predict(context, actions)
+        predict(context, actions, depth)
         times.append(time.perf_counter() - t0)
     return float(stats.median(times))
 
@@ -243,6 +300,9 @@ class MethodResult:
     latency_s: float | None  # median seconds to imagine L frames at batch 1
     checkpoint: str | None
     metrics: dict[str, dict[str, Any]]  # name -> {"per_index": [L values] or None, "overall": value}
+    # frame metric -> {"per_index", "overall", "late" (frames 6-11)}: true actions minus permuted (higher-is-better
+    # metrics) or permuted minus true (lower-is-better), so a positive gain always means "follows its actions"
+    action_gain: dict[str, dict[str, Any]] | None = None
 
 
 @dataclass
@@ -320,19 +380,28 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
             return metric.features(np.concatenate([current[:, None], future], axis=1))  # (n, D)
         return metric.features(future.reshape(n * L, *future.shape[2:])).reshape(n, L, -1)  # (n, L, D)
 
-    for frames, actions in _window_batches(ds, idx, batch):
+    gain_of = [m.name for m in methods if m.reads_actions]
+    shuffled: dict[str, dict[str, list[np.ndarray]]] = {m: {k: [] for k in frame_m} for m in gain_of}
+    actions_all = np.stack([ds.spec(i).actions for i in idx])  # (windows, L, 4)
+    perm = derangement(len(idx)) if len(idx) >= 2 else np.arange(len(idx))
+    for frames, actions, depth in _window_batches(ds, idx, batch):
         context, truth, n = frames[:, :Tc], frames[:, Tc:], len(frames)
-        first = first or (context[:1], actions[:1])
+        first = first or (context[:1], actions[:1], None if depth is None else depth[:1])
+        other = actions_all[perm[done:done + n]]  # (n, L, 4) another window's actions
         rows = [p - done for p in keep.positions if done <= p < done + n]
         keep.context += [context[r, -1] for r in rows]
         keep.truth += [truth[r] for r in rows]
         for k, m in set_m.items():
             feats["truth"][k].append(features(m, context[:, -1], truth))
         for method in methods:
-            pred = _check_prediction(method.predict(context, actions), truth, method.name)  # (n, L, H, W, 3)
+            pred = _check_prediction(method.predict(context, actions, depth), truth, method.name)  # (n, L, H, W, 3)
             keep.pred[method.name] += [pred[r] for r in rows]
             for k, m in frame_m.items():
                 scores[method.name][k].append(np.asarray(m.score(pred, truth), dtype=np.float64))  # (n, L)
+            if method.name in shuffled and len(idx) >= 2:
+                wrong = _check_prediction(method.predict(context, other, depth), truth, method.name)
+                for k, m in frame_m.items():
+                    shuffled[method.name][k].append(np.asarray(m.score(wrong, truth), dtype=np.float64))
             for k, m in set_m.items():
                 feats[method.name][k].append(features(m, context[:, -1], pred))
         done += n
@@ -347,10 +416,17 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
             res[k] = {"per_index": s.mean(0).tolist(), "overall": float(s.mean())}
         for k, m in set_m.items():
             res[k] = _frechet_results(np.concatenate(feats["truth"][k]), np.concatenate(feats[method.name][k]), m.per)
+        gain = None
+        if method.name in shuffled and len(idx) >= 2:
+            gain = {}
+            for k in frame_m:
+                sign = 1.0 if HIGHER_IS_BETTER[k] else -1.0
+                g = sign * (np.concatenate(scores[method.name][k]) - np.concatenate(shuffled[method.name][k]))
+                gain[k] = {"per_index": g.mean(0).tolist(), "overall": float(g.mean()), "late": float(g[:, LATE].mean())}
         assert first is not None
         lat = latency(method.predict, *first, runs=latency_runs) if latency_runs > 0 else None
         results.append(MethodResult(method.name, method.parameters, method.codec_parameters, lat, method.checkpoint,
-                                    {k: res[k] for k in METRICS if k in res}))
+                                    {k: res[k] for k in METRICS if k in res}, gain))
     info = {k: {"higher_is_better": HIGHER_IS_BETTER[k], "skipped": skipped.get(k)}
             for k in METRICS if k in metrics or k in skipped}
     report = GenerationReport(roots, len(idx), L, int(ds.image_size or frames.shape[-2]), info, results)
@@ -408,8 +484,9 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
                         metric_names: list[str] | None = None, weights: MetricWeights | None = None,
                         limit: int | None = None, every: int = 8, steps: int = 1, mean: bool = False,
                         seed: int = 0, device: str = "cpu", batch: int = 16, samples: int = 4,
-                        latency_runs: int = 5, progress: Callable[[int, int], None] | None = None) -> GenerationReport:
-    """``navwm evaluate generation``: copy-the-current-frame and each checkpoint on the same test windows.
+                        latency_runs: int = 5, progress: Callable[[int, int], None] | None = None,
+                        split: str = "test") -> GenerationReport:
+    """``navwm evaluate generation``: copy-the-current-frame, warp and each checkpoint on the same windows.
 
     Writes ``grid.png`` (rows samples; columns context, ground truth, each method) and
     ``generation.json`` (the report) to ``out_dir``.
@@ -420,7 +497,7 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         raise ConfigError(f"--limit must be a positive number of windows, got {limit}")
     if steps < 1:
         raise ConfigError(f"--steps must be >= 1, got {steps}")
-    methods, models = [Method("copy-current-frame", copy_baseline)], []
+    methods, models = [Method("copy-current-frame", copy_baseline, reads_actions=False)], []
     for ck in checkpoints:
         method, wm = world_model_method(ck, device=device, steps=steps, mean=mean, seed=seed)
         taken = {m.name for m in methods}
@@ -434,11 +511,14 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         if window_config(wm) != window_config(ref):
             raise ConfigError(f"--checkpoint {ck} has {window_config(wm)} but --checkpoint {ref_ck} has "
                               f"{window_config(ref)}; compare checkpoints that see the same windows")
-    ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit)
+    ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit, split=split)
+    if ds.with_depth:
+        methods.insert(1, warp_method(ref.cfg))
     loaded, skipped = load_metrics(metric_names or list(METRICS), weights, device)
     report, keep = benchmark(methods, ds, idx, loaded, skipped, batch=batch, samples=samples,
                              latency_runs=latency_runs, progress=progress)
     report.settings = {"steps": steps, "mean": mean, "seed": seed, "every": every, "limit": limit, "device": device,
+                       "split": split, "depth": ds.with_depth,
                        "sampler": "posterior mean" if mean else f"{steps}-step shortcut"}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

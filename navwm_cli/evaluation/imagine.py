@@ -60,7 +60,7 @@ def poses_to_actions(poses: np.ndarray) -> np.ndarray:
 def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
                     seed: int = 0, mean: bool = False) -> dict[str, Any]:
-    from navwm_cli.training.world import WorldModel
+    from navwm_cli.world.model import WorldModel
 
     wm = WorldModel.from_checkpoint(checkpoint)
     L, size = wm.cfg.data.horizon, wm.image_size

@@ -10,8 +10,10 @@ run) and writes ``report.md`` / ``report.json`` and a top-down plot per episode.
 
 Methods (``parse_method``): ``oracle`` (the simulator as the world model: the planner's upper
 bound; it renders only each candidate's final frame), ``baseline`` (the task's no-model
-baseline, :data:`~navwm_cli.planning.baselines.BASELINES`), or a world-model checkpoint given as
-``PATH`` or ``NAME=PATH``. Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+baseline, :data:`~navwm_cli.planning.baselines.BASELINES`), a world-model checkpoint given as
+``PATH`` or ``NAME=PATH``, and the controls of :mod:`navwm_cli.world.controls`: ``warp`` (the
+geometric world model, no weights), ``copy`` (current RGB and depth for every candidate) and
+``blind=PATH`` (that checkpoint imagining every candidate standing still). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -38,7 +40,8 @@ from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
-METHOD_KINDS = ("oracle", "baseline", "world-model")
+METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy")
+RESERVED = ("oracle", "baseline", "warp", "copy", "blind")
 RECORDS_GLOB = "records*.jsonl"
 
 
@@ -47,23 +50,36 @@ class Method:
     """One row of the table."""
 
     name: str
-    kind: str  # oracle | baseline | world-model
+    kind: str  # oracle | baseline | world-model | blind | warp | copy
     checkpoint: str | None = None
+
+    @property
+    def learned(self) -> bool:
+        """A checkpoint is loaded (a world model or its blind control)."""
+        return self.kind in ("world-model", "blind")
 
 
 def parse_method(text: str) -> Method:
-    """``oracle``, ``baseline``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run directory, or ``shipped``)."""
+    """``oracle``, ``baseline``, ``warp``, ``copy``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run
+    directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control)."""
     text = text.strip()
-    if text in ("oracle", "baseline"):
+    if text in ("oracle", "baseline", "warp", "copy"):
         return Method(text, text)
     name, sep, path = text.partition("=")
     if not sep:
         name, path = Path(text.rstrip("/")).name or text, text
     if not name or not path:
-        raise ConfigError(f"--method {text!r}: expected oracle, baseline, PATH or NAME=PATH")
-    if name in ("oracle", "baseline"):
+        raise ConfigError(f"--method {text!r}: expected oracle, baseline, warp, copy, PATH, NAME=PATH or blind=PATH")
+    kind = "world-model"
+    if name == "blind":
+        kind = "blind"
+    elif path.startswith("blind:"):
+        kind, path = "blind", path[len("blind:"):]
+    elif name in RESERVED:
         raise ConfigError(f"--method {text!r}: {name!r} is reserved; give the checkpoint another NAME=")
-    return Method(name, "world-model", path)
+    if not path:
+        raise ConfigError(f"--method {text!r}: no checkpoint after blind")
+    return Method(name, kind, path)
 
 
 @dataclass
@@ -202,12 +218,17 @@ class _Runner:
         self.world_models: dict[str, Any] = {}
         self.scorers: dict[str, Any] = {}
 
-    def world_model(self, method: Method) -> Any:
+    def world_model(self, method: Method, env: Any = None) -> Any:
+        """The method's model: a checkpoint (or its blind control), or the warp / copy model for ``env``'s robot."""
+        if method.kind in ("warp", "copy"):
+            from navwm_cli.planning.models import geometric_model
+
+            return geometric_model(method.kind, env.robot)
         if method.name not in self.world_models:
             from navwm_cli.planning.models import load_world_model
 
             self.world_models[method.name] = load_world_model(method.checkpoint, steps=self.cfg.wm_steps,
-                                                              mean=self.cfg.wm_mean)
+                                                              mean=self.cfg.wm_mean, blind=method.kind == "blind")
         return self.world_models[method.name]
 
     def scorer(self, task: str) -> Any:
@@ -219,7 +240,7 @@ class _Runner:
         return self.scorers[task]
 
     def image_size(self, method: Method) -> int:
-        return self.world_model(method).image_size if method.kind == "world-model" else self.cfg.image_size
+        return self.world_model(method).image_size if method.learned else self.cfg.image_size
 
     def setup(self, method: Method, env: Any, task: str) -> tuple[Any, Any, Any, MPCConfig]:
         """(model, scorer, planner, mpc config) for one method on one task in ``env``."""
@@ -231,7 +252,7 @@ class _Runner:
         if method.kind == "baseline":
             r = env.robot
             return None, None, BASELINES[task](r.max_v, r.max_w, r.dt), replace(self.cfg.mpc, stop_on_collision=True)
-        model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method)
+        model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method, env)
         return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
 
     def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:

@@ -15,6 +15,12 @@ Layout (NOW's, which is diffusers' UNet3D with SD-style transformer blocks): eac
 2x spatial downsample (frames are never downsampled); a middle block; and the mirrored up path
 with ``layers_per_block + 1`` ResNet blocks per level fed by skip connections.
 
+Inside the network every frame is one image of the batch: activations are (B*T, C, H, W) in
+channels-last memory, so convolutions and group norms act per frame without reshaping, spatial
+attention reads its (B*T, H*W, C) tokens as a view, and only temporal attention regroups the
+frames (the per-frame 5-D layout with a rearrange around every conv spent a third of a CPU
+forward pass copying). Inputs and outputs stay (B, C, T, H, W).
+
 Read top-down: small blocks, the model, the presets.
 """
 
@@ -62,6 +68,8 @@ class UNet3DConfig(ModelConfig):
     norm_groups: int = 32  # GroupNorm groups; must divide every level's channels
     dropout: float = 0.0  # dropout inside ResNet blocks and attention
     zero_out: bool = False  # zero-initialise the output conv (the model starts by predicting 0)
+    frame_film: bool = False  # FiLM every frame's ResBlocks by the embedding of its own action and offset
+    prior_channels: int = 0  # extra input channels per frame: the geometric prior (models/prior.py); 0 = none
 
     def validate(self) -> None:
         if len(self.channels) != len(self.attention_levels):
@@ -83,6 +91,9 @@ class UNet3DConfig(ModelConfig):
                 raise ModelError(f"heads={self.heads} does not divide attention channels {c}")
         if not 0.0 <= self.dropout < 1.0:
             raise ModelError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.prior_channels and self.prior_channels <= self.in_channels:
+            raise ModelError(f"prior_channels must exceed in_channels ({self.in_channels}): the warped latents plus "
+                             f"at least one mask channel, got {self.prior_channels}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -90,71 +101,65 @@ class UNet3DConfig(ModelConfig):
 # --------------------------------------------------------------------------------------------
 
 
-class FrameConv(nn.Conv2d):
-    """A 2D convolution applied to every frame of a (B, C, T, H, W) video independently."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        T = x.shape[2]
-        x = rearrange(x, "b c t h w -> (b t) c h w")  # (B*T, C, H, W)
-        x = super().forward(x)  # (B*T, C', H', W')
-        return rearrange(x, "(b t) c h w -> b c t h w", t=T)  # (B, C', T, H', W')
+CHANNELS_LAST = torch.channels_last
 
 
-class FrameGroupNorm(nn.GroupNorm):
-    """GroupNorm with statistics per frame, so normalisation never mixes frames (diffusers' UNet3D does the same)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        T = x.shape[2]
-        x = rearrange(x, "b c t h w -> (b t) c h w")  # (B*T, C, H, W)
-        return rearrange(super().forward(x), "(b t) c h w -> b c t h w", t=T)  # (B, C, T, H, W)
+def to_frames(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, T, H, W) -> (B*T, C, H, W) in channels-last memory: every frame is one image of the batch."""
+    return rearrange(x, "b c t h w -> (b t) c h w").contiguous(memory_format=CHANNELS_LAST)
 
 
 class ResBlock(nn.Module):
-    """GroupNorm -> SiLU -> conv3x3 -> time conditioning -> GroupNorm -> SiLU -> dropout -> conv3x3, plus skip."""
+    """GroupNorm -> SiLU -> conv3x3 -> time conditioning -> GroupNorm -> SiLU -> dropout -> conv3x3, plus skip.
+
+    Frames travel as the batch (B*T images), so convolutions and group norms never mix frames
+    (diffusers' UNet3D normalises per frame too).
+    """
 
     def __init__(self, cin: int, cout: int, temb_dim: int, groups: int, dropout: float, scale_shift: bool) -> None:
         super().__init__()
         self.scale_shift = scale_shift
-        self.norm1 = FrameGroupNorm(groups, cin, eps=1e-5)
-        self.conv1 = FrameConv(cin, cout, 3, padding=1)
+        self.norm1 = nn.GroupNorm(groups, cin, eps=1e-5)
+        self.conv1 = nn.Conv2d(cin, cout, 3, padding=1)
         self.time_proj = nn.Linear(temb_dim, cout * (2 if scale_shift else 1))
-        self.norm2 = FrameGroupNorm(groups, cout, eps=1e-5)
+        self.norm2 = nn.GroupNorm(groups, cout, eps=1e-5)
         self.dropout = nn.Dropout(dropout)
-        self.conv2 = FrameConv(cout, cout, 3, padding=1)
-        self.skip = FrameConv(cin, cout, 1) if cin != cout else nn.Identity()
+        self.conv2 = nn.Conv2d(cout, cout, 3, padding=1)
+        self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        h = self.conv1(F.silu(self.norm1(x)))  # (B, Cout, T, H, W)
-        cond = self.time_proj(F.silu(emb))[:, :, None, None, None]  # (B, Cout or 2*Cout, 1, 1, 1)
+        """x (B*T, Cin, H, W); emb (B*T, D): each frame's conditioning (time, step size, and its own action)."""
+        h = self.conv1(F.silu(self.norm1(x)))  # (B*T, Cout, H, W)
+        cond = self.time_proj(F.silu(emb))[:, :, None, None]  # (B*T, k*Cout, 1, 1), k = 2 with scale_shift
         if self.scale_shift:
-            scale, shift = cond.chunk(2, dim=1)  # (B, Cout, 1, 1, 1) each
+            scale, shift = cond.chunk(2, dim=1)  # (B*T, Cout, 1, 1) each
             h = self.norm2(h) * (1 + scale) + shift
         else:
             h = self.norm2(h + cond)
-        h = self.conv2(self.dropout(F.silu(h)))  # (B, Cout, T, H, W)
+        h = self.conv2(self.dropout(F.silu(h)))  # (B*T, Cout, H, W)
         return self.skip(x) + h
 
 
 class Downsample(nn.Module):
-    """Strided 3x3 conv: halves H and W, keeps T."""
+    """Strided 3x3 conv: halves H and W of every frame."""
 
     def __init__(self, channels: int) -> None:
         super().__init__()
-        self.conv = FrameConv(channels, channels, 3, stride=2, padding=1)
+        self.conv = nn.Conv2d(channels, channels, 3, stride=2, padding=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv(x)  # (B, C, T, H/2, W/2)
+        return self.conv(x)  # (B*T, C, H/2, W/2)
 
 
 class Upsample(nn.Module):
-    """Nearest 2x in space (not time), then a 3x3 conv."""
+    """Nearest 2x in space (frames are never resampled), then a 3x3 conv."""
 
     def __init__(self, channels: int) -> None:
         super().__init__()
-        self.conv = FrameConv(channels, channels, 3, padding=1)
+        self.conv = nn.Conv2d(channels, channels, 3, padding=1)
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-        x = F.interpolate(x, size=(x.shape[2], *size), mode="nearest")  # (B, C, T, 2H, 2W)
+        x = F.interpolate(x, size=size, mode="nearest")  # (B*T, C, 2H, 2W)
         return self.conv(x)
 
 
@@ -168,7 +173,7 @@ class SpatialTransformer(nn.Module):
 
     def __init__(self, channels: int, heads: int, context_dim: int, frame_dim: int, groups: int, dropout: float) -> None:
         super().__init__()
-        self.norm = FrameGroupNorm(groups, channels, eps=1e-6)
+        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
         self.proj_in = nn.Linear(channels, channels)
         self.norm1 = nn.LayerNorm(channels)
         self.self_attn = Attention(channels, heads, dropout=dropout)
@@ -180,17 +185,16 @@ class SpatialTransformer(nn.Module):
         self.proj_out = nn.Linear(channels, channels)  # zero-initialised: the block starts as identity
 
     def forward(self, x: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor) -> torch.Tensor:
-        """x (B, C, T, H, W), tokens (B, L, Dc) action tokens, frame_emb (B, T, Df) offset features."""
-        B, _, T, H, _ = x.shape
-        h = rearrange(self.norm(x), "b c t h w -> (b t) (h w) c")  # (B*T, H*W, C)
+        """x (B*T, C, H, W), tokens (B*T, L, Dc) each frame's action tokens, frame_emb (B*T, Df) offset features."""
+        BT, C, H, W = x.shape
+        h = self.norm(x).permute(0, 2, 3, 1).reshape(BT, H * W, C)  # (B*T, H*W, C): a view in channels-last memory
         h = self.proj_in(h)
         h = h + self.self_attn(self.norm1(h))
-        ctx = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc)
-        q_bias = rearrange(self.frame_query(frame_emb), "b t c -> (b t) 1 c")  # (B*T, 1, C)
-        h = h + self.cross_attn(self.norm2(h), context=ctx, q_bias=q_bias)
+        q_bias = self.frame_query(frame_emb)[:, None]  # (B*T, 1, C)
+        h = h + self.cross_attn(self.norm2(h), context=tokens, q_bias=q_bias)
         h = h + self.ff(self.norm3(h))
         h = self.proj_out(h)
-        return x + rearrange(h, "(b t) (h w) c -> b c t h w", b=B, h=H)  # (B, C, T, H, W)
+        return x + h.reshape(BT, H, W, C).permute(0, 3, 1, 2)  # (B*T, C, H, W), channels-last
 
 
 class TemporalTransformer(nn.Module):
@@ -203,7 +207,7 @@ class TemporalTransformer(nn.Module):
     def __init__(self, channels: int, heads: int, window: int, groups: int, dropout: float) -> None:
         super().__init__()
         self.window = window
-        self.norm = FrameGroupNorm(groups, channels, eps=1e-6)
+        self.norm = nn.GroupNorm(groups, channels, eps=1e-6)
         self.proj_in = nn.Linear(channels, channels)
         self.norm1 = nn.LayerNorm(channels)
         self.attn = Attention(channels, heads, dropout=dropout)
@@ -212,24 +216,26 @@ class TemporalTransformer(nn.Module):
         self.proj_out = nn.Linear(channels, channels)  # zero-initialised: the block starts as identity
 
     def forward(self, x: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
-        """x (B, C, T, H, W), times (B, T) frame offsets."""
-        B, _, T, H, W = x.shape
+        """x (B*T, C, H, W), times (B, T) frame offsets."""
+        B, T = times.shape
+        H, W = x.shape[-2:]
         mh, mw = min(self.window, H), min(self.window, W)
         if H % mh or W % mw:
             raise ModelError(f"temporal_window={self.window} does not divide a {H}x{W} feature map")
-        h = rearrange(self.norm(x), "b c t (nh mh) (nw mw) -> (b nh nw) (t mh mw) c", mh=mh, mw=mw)  # (B*nW, T*m*m, C)
+        h = self.norm(x).permute(0, 2, 3, 1)  # (B*T, H, W, C): a view in channels-last memory
+        h = rearrange(h, "(b t) (nh mh) (nw mw) c -> (b nh nw) (t mh mw) c", t=T, mh=mh, mw=mw)  # (B*nW, T*m*m, C)
         nwin = h.shape[0] // B
         pos = repeat(times, "b t -> (b n) (t m)", n=nwin, m=mh * mw)  # (B*nW, T*m*m)
         h = self.proj_in(h)
         h = h + self.attn(self.norm1(h), positions=pos)
         h = h + self.ff(self.norm2(h))
         h = self.proj_out(h)
-        h = rearrange(h, "(b nh nw) (t mh mw) c -> b c t (nh mh) (nw mw)", b=B, nh=H // mh, t=T, mh=mh)
-        return x + h  # (B, C, T, H, W)
+        h = rearrange(h, "(b nh nw) (t mh mw) c -> (b t) (nh mh) (nw mw) c", b=B, nh=H // mh, t=T, mh=mh)
+        return x + h.permute(0, 3, 1, 2)  # (B*T, C, H, W), channels-last
 
 
 class Layer(nn.Module):
-    """One U-Net layer: a ResNet block, then (optionally) spatial and temporal transformers."""
+    """One U-Net layer: a ResBlock, then (optionally) spatial and temporal transformers."""
 
     def __init__(self, cin: int, cout: int, attention: bool, cfg: UNet3DConfig, temb_dim: int, frame_dim: int) -> None:
         super().__init__()
@@ -240,7 +246,8 @@ class Layer(nn.Module):
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor,
                 times: torch.Tensor) -> torch.Tensor:
-        x = self.res(x, emb)  # (B, Cout, T, H, W)
+        """x (B*T, Cin, H, W), emb (B*T, D), tokens (B*T, L, Dc), frame_emb (B*T, Df), times (B, T)."""
+        x = self.res(x, emb)  # (B*T, Cout, H, W)
         if self.spatial is not None:
             x = self.spatial(x, tokens, frame_emb)
             x = self.temporal(x, times)
@@ -253,7 +260,16 @@ class Layer(nn.Module):
 
 
 class UNet3D(nn.Module):
-    """forward(x_t, t, d, context, actions, offsets=None) -> (B, C, L, H, W), all L frames in one pass."""
+    """forward(x_t, t, d, context, actions, offsets=None, prior=None) -> (B, C, L, H, W), all L frames in one pass.
+
+    ``frame_film``: besides cross-attending to the whole action sequence, every frame's ResBlocks
+    are scaled and shifted (FiLM, as DiT's adaLN and NWM condition on actions) by an embedding of
+    its own action and offset added to the time embedding; context frames get the identity pose at
+    their (non-positive) offsets. This reaches every level, the full-resolution one included,
+    where the tiny preset has no attention. ``prior_channels``: ``prior`` (B, Cp, L, H, W) is
+    concatenated to the future frames' input channels (the geometric prior, ``models/prior.py``);
+    context frames get their own latents and an all-ones mask in those channels.
+    """
 
     kind: ClassVar[str] = "one-step-video"
 
@@ -271,8 +287,9 @@ class UNet3D(nn.Module):
         self.action_embed = ActionEncoder(cfg.cross_attention_dim)
         self.offset_embed = ScalarEmbedder(cfg.cross_attention_dim, freq_dim=self.frame_dim)
 
-        cin = cfg.in_channels * (2 if cfg.concat_context else 1)
-        self.conv_in = FrameConv(cin, ch[0], 3, padding=1)
+        self.frame_cond = nn.Linear(cfg.cross_attention_dim, temb_dim) if cfg.frame_film else None
+        cin = cfg.in_channels * (2 if cfg.concat_context else 1) + cfg.prior_channels
+        self.conv_in = nn.Conv2d(cin, ch[0], 3, padding=1)
 
         self.down = nn.ModuleList()
         self.downsamplers = nn.ModuleList()
@@ -305,8 +322,8 @@ class UNet3D(nn.Module):
             self.up.append(layers)
             self.upsamplers.append(Upsample(c) if i > 0 else nn.Identity())
 
-        self.norm_out = FrameGroupNorm(cfg.norm_groups, ch[0], eps=1e-5)
-        self.conv_out = FrameConv(ch[0], cfg.in_channels, 3, padding=1)
+        self.norm_out = nn.GroupNorm(cfg.norm_groups, ch[0], eps=1e-5)
+        self.conv_out = nn.Conv2d(ch[0], cfg.in_channels, 3, padding=1)
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -330,6 +347,9 @@ class UNet3D(nn.Module):
             if isinstance(m, SpatialTransformer | TemporalTransformer):
                 nn.init.zeros_(m.proj_out.weight)
                 nn.init.zeros_(m.proj_out.bias)
+        if self.frame_cond is not None:  # per-frame FiLM starts at zero: the model starts as without it
+            nn.init.zeros_(self.frame_cond.weight)
+            nn.init.zeros_(self.frame_cond.bias)
         if self.config.zero_out:
             nn.init.zeros_(self.conv_out.weight)
             nn.init.zeros_(self.conv_out.bias)
@@ -342,25 +362,47 @@ class UNet3D(nn.Module):
         context: torch.Tensor,
         actions: torch.Tensor,
         offsets: torch.Tensor | None = None,
+        prior: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """x_t (B, C, L, H, W) noisy futures, t d (B,), context (B, C, Tc, H, W), actions (B, L, 4), offsets (B, L)."""
+        """x_t (B, C, L, H, W) noisy futures, t d (B,), context (B, C, Tc, H, W), actions (B, L, 4), offsets (B, L),
+        prior (B, Cp, L, H, W) when the model was built with prior_channels = Cp."""
         cfg = self.config
         offsets = check_inputs(x_t, t, d, context, actions, offsets, in_channels=cfg.in_channels,
                                context_frames=cfg.context_frames, horizon=cfg.horizon)
+        if cfg.prior_channels and (prior is None or prior.shape != (x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])):
+            got = "none" if prior is None else tuple(prior.shape)
+            raise ModelError(f"this model reads a geometric prior of shape (B, {cfg.prior_channels}, L, H, W) = "
+                             f"{(x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])}; got {got}")
+        if not cfg.prior_channels and prior is not None:
+            raise ModelError("this model was built without a geometric prior (prior_channels=0) but got one")
         B, L = x_t.shape[0], x_t.shape[2]
         Tc = context.shape[2]
         ctx_times = torch.arange(1 - Tc, 1, device=x_t.device).expand(B, Tc)  # (B, Tc): last context at 0
         times = torch.cat([ctx_times.to(offsets.dtype), offsets], dim=1).float()  # (B, Tc+L)
 
+        T = Tc + L
         emb = torch.cat([self.t_embed(t), self.d_embed(d)], dim=1)  # (B, 4*C0)
         tokens = self.action_embed(actions) + self.offset_embed(offsets.float())  # (B, L, Dc)
-        frame_emb = sinusoidal_embedding(times, self.frame_dim).to(tokens.dtype)  # (B, Tc+L, C0)
+        frame_emb = sinusoidal_embedding(times, self.frame_dim).to(tokens.dtype)  # (B, T, C0)
+        if self.frame_cond is not None:
+            identity = actions.new_tensor([0.0, 0.0, 1.0, 0.0]).expand(B, Tc, 4)  # context frames: no motion
+            ctx_tokens = self.action_embed(identity) + self.offset_embed(ctx_times.float())  # (B, Tc, Dc)
+            per_frame = emb[:, None] + self.frame_cond(torch.cat([ctx_tokens, tokens], dim=1))  # (B, T, 4*C0)
+        else:
+            per_frame = emb[:, None].expand(B, T, emb.shape[1])  # (B, T, 4*C0)
+        emb = per_frame.reshape(B * T, -1)  # (B*T, 4*C0): every frame's own conditioning
+        tokens = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc): every frame sees every action
+        frame_emb = frame_emb.reshape(B * T, -1)  # (B*T, C0)
 
-        x = torch.cat([context, x_t], dim=2)  # (B, C, Tc+L, H, W)
+        x = torch.cat([context, x_t], dim=2)  # (B, C, T, H, W)
         if cfg.concat_context:
-            last = repeat(context[:, :, -1], "b c h w -> b c t h w", t=Tc + L)  # (B, C, Tc+L, H, W)
-            x = torch.cat([x, last], dim=1)  # (B, 2C, Tc+L, H, W)
-        x = self.conv_in(x)  # (B, C0, Tc+L, H, W)
+            last = repeat(context[:, :, -1], "b c h w -> b c t h w", t=T)  # (B, C, T, H, W)
+            x = torch.cat([x, last], dim=1)  # (B, 2C, T, H, W)
+        if prior is not None:
+            ones = context.new_ones((B, cfg.prior_channels - cfg.in_channels, Tc, *context.shape[-2:]))
+            ctx_prior = torch.cat([context, ones], dim=1)  # (B, Cp, Tc, H, W): a context frame is its own warp
+            x = torch.cat([x, torch.cat([ctx_prior, prior.to(x.dtype)], dim=2)], dim=1)  # (B, .. + Cp, T, H, W)
+        x = self.conv_in(to_frames(x))  # (B*T, C0, H, W), channels-last
 
         skips = [x]
         for layers, downsample in zip(self.down, self.downsamplers, strict=True):
@@ -368,7 +410,7 @@ class UNet3D(nn.Module):
                 x = layer(x, emb, tokens, frame_emb, times)
                 skips.append(x)
             if not isinstance(downsample, nn.Identity):
-                x = downsample(x)  # (B, Ci, Tc+L, H/2, W/2)
+                x = downsample(x)  # (B*T, Ci, H/2, W/2)
                 skips.append(x)
 
         for layer in self.mid:
@@ -376,14 +418,14 @@ class UNet3D(nn.Module):
 
         for layers, upsample in zip(self.up, self.upsamplers, strict=True):
             for layer in layers:
-                skip = skips.pop()
-                x = torch.cat([x, skip], dim=1)  # (B, Ci + Cskip, Tc+L, h, w)
+                x = torch.cat([x, skips.pop()], dim=1)  # (B*T, Ci + Cskip, h, w)
                 x = layer(x, emb, tokens, frame_emb, times)
             if not isinstance(upsample, nn.Identity):
-                x = upsample(x, size=tuple(skips[-1].shape[-2:]))  # (B, Ci, Tc+L, 2h, 2w)
+                x = upsample(x, size=tuple(skips[-1].shape[-2:]))  # (B*T, Ci, 2h, 2w)
 
-        x = self.conv_out(F.silu(self.norm_out(x)))  # (B, C, Tc+L, H, W)
-        return x[:, :, Tc:]  # (B, C, L, H, W)
+        x = self.conv_out(F.silu(self.norm_out(x)))  # (B*T, C, H, W)
+        x = rearrange(x, "(b t) c h w -> b c t h w", t=T)  # (B, C, T, H, W)
+        return x[:, :, Tc:].contiguous()  # (B, C, L, H, W)
 
 
 # --------------------------------------------------------------------------------------------

@@ -117,12 +117,15 @@ class CEM:
         return limits.clip(candidates)
 
     def plan(self, model: WorldModelLike, context: np.ndarray, goal_state: Any, scorer: GoalScorer,
-             pose: Any = (0.0, 0.0, 0.0), warm_start: np.ndarray | None = None, seed: int | None = None) -> PlanResult:
+             pose: Any = (0.0, 0.0, 0.0), warm_start: np.ndarray | None = None, seed: int | None = None,
+             context_depth: np.ndarray | None = None) -> PlanResult:
         """Search for the command sequence whose imagined future the scorer likes best.
 
         ``context`` (Tc, H, W, 3) uint8: the last ``model.context_frames`` observations, current last;
         ``pose``: the current pose in the odometry frame (for point goals); ``warm_start`` (L, 2):
-        e.g. ``previous.shifted(k)``; ``seed`` overrides the config's.
+        e.g. ``previous.shifted(k)``; ``seed`` overrides the config's; ``context_depth`` (Tc, H, W)
+        metres: the observations' depth, passed on to the model (RGB-D world models condition on it,
+        and the geometric prior reprojects through it) only when given.
         """
         t_start = time.perf_counter()
         cfg = self.config
@@ -131,6 +134,8 @@ class CEM:
         L, dt = int(model.horizon), float(model.dt)
         limits = VelocityLimits.of_robot(model.max_v, model.max_w, reverse=cfg.reverse)
         context = self._check_context(model, context)
+        if context_depth is not None:
+            context_depth = self._check_depth(context, context_depth)
         if warm_start is not None:
             warm_start = np.asarray(warm_start, dtype=np.float64)
             if warm_start.shape != (L, 2):
@@ -153,8 +158,10 @@ class CEM:
             actions = waypoints_to_actions(waypoints)  # (N, L, 4)
             n = len(candidates)
             batch = np.broadcast_to(context[None], (n, *context.shape))  # (N, Tc, H, W, 3)
+            extra = {} if context_depth is None else {"context_depth": np.broadcast_to(context_depth[None],
+                                                                                       (n, *context_depth.shape))}
             t0 = time.perf_counter()
-            out = model.imagine(batch, actions, velocities=candidates, seed=seed * 1009 + it)
+            out = model.imagine(batch, actions, velocities=candidates, seed=seed * 1009 + it, **extra)
             t1 = time.perf_counter()
             # A model that knows where each candidate really ends up (the oracle stops at walls)
             # reports those waypoints; scorers then judge the reached poses, not the commanded ones.
@@ -187,6 +194,19 @@ class CEM:
         if len(context) < tc:  # too little history yet: repeat the oldest frame
             context = np.concatenate([np.repeat(context[:1], tc - len(context), axis=0), context])
         return context[-tc:]
+
+    @staticmethod
+    def _check_depth(context: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """(Tc', H, W) depth aligned with the checked context (padded or cut the same way)."""
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.ndim == 2:
+            depth = depth[None]
+        if depth.ndim != 3 or depth.shape[1:] != context.shape[1:3]:
+            raise PlanningError(f"context_depth must be (Tc, {context.shape[1]}, {context.shape[2]}) metres to match "
+                                f"the frames, got {depth.shape}")
+        if len(depth) < len(context):
+            depth = np.concatenate([np.repeat(depth[:1], len(context) - len(depth), axis=0), depth])
+        return depth[-len(context):]
 
     @staticmethod
     def _check_costs(scorer: GoalScorer, costs: Any, n: int) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The one interface the planner needs from a world model, and the adapter for trained ones.
 
 Anything with these attributes and this ``imagine`` can be planned with: a trained
-:class:`~navwm_cli.training.world.WorldModel` through :class:`WorldModelAdapter`, the
+:class:`~navwm_cli.world.model.WorldModel` through :class:`WorldModelAdapter`, the
 simulator's :class:`~navwm_cli.planning.oracle.OracleModel` (the true futures), or a test fake.
 """
 
@@ -45,7 +45,11 @@ class WorldModelLike(Protocol):
     def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray,
                 seed: int = 0) -> dict[str, Any]:
         """context (N, Tc, H, W, 3) uint8, actions (N, L, 4), velocities (N, L, 2) ->
-        {"rgb": (N, L, H, W, 3) uint8, "depth": (N, L, H, W) metres or None, "latents": any or None}."""
+        {"rgb": (N, L, H, W, 3) uint8, "depth": (N, L, H, W) metres or None, "latents": any or None}.
+
+        When the planner has the observations' depth it also passes ``context_depth=(N, Tc, H, W)``
+        metres; a model that uses depth accepts that keyword (the others are never given it unasked:
+        the planner passes it only when it has depth, so depth-free models may omit it)."""
 
 
 class WorldModelAdapter:
@@ -93,18 +97,44 @@ class WorldModelAdapter:
         return float(self.world_model.cfg.robot.max_w)
 
     def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray | None = None,
-                seed: int = 0) -> dict[str, Any]:
+                seed: int = 0, context_depth: np.ndarray | None = None) -> dict[str, Any]:
         """The trained model's imagination; ``velocities`` are ignored (actions carry the motion)."""
         actions = np.asarray(actions, dtype=np.float32).copy()  # (N, L, 4)
         actions[..., :2] /= self.action_scale
+        extra = {} if context_depth is None else {"context_depth": np.ascontiguousarray(context_depth)}
         return self.world_model.imagine(np.ascontiguousarray(context), actions, steps=self.steps, seed=seed,
-                                        mean=self.mean)
+                                        mean=self.mean, **extra)
 
 
 def load_world_model(checkpoint: Any, device: str = "cpu", steps: int = 1,
-                     action_scale: float | None = None, mean: bool = False) -> WorldModelAdapter:
-    """A checkpoint (or run directory, or ``shipped``) loaded and wrapped for planning."""
-    from navwm_cli.training.world import WorldModel
+                     action_scale: float | None = None, mean: bool = False, blind: bool = False) -> WorldModelAdapter:
+    """A checkpoint (or run directory, or ``shipped``) loaded and wrapped for planning.
 
-    return WorldModelAdapter(WorldModel.from_checkpoint(checkpoint, device=device), steps=steps,
-                             action_scale=action_scale, mean=mean)
+    ``blind`` gives its blind control (:class:`~navwm_cli.world.controls.BlindWorldModel`).
+    """
+    from navwm_cli.world.controls import BlindWorldModel
+    from navwm_cli.world.model import WorldModel
+
+    wm: Any = WorldModel.from_checkpoint(checkpoint, device=device)
+    if blind:
+        wm = BlindWorldModel(wm)
+    return WorldModelAdapter(wm, steps=steps, action_scale=action_scale, mean=mean)
+
+
+GEOMETRIC_MODELS = ("warp", "copy")
+
+
+def geometric_model(kind: str, robot: Any, horizon: int = 11) -> WorldModelAdapter:
+    """A weight-free world model for ``robot`` (a RobotConfig): ``warp`` (the current RGB-D frame
+    reprojected) or ``copy`` (the current frame), one frame per control step."""
+    from dataclasses import replace
+
+    from navwm_cli.config import Config
+    from navwm_cli.world.controls import CopyWorldModel, WarpWorldModel
+
+    if kind not in GEOMETRIC_MODELS:
+        raise PlanningError(f"geometric model {kind!r}: expected one of {', '.join(GEOMETRIC_MODELS)}")
+    cfg = Config(robot=replace(robot))
+    cfg.data.horizon = int(horizon)
+    wm = WarpWorldModel(cfg) if kind == "warp" else CopyWorldModel(cfg)
+    return WorldModelAdapter(wm)

@@ -120,6 +120,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     start = np.asarray(episode.start_pose, dtype=np.float64)
     observation = env.render()
     history = [observation.rgb]  # observed frames, newest last
+    depths = [observation.depth]  # their depth, metres
     trajectory = [env.pose]
     path = 0.0
     steps = 0
@@ -129,13 +130,14 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     while not success and not stopped and steps < config.max_steps:
         warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
         context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
+        context_depth = np.stack(depths[-tc:])  # (<= Tc, H, W)
         odom = odometry_pose(start, env.pose)
         if scorer is not None:
             scorer.observe(observation.rgb, observation.depth, odom, env.robot)
         if navigator is not None:
             goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
-        plan = cem.plan(model, context, goal_state, scorer, pose=odom,
-                        warm_start=warm, seed=seed * 100003 + len(plans))
+        plan = cem.plan(model, context, goal_state, scorer, pose=odom, warm_start=warm,
+                        seed=seed * 100003 + len(plans), **({} if model is None else {"context_depth": context_depth}))
         plans.append(plan)
         stopped = len(plan.velocities) == 0
         for v, w in plan.velocities[: min(config.execute_steps, config.max_steps - steps)]:
@@ -148,6 +150,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
             if tc > 1:
                 observation = env.render()
                 history = [*history[-(tc - 1):], observation.rgb]
+                depths = [*depths[-(tc - 1):], observation.depth]
             if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
                 success = True
                 break
@@ -156,7 +159,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
                 break
         if tc == 1 and not success:
             observation = env.render()
-            history = [observation.rgb]
+            history, depths = [observation.rgb], [observation.depth]
         if on_plan is not None:
             on_plan(plan, history[-1])
         if progress is not None:

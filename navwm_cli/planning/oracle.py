@@ -76,8 +76,8 @@ class OracleModel:
         return poses, collided
 
     def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray | None = None,
-                seed: int = 0) -> dict[str, Any]:
-        """The rendered futures; ``context``, ``actions`` and ``seed`` are not needed (the sim is exact)."""
+                seed: int = 0, context_depth: np.ndarray | None = None) -> dict[str, Any]:
+        """The rendered futures; ``context``, its depth, ``actions`` and ``seed`` are not needed (the sim is exact)."""
         if velocities is None:
             raise PlanningError("the oracle model simulates (v, w) commands: pass velocities (N, L, 2)")
         poses, collided = self.simulate(velocities)  # (N, L, 3), (N, L)

@@ -268,22 +268,62 @@ class Rollout:
     reached: bool
 
 
+class Excursions:
+    """Random detours from the expert, so that training windows show every kind of command.
+
+    The expert alone drives at nearly constant speed (the final waypoint of an 11-frame window is
+    1.1 +- 0.26 m away in 90% of windows and it almost never stops), so a world model cannot learn
+    what slow driving, stopping or turning on the spot look like: the CEM planner's candidates
+    ask for all three. At every step an excursion starts with probability ``rate``: for 2-8 steps
+    the robot holds one command drawn as stop (v = w = 0), turn in place, or a random arc; then the
+    expert takes over again from wherever the robot is.
+    """
+
+    def __init__(self, rate: float, robot: RobotConfig, rng: np.random.Generator) -> None:
+        if not 0.0 <= rate <= 1.0:
+            raise SimError(f"collect.explore must be a probability in [0, 1], got {rate}")
+        self.rate, self.robot, self.rng = float(rate), robot, rng
+        self.left = 0
+        self.command = (0.0, 0.0)
+
+    def act(self) -> tuple[float, float] | None:
+        """This step's excursion command, or None when the expert drives."""
+        if self.left == 0:
+            if self.rate == 0.0 or self.rng.random() >= self.rate:
+                return None
+            self.left = int(self.rng.integers(2, 9))
+            kind = self.rng.random()
+            v_max, w_max = self.robot.max_v, self.robot.max_w
+            if kind < 0.3:
+                self.command = (0.0, 0.0)
+            elif kind < 0.6:
+                self.command = (0.0, float(self.rng.choice([-1, 1]) * self.rng.uniform(0.3, 1.0) * w_max))
+            else:
+                self.command = (float(self.rng.uniform(0.1, 1.0) * v_max), float(self.rng.uniform(-1.0, 1.0) * w_max))
+        self.left -= 1
+        return self.command
+
+
 def rollout_expert(env: NavEnv, start_pose: Any, goal_xy: Any, rng: np.random.Generator,
                    noise_v: float = 0.0, noise_w: float = 0.0, max_steps: int = 200,
-                   tol: float = 0.25) -> Rollout:
+                   tol: float = 0.25, explore: float = 0.0) -> Rollout:
     """Drive the expert from ``start_pose`` towards ``goal_xy`` and record every frame.
 
     A noisy command that would bring the robot within 2 cm of an obstacle is replaced by
     the clean one (and, failing that, by a turn in place), so expert data never collides.
+    ``explore`` is the per-step probability of an :class:`Excursions` detour (unsafe detour
+    commands are replaced the same way).
     """
     env.set_pose(start_pose)
     env.reset_collisions()
     driver = ExpertDriver(plan_path(env, env.pose[:2], goal_xy), env.robot, noise_v, noise_w, rng)
+    excursions = Excursions(explore, env.robot, rng)
     observations, poses = [env.render()], [env.pose]
     for _ in range(max_steps):
         if driver.done(env.pose, tol):
             break
-        v, w = driver.act(env.pose)
+        detour = excursions.act()
+        v, w = detour if detour is not None else driver.act(env.pose)
         if not _safe(env, v, w):
             v, w = driver.clean_action(env.pose)
             if not _safe(env, v, w):

@@ -261,6 +261,8 @@ def _pick_doors(
         if joins or rng.random() < 0.3:
             parent[root(i)] = root(j)
             width = float(round(rng.uniform(0.95, 1.1), 2))
+            if hi - lo < 0.6 + width:  # a short shared wall (>= 1.5 m): narrow the door to fit
+                width = float(round(hi - lo - 0.6, 2))
             margin = 0.3 + width / 2
             s = float(round(rng.uniform(lo + margin, hi - margin), 2))
             center = (s, fixed) if axis == "x" else (fixed, s)

@@ -49,6 +49,9 @@ class Task(Protocol):
 
     def checkpoint_config(self) -> dict[str, Any]: ...
 
+    # Optional: ``probe(ema_model) -> {name: value}``, called every ``probe_every`` steps on log
+    # steps; its figures join that metrics.jsonl line (WorldModelTask logs the action gain).
+
 
 Progress = Callable[[int, int, dict[str, float]], None]
 
@@ -147,6 +150,7 @@ def train(
     ckpt_config = {**task.checkpoint_config(), "train": asdict(cfg), "world_size": world}
     t_last, s_last = time.perf_counter(), start
     last: dict[str, float] = {}
+    probe = getattr(task, "probe", None)  # optional: held-out measurements of the EMA model, logged with the loss
     for step in range(start, cfg.steps):
         for group in opt.param_groups:
             group["lr"] = lr_at(step, cfg)
@@ -161,11 +165,15 @@ def train(
         opt.step()
         ema_update(ema, model, min(cfg.ema_decay, (1 + step) / (10 + step)))
         done = step + 1
-        if done % cfg.log_every == 0 or done == cfg.steps:
+        probe_due = (rank == 0 and probe is not None and cfg.probe_every > 0
+                     and (done % cfg.probe_every == 0 or done == cfg.steps))
+        if done % cfg.log_every == 0 or done == cfg.steps or probe_due:
             now = time.perf_counter()
             last = {"step": done, "loss": float(loss.detach()), "lr": lr_at(step, cfg), "grad_norm": float(grad_norm),
                     "steps_per_s": (done - s_last) / max(now - t_last, 1e-9), **logs}
-            t_last, s_last = now, done
+            if probe_due:
+                last.update(probe(ema))
+            t_last, s_last = time.perf_counter(), done
             if rank == 0:
                 with open(metrics_path, "a") as f:
                     f.write(json.dumps(last) + "\n")

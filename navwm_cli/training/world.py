@@ -1,17 +1,21 @@
-"""The world model as navwm uses it: codec + network + objective, for training and imagining.
+"""Training the world model: codec + network + objective over GNM datasets.
 
-``WorldModelTask`` is what :func:`navwm_cli.training.loop.train` trains; ``WorldModel`` loads a
-checkpoint and imagines futures: ``imagine(context frames, actions) -> future frames``, the one
-interface generation, planning and evaluation use.
+``WorldModelTask`` is what :func:`navwm_cli.training.loop.train` trains. The trained model is
+used through :class:`navwm_cli.world.model.WorldModel`, which loads the checkpoints written here.
 
-Two model kinds share this code. ``one-step-video`` models (unet3d) denoise all L future frames
-in one pass. ``autoregressive-frame`` models (cdit, NWM's baseline) learn one future frame at a
-random offset from the real context; at inference each frame is predicted from the previous
-(predicted) frame with the step action between them, L passes in all.
+Two model kinds share this code. ``one-step-video`` models (unet3d) learn all L future frames at
+once; ``autoregressive-frame`` models (cdit, NWM's baseline) learn one future frame at a random
+offset from the real context (the runtime rolls them out frame by frame).
 
 With ``model.predict_delta`` the model's data are the change of each future latent from the
-current frame's latent (predicted changes are added back after sampling); issue 3 found this
-closes the gap to copy-the-current-frame at early frames.
+current frame's latent (issue 3 found this closes the gap to copy-the-current-frame at early
+frames) or, with ``model.geometric_prior``, from the current frame reprojected into each future
+pose (``models/prior.py``).
+
+Every ``train.probe_every`` steps :meth:`WorldModelTask.probe` measures the EMA model on a fixed
+batch of held-out windows with their own actions and with actions permuted across windows: the
+*action gain* (PSNR with true minus with permuted actions) goes into ``metrics.jsonl``, so a run
+that learns to ignore its actions shows it within minutes.
 """
 
 from __future__ import annotations
@@ -23,28 +27,25 @@ from typing import Any
 import numpy as np
 import torch
 
-from navwm_cli.codecs import Codec, LatentCache, images_from_uint8, images_to_uint8
+from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
 from navwm_cli.config import Config, ModelSection, ObjectiveSection
 from navwm_cli.data import format as fmt
 from navwm_cli.data.windows import WindowDataset
-from navwm_cli.errors import ConfigError
+from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.models import build_model
-from navwm_cli.models.cdit import relative_to_previous
+from navwm_cli.models.prior import GeometricPrior, geometric_prior, prior_channels
 from navwm_cli.objectives import OBJECTIVES, ShortcutConfig, ShortcutObjective, sample
 from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint
 
 
 def build_codec(section: ModelSection) -> Codec:
-    from navwm_cli.plugins import get_registry
+    from navwm_cli.plugins import make_codec
 
-    codecs = get_registry().codecs
-    if section.codec not in codecs:
-        raise ConfigError(f"model.codec: got {section.codec!r}, expected one of {sorted(codecs)}")
-    return codecs[section.codec](**section.codec_options)
+    return make_codec(section.codec, **section.codec_options)
 
 
 def model_config(cfg: Config, codec: Codec) -> dict[str, Any]:
-    """The preset named by ``model.name`` fitted to the codec's latents and the data windows."""
+    """The preset named by ``model.name`` fitted to the codec's latents, the data windows and the prior."""
     from navwm_cli.models import WORLD_MODELS
 
     if cfg.model.name not in WORLD_MODELS:
@@ -57,7 +58,13 @@ def model_config(cfg: Config, codec: Codec) -> dict[str, Any]:
     if "input_size" in base:
         fit["input_size"] = h
     if "zero_out" in base and cfg.model.predict_delta and cfg.objective.parameterization == "data":
-        fit["zero_out"] = True  # a zero output is then copy-the-current-frame: start from that baseline
+        fit["zero_out"] = True  # a zero output is then copy-the-current-frame (or the warp): start from that baseline
+    if cfg.model.geometric_prior:
+        if "prior_channels" not in base:
+            raise ConfigError(f"model.geometric_prior: {cfg.model.name} has no prior input; use a unet3d-* model")
+        if cfg.data.normalize:
+            raise ConfigError("model.geometric_prior reprojects in metres: it needs data.normalize=false")
+        fit["prior_channels"] = prior_channels(codec, cfg.robot.image_size)
     return {**base, **fit, **cfg.model.overrides}
 
 
@@ -81,19 +88,29 @@ class WorldModelTask:
         self.codec = build_codec(cfg.model)
         self.model_cfg = model_config(cfg, self.codec)
         self.objective = build_objective(cfg.objective)
-        self.windows = WindowDataset(list(data_dirs), "train", cfg.data, image_size=cfg.robot.image_size,
+        self.roots = [Path(r) for r in data_dirs]
+        self.windows = WindowDataset(self.roots, "train", cfg.data, image_size=cfg.robot.image_size,
                                      seed=cfg.train.seed)
+        if cfg.model.geometric_prior:
+            for root in self.roots:
+                for name in fmt.read_split(root, "train")[:1]:
+                    if not (root / name / fmt.DEPTH_FILE).exists():
+                        raise DataError(f"{root / name}: model.geometric_prior needs depth ({fmt.DEPTH_FILE}) in "
+                                        "every trajectory; this dataset is RGB only (set model.geometric_prior=false)")
         self.caches: dict[Path, LatentCache] = {}
         if cfg.train.latent_cache:
-            for root in map(Path, data_dirs):
+            for root in self.roots:
                 self.caches[root] = LatentCache.build_or_load(root, self.codec, cfg.robot.image_size, progress=progress)
+        self._probe: dict[str, Any] | None = None
 
     def build_model(self) -> torch.nn.Module:
         return build_model(dict(self.model_cfg))
 
     @property
     def autoregressive(self) -> bool:
-        return self.model_cfg.get("arch") == "cdit"
+        from navwm_cli.models import MODEL_CLASSES
+
+        return getattr(MODEL_CLASSES[self.model_cfg["arch"]], "kind", "") == "autoregressive-frame"
 
     def _latents(self, root: Path, name: str, idx: np.ndarray) -> torch.Tensor:
         """Latents (n, C, h, w) of frames ``idx``: from the cache, or encoded now."""
@@ -104,9 +121,52 @@ class WorldModelTask:
         depth = None
         if self.codec.with_depth:
             full = fmt.read_depth(traj)
-            depth = torch.as_tensor(full[idx]) if full is not None else None
+            depth = torch.as_tensor(fmt.resize_depth(full[idx], self.cfg.robot.image_size)) if full is not None else None
         with torch.no_grad():
             return self.codec.encode(images_from_uint8(imgs).to(self.device), depth)
+
+    def _current_rgbd(self, root: Path, name: str, t: int, latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The current frame as rgb (3, H, W) in [-1, 1] and depth (H, W) metres, for the prior.
+
+        The pixel codec is exact, so its latent is unfolded; any other codec reads the JPEG and depth.npz.
+        """
+        if isinstance(self.codec, PixelCodec) and self.codec.with_depth:
+            rgb, depth = self.codec.decode_rgbd(latent[None].float())
+            return rgb[0], depth[0]
+        traj = root / name
+        img = fmt.load_frame(traj, t, self.cfg.robot.image_size)
+        depth = fmt.read_depth(traj)
+        if depth is None:
+            raise DataError(f"{traj}: model.geometric_prior needs {fmt.DEPTH_FILE}")
+        d = fmt.resize_depth(depth[t], self.cfg.robot.image_size)
+        return images_from_uint8(img[None])[0].to(self.device), torch.as_tensor(d, device=self.device)
+
+    def _prior(self, current: list[tuple[torch.Tensor, torch.Tensor]], actions: torch.Tensor) -> GeometricPrior:
+        rgb = torch.stack([c[0] for c in current])  # (B, 3, H, W)
+        depth = torch.stack([c[1] for c in current])  # (B, H, W)
+        return geometric_prior(self.codec, rgb, depth, actions, self.cfg.robot.fov_deg)
+
+    def _assemble(self, specs: list[Any]) -> dict[str, Any]:
+        """A batch from window specs: context, future (latents), actions, offsets, and the prior's inputs."""
+        ctx, fut, acts, offs, current = [], [], [], [], []
+        for w in specs:
+            lat = self._latents(w.root, w.name, np.concatenate([w.context, w.future]))  # (Tc + L, C, h, w)
+            ctx.append(lat[: len(w.context)])
+            fut.append(lat[len(w.context):])
+            acts.append(w.actions)
+            offs.append(w.offsets)
+            if self.cfg.model.geometric_prior:
+                current.append(self._current_rgbd(w.root, w.name, int(w.t), lat[len(w.context) - 1]))
+        batch: dict[str, Any] = {
+            "context": torch.stack(ctx).transpose(1, 2).contiguous(),  # (B, C, Tc, h, w)
+            "future": torch.stack(fut).transpose(1, 2).contiguous(),  # (B, C, L, h, w)
+            "actions": _to_tensor(np.stack(acts), self.device),  # (B, L, 4)
+            "offsets": torch.as_tensor(np.stack(offs), device=self.device),  # (B, L)
+        }
+        if current:
+            batch["current"] = current  # the prior is built per call, from whatever actions it is given
+            batch["prior"] = self._prior(current, batch["actions"])
+        return batch
 
     def batch(self, step: int, rank: int, world: int) -> dict[str, Any]:
         """Rank ``rank``'s share of step ``step``'s global batch (a pure function of seed and step)."""
@@ -114,162 +174,106 @@ class WorldModelTask:
         rng = np.random.default_rng([self.cfg.train.seed, step])
         picks = rng.integers(len(self.windows), size=total)
         share = np.array_split(picks, world)[rank]
-        ctx, fut, acts, offs = [], [], [], []
-        for i in share:
-            w = self.windows.spec(int(i), salt=step)
-            lat = self._latents(w.root, w.name, np.concatenate([w.context, w.future]))  # (Tc + L, C, h, w)
-            ctx.append(lat[: len(w.context)])
-            fut.append(lat[len(w.context):])
-            acts.append(w.actions)
-            offs.append(w.offsets)
-        return {
-            "context": torch.stack(ctx).transpose(1, 2).contiguous(),  # (B, C, Tc, h, w)
-            "future": torch.stack(fut).transpose(1, 2).contiguous(),  # (B, C, L, h, w)
-            "actions": _to_tensor(np.stack(acts), self.device),  # (B, L, 4)
-            "offsets": torch.as_tensor(np.stack(offs), device=self.device),  # (B, L)
-        }
+        return self._assemble([self.windows.spec(int(i), salt=step) for i in share])
 
     def loss(self, model: torch.nn.Module, teacher: torch.nn.Module, batch: dict[str, Any],
              generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         context, future, actions, offsets = batch["context"], batch["future"], batch["actions"], batch["offsets"]
+        prior: GeometricPrior | None = batch.get("prior")
         if self.autoregressive:  # one random future frame per sample, from the real context
             B, L = actions.shape[:2]
             j = torch.randint(0, L, (B,), generator=generator, device=future.device)
             ar = torch.arange(B, device=future.device)
             future = future[ar, :, j][:, :, None]  # (B, C, 1, h, w)
             actions, offsets = actions[ar, j][:, None], offsets[ar, j][:, None]  # (B, 1, 4), (B, 1)
-        x1 = future - context[:, :, -1:] if self.cfg.model.predict_delta else future
-        cond = {"context": context, "actions": actions, "offsets": offsets}
+        base = prior.warp if prior is not None else context[:, :, -1:]
+        x1 = future - base if self.cfg.model.predict_delta else future
+        cond: dict[str, Any] = {"context": context, "actions": actions, "offsets": offsets}
+        if prior is not None:
+            cond["prior"] = prior.channels()
         use_ema = self.cfg.objective.teacher == "ema" and self.cfg.objective.name == "shortcut"
         loss, logs = self.objective.loss(model, x1, cond, teacher=teacher if use_ema else None, generator=generator)
         return loss, {k: float(v) for k, v in logs.items()}
 
+    # ------------------------------------------------------------------------------ the probe
+
+    def _probe_batch(self) -> dict[str, Any] | None:
+        """The fixed held-out windows of the probe: the datasets' test split, uniform, one every 8 frames."""
+        if self._probe is None:
+            from dataclasses import replace
+
+            n = self.cfg.train.probe_windows
+            try:
+                ds = WindowDataset(self.roots, "test", replace(self.cfg.data, sampling="uniform", stride=1),
+                                   image_size=self.cfg.robot.image_size)
+            except DataError:
+                self._probe = {}
+                return None
+            idx = [i for i, (_k, t) in enumerate(ds.index) if t % 8 == 0][:n]
+            if len(idx) < 2:
+                self._probe = {}
+                return None
+            batch = self._assemble([ds.spec(i) for i in idx])
+            rng = np.random.default_rng(0)
+            order = rng.permutation(len(idx))
+            perm = np.empty_like(order)
+            perm[order] = np.roll(order, 1)  # a derangement: no window keeps its own actions
+            batch["perm"] = torch.as_tensor(perm)
+            self._probe = batch
+        return self._probe or None
+
+    @torch.no_grad()
+    def _probe_predict(self, model: torch.nn.Module, batch: dict[str, Any], actions: torch.Tensor) -> torch.Tensor:
+        """Future latents (B, C, L, h, w): the posterior mean (data parameterisation) or a fixed-noise 1-step sample."""
+        context, offsets = batch["context"], batch["offsets"]
+        prior = self._prior(batch["current"], actions) if "current" in batch else None
+        B, C, _, h, w = context.shape
+        shape = (B, C, actions.shape[1], h, w)
+        x0 = torch.randn(shape, generator=torch.Generator().manual_seed(0)).to(context.device)
+        cond: dict[str, Any] = {"context": context, "actions": actions, "offsets": offsets}
+        if prior is not None:
+            cond["prior"] = prior.channels()
+        if self.cfg.objective.parameterization == "data":
+            x = model(x0, torch.zeros(B, device=context.device), torch.full((B,), self.cfg.objective.d_min,
+                                                                           device=context.device), **cond)
+        else:
+            x = sample(model, shape, cond, steps=1, x0=x0, parameterization="velocity", device=context.device)
+        base = prior.warp if prior is not None else context[:, :, -1:]
+        return x + base if self.cfg.model.predict_delta else x
+
+    def _rgb(self, latents: torch.Tensor) -> np.ndarray:
+        """(B, C, L, h, w) latents -> (B, L, H, W, 3) uint8."""
+        B, C, L, h, w = latents.shape
+        flat = latents.transpose(1, 2).reshape(B * L, C, h, w).float()
+        rgb = images_to_uint8(self.codec.decode(flat))
+        return rgb.reshape(B, L, *rgb.shape[1:])
+
+    @torch.no_grad()
+    def probe(self, model: torch.nn.Module) -> dict[str, float]:
+        """Action gain of ``model`` on the fixed held-out windows: PSNR (dB, RGB) with each window's own
+        actions, with another window's, their difference (all frames, and frames 6-11), and copy's."""
+        from navwm_cli.metrics.image import psnr
+
+        batch = self._probe_batch()
+        if batch is None or self.autoregressive:
+            return {}
+        was_training = model.training
+        model.eval()
+        try:
+            truth = self._rgb(batch["future"])
+            true = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"])), truth)  # (B, L)
+            shuffled = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"][batch["perm"]])), truth)
+        finally:
+            model.train(was_training)
+        copy = psnr(self._rgb(batch["context"][:, :, -1:].expand_as(batch["future"])), truth)
+        gain = true - shuffled  # (B, L)
+        late = slice(5, None)  # frames 6-11 (of 11)
+        return {"probe_psnr": round(float(true.mean()), 3), "probe_psnr_shuffled": round(float(shuffled.mean()), 3),
+                "probe_copy_psnr": round(float(copy.mean()), 3), "action_gain": round(float(gain.mean()), 3),
+                "action_gain_late": round(float(gain[:, late].mean()), 3)}
+
     def checkpoint_config(self) -> dict[str, Any]:
         return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
-
-
-class WorldModel:
-    """A trained world model: ``imagine(context frames, actions) -> future frames``."""
-
-    def __init__(self, model: torch.nn.Module, codec: Codec, cfg: Config, device: torch.device | str = "cpu") -> None:
-        self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
-        self.codec = codec.to(self.device)
-        self.cfg = cfg
-        self.autoregressive = getattr(model, "kind", "") == "autoregressive-frame"
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True) -> WorldModel:
-        from navwm_cli.config import load_config_dict
-
-        ck = load_checkpoint(path)
-        for key in ("navwm", "model", "codec"):
-            if key not in ck.config:
-                raise CheckpointError(f"{ck.path}: config.json has no {key!r} section; not a world-model checkpoint")
-        cfg = load_config_dict(ck.config["navwm"])
-        codec_cfg = dict(ck.config["codec"])
-        codec_id = codec_cfg.pop("codec")
-        codec = build_codec(ModelSection(codec=codec_id, codec_options=codec_cfg))
-        model = build_model(ck.config["model"])
-        model.load_state_dict(ck.weights(ema=ema))
-        return cls(model, codec, cfg, device)
-
-    @property
-    def image_size(self) -> int:
-        return self.cfg.robot.image_size
-
-    @torch.no_grad()
-    def encode(self, images: np.ndarray, depth: np.ndarray | None = None) -> torch.Tensor:
-        """(N, H, W, 3) uint8 (+ depth (N, H, W) metres) -> latents (N, C, h, w)."""
-        d = torch.as_tensor(depth, dtype=torch.float32, device=self.device) if depth is not None else None
-        if self.codec.with_depth and d is None:
-            d = torch.full(images.shape[:3], 2.0, device=self.device)  # unknown depth: a neutral 2 m
-        return self.codec.encode(images_from_uint8(images).to(self.device), d)
-
-    @torch.no_grad()
-    def decode(self, latents: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
-        """Latents (N, C, h, w) -> rgb (N, H, W, 3) uint8 and depth (N, H, W) metres (or None)."""
-        if self.codec.with_depth and hasattr(self.codec, "decode_rgbd"):
-            rgb, depth = self.codec.decode_rgbd(latents.float())
-            return images_to_uint8(rgb), depth.cpu().numpy()
-        return images_to_uint8(self.codec.decode(latents.float())), None
-
-    def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
-                 generator: torch.Generator | None, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
-        param = self.cfg.objective.parameterization
-        if not 0.0 <= temperature <= 1.0:
-            raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
-        if mean:
-            if param != "data":
-                raise ConfigError("the 'mean' sampler needs a model trained with objective.parameterization=data")
-            x0 = torch.randn(shape, generator=generator, device=self.device)
-            t = torch.zeros(shape[0], device=self.device)
-            d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
-            return self.model(x0, t, d, **cond)
-        x0 = torch.randn(shape, generator=generator, device=self.device) * temperature
-        model = self.model
-        # Steps finer than d_min were never trained; they get the flow-matching conditioning d_min.
-        if flow or 1.0 / steps < self.cfg.objective.d_min - 1e-12:  # plain flow-matching integration: told d = d_min
-            d_min = self.cfg.objective.d_min
-
-            def model(x: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **c: Any) -> torch.Tensor:
-                return self.model(x, t, torch.full_like(d, d_min), **c)
-
-        return sample(model, shape, cond, steps=steps, x0=x0, parameterization=param, device=self.device)
-
-    @torch.no_grad()
-    def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
-                        steps: int = 1, generator: torch.Generator | None = None, mean: bool = False,
-                        temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
-        """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
-
-        ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
-        ``mean``, one pass at t = 0 with the flow-matching conditioning d = d_min: for the data
-        parameterisation that output is the model's posterior mean E[x1 | context, actions]
-        (the noise carries no information about the data at t = 0), deterministic and blurrier.
-        ``temperature`` scales the starting noise of the sampler (1 = the trained distribution).
-        ``flow`` integrates the flow-matching field instead (every step told d = d_min): with the
-        data parameterisation its 1-step result equals ``mean``; more steps trade PSNR for sharpness.
-        Asking for more steps than ``1 / d_min`` integrates the flow too (those step sizes were
-        never trained).
-        """
-        N, L = actions.shape[:2]
-        if offsets is None:
-            offsets = torch.arange(1, L + 1, device=self.device).expand(N, L)
-        delta = self.cfg.model.predict_delta
-        if not self.autoregressive:
-            cond = {"context": context, "actions": actions, "offsets": offsets}
-            shape = (N, context.shape[1], L, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
-            return x + context[:, :, -1:] if delta else x
-        step_actions, step_offsets = relative_to_previous(actions, offsets)
-        frames, ctx = [], context
-        for k in range(L):
-            cond = {"context": ctx, "actions": step_actions[:, k:k + 1], "offsets": step_offsets[:, k:k + 1]}
-            shape = (N, context.shape[1], 1, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
-            x = x + ctx[:, :, -1:] if delta else x
-            frames.append(x)
-            ctx = torch.cat([ctx[:, :, 1:], x], dim=2)  # slide the context window
-        return torch.cat(frames, dim=2)
-
-    def imagine(self, context_images: np.ndarray, actions: np.ndarray, offsets: np.ndarray | None = None,
-                steps: int = 1, context_depth: np.ndarray | None = None, seed: int = 0,
-                mean: bool = False, temperature: float = 1.0, flow: bool = False) -> dict[str, Any]:
-        """context_images (N, Tc, H, W, 3) uint8, actions (N, L, 4) -> rgb (N, L, H, W, 3) [+ depth]."""
-        N, Tc = context_images.shape[:2]
-        flat_depth = context_depth.reshape(N * Tc, *context_depth.shape[2:]) if context_depth is not None else None
-        lat = self.encode(context_images.reshape(N * Tc, *context_images.shape[2:]), flat_depth)  # (N Tc, C, h, w)
-        context = lat.reshape(N, Tc, *lat.shape[1:]).transpose(1, 2)  # (N, C, Tc, h, w)
-        acts = _to_tensor(actions, self.device)
-        offs = torch.as_tensor(offsets, device=self.device) if offsets is not None else None
-        gen = torch.Generator(device=self.device).manual_seed(seed)
-        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow)  # (N, C, L, h, w)
-        L = fut.shape[2]
-        rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
-        out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
-        out["depth"] = depth.reshape(N, L, *depth.shape[1:]) if depth is not None else None
-        return out
 
 
 def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,

@@ -1,0 +1,204 @@
+"""The trained world model at run time: load a checkpoint, imagine futures.
+
+``WorldModel.imagine(context frames, actions) -> future frames`` is the one interface generation,
+planning, evaluation and serving use; training (``training/world.py``) builds the same model and
+saves the checkpoints this loads, and neither imports the other.
+
+Two model kinds share this code, and this is the one place that tells them apart (by the
+network's ``kind``, never by its name). ``one-step-video`` models (unet3d) denoise all L future
+frames in one pass. ``autoregressive-frame`` models (cdit, NWM's baseline) learn one future frame
+at a random offset from the real context; at inference each frame is predicted from the previous
+(predicted) frame with the step action between them, L passes in all.
+
+With ``model.predict_delta`` the model's data are the change of each future latent from a base:
+the current frame's latent, or, for models with the geometric prior, the latents of the current
+frame reprojected into each future pose (``models/prior.py``); predicted changes are added back
+after sampling.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from navwm_cli.codecs import Codec, images_from_uint8, images_to_uint8
+from navwm_cli.config import Config
+from navwm_cli.errors import ConfigError, NavwmError
+from navwm_cli.models import build_model
+from navwm_cli.models.cdit import relative_to_previous
+from navwm_cli.models.prior import GeometricPrior, geometric_prior
+from navwm_cli.objectives import sample
+from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint
+
+ONE_PASS, AUTOREGRESSIVE = "one-step-video", "autoregressive-frame"
+#: The action of a frame that does not move: (x, y, cos phi, sin phi) of the identity pose.
+IDENTITY_ACTION = (0.0, 0.0, 1.0, 0.0)
+
+
+class WorldModelError(NavwmError):
+    """A world model was asked for something its checkpoint cannot do (e.g. a prior without depth)."""
+
+
+def _to_tensor(x: Any, device: torch.device) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x), dtype=torch.float32, device=device)
+
+
+class WorldModel:
+    """A trained world model: ``imagine(context frames, actions) -> future frames``."""
+
+    def __init__(self, model: torch.nn.Module, codec: Codec, cfg: Config, device: torch.device | str = "cpu") -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.codec = codec.to(self.device)
+        self.cfg = cfg
+        kind = getattr(model, "kind", ONE_PASS)
+        if kind not in (ONE_PASS, AUTOREGRESSIVE):
+            raise WorldModelError(f"unknown world-model kind {kind!r}; expected {ONE_PASS} or {AUTOREGRESSIVE}")
+        self.autoregressive = kind == AUTOREGRESSIVE
+        self.geometric_prior = int(getattr(getattr(model, "config", None), "prior_channels", 0) or 0) > 0
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True) -> WorldModel:
+        from navwm_cli.config import load_config_dict
+        from navwm_cli.plugins import make_codec
+
+        ck = load_checkpoint(path)
+        for key in ("navwm", "model", "codec"):
+            if key not in ck.config:
+                raise CheckpointError(f"{ck.path}: config.json has no {key!r} section; not a world-model checkpoint")
+        cfg = load_config_dict(ck.config["navwm"])
+        codec_cfg = dict(ck.config["codec"])
+        codec = make_codec(codec_cfg.pop("codec"), **codec_cfg)
+        model = build_model(ck.config["model"])
+        model.load_state_dict(ck.weights(ema=ema))
+        return cls(model, codec, cfg, device)
+
+    @property
+    def image_size(self) -> int:
+        return self.cfg.robot.image_size
+
+    @property
+    def horizon(self) -> int:
+        return int(self.cfg.data.horizon)
+
+    @torch.no_grad()
+    def encode(self, images: np.ndarray, depth: np.ndarray | None = None) -> torch.Tensor:
+        """(N, H, W, 3) uint8 (+ depth (N, H, W) metres) -> latents (N, C, h, w)."""
+        d = None
+        if depth is not None and self.codec.with_depth:  # an RGB codec ignores the depth it is offered
+            d = torch.as_tensor(depth, dtype=torch.float32, device=self.device)
+        if self.codec.with_depth and d is None:
+            d = torch.full(images.shape[:3], 2.0, device=self.device)  # unknown depth: a neutral 2 m
+        return self.codec.encode(images_from_uint8(images).to(self.device), d)
+
+    @torch.no_grad()
+    def decode(self, latents: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
+        """Latents (N, C, h, w) -> rgb (N, H, W, 3) uint8 and depth (N, H, W) metres (or None)."""
+        if self.codec.with_depth and hasattr(self.codec, "decode_rgbd"):
+            rgb, depth = self.codec.decode_rgbd(latents.float())
+            return images_to_uint8(rgb), depth.cpu().numpy()
+        return images_to_uint8(self.codec.decode(latents.float())), None
+
+    @torch.no_grad()
+    def prior(self, current: np.ndarray, depth: np.ndarray | None, actions: torch.Tensor) -> GeometricPrior:
+        """The geometric prior of current frames (N, H, W, 3) uint8 with depth (N, H, W) metres."""
+        if depth is None:
+            raise WorldModelError("this world model reprojects the current frame through its depth (geometric "
+                                  "prior): give the current depth (context_depth / --depth)")
+        rgb = images_from_uint8(current).to(self.device)  # (N, 3, H, W)
+        d = torch.as_tensor(np.asarray(depth), dtype=torch.float32, device=self.device)
+        return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg)
+
+    def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
+                generator: torch.Generator | None, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
+        param = self.cfg.objective.parameterization
+        if not 0.0 <= temperature <= 1.0:
+            raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
+        if mean:
+            if param != "data":
+                raise ConfigError("the 'mean' sampler needs a model trained with objective.parameterization=data")
+            x0 = torch.randn(shape, generator=generator, device=self.device)
+            t = torch.zeros(shape[0], device=self.device)
+            d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
+            return self.model(x0, t, d, **cond)
+        x0 = torch.randn(shape, generator=generator, device=self.device) * temperature
+        model = self.model
+        # Steps finer than d_min were never trained; they get the flow-matching conditioning d_min.
+        if flow or 1.0 / steps < self.cfg.objective.d_min - 1e-12:  # plain flow-matching integration: told d = d_min
+            d_min = self.cfg.objective.d_min
+
+            def model(x: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **c: Any) -> torch.Tensor:
+                return self.model(x, t, torch.full_like(d, d_min), **c)
+
+        return sample(model, shape, cond, steps=steps, x0=x0, parameterization=param, device=self.device)
+
+    @torch.no_grad()
+    def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
+                        steps: int = 1, generator: torch.Generator | None = None, mean: bool = False,
+                        temperature: float = 1.0, flow: bool = False,
+                        prior: GeometricPrior | None = None) -> torch.Tensor:
+        """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
+
+        ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
+        ``mean``, one pass at t = 0 with the flow-matching conditioning d = d_min: for the data
+        parameterisation that output is the model's posterior mean E[x1 | context, actions]
+        (the noise carries no information about the data at t = 0), deterministic and blurrier.
+        ``temperature`` scales the starting noise of the sampler (1 = the trained distribution).
+        ``flow`` integrates the flow-matching field instead (every step told d = d_min): with the
+        data parameterisation its 1-step result equals ``mean``; more steps trade PSNR for sharpness.
+        Asking for more steps than ``1 / d_min`` integrates the flow too (those step sizes were
+        never trained). ``prior`` is required by models with the geometric prior (:meth:`prior`).
+        """
+        N, L = actions.shape[:2]
+        if offsets is None:
+            offsets = torch.arange(1, L + 1, device=self.device).expand(N, L)
+        if self.geometric_prior and prior is None:
+            raise WorldModelError("this world model needs its geometric prior (WorldModel.prior) for every call")
+        delta = self.cfg.model.predict_delta
+        if not self.autoregressive:
+            cond: dict[str, Any] = {"context": context, "actions": actions, "offsets": offsets}
+            if prior is not None:
+                cond["prior"] = prior.channels()
+            shape = (N, context.shape[1], L, *context.shape[-2:])
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
+            base = prior.warp if prior is not None else context[:, :, -1:]
+            return x + base if delta else x
+        step_actions, step_offsets = relative_to_previous(actions, offsets)
+        frames, ctx = [], context
+        for k in range(L):
+            cond = {"context": ctx, "actions": step_actions[:, k:k + 1], "offsets": step_offsets[:, k:k + 1]}
+            shape = (N, context.shape[1], 1, *context.shape[-2:])
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
+            x = x + ctx[:, :, -1:] if delta else x
+            frames.append(x)
+            ctx = torch.cat([ctx[:, :, 1:], x], dim=2)  # slide the context window
+        return torch.cat(frames, dim=2)
+
+    def imagine(self, context_images: np.ndarray, actions: np.ndarray, offsets: np.ndarray | None = None,
+                steps: int = 1, context_depth: np.ndarray | None = None, seed: int = 0,
+                mean: bool = False, temperature: float = 1.0, flow: bool = False) -> dict[str, Any]:
+        """context_images (N, Tc, H, W, 3) uint8, actions (N, L, 4), context_depth (N, Tc, H, W) metres
+        -> rgb (N, L, H, W, 3) uint8 [+ depth (N, L, H, W)] and latents (N, C, L, h, w).
+
+        Without ``context_depth`` an RGB-D codec gets a neutral 2 m; a model with the geometric
+        prior refuses (it cannot reproject without depth).
+        """
+        N, Tc = context_images.shape[:2]
+        flat_depth = context_depth.reshape(N * Tc, *context_depth.shape[2:]) if context_depth is not None else None
+        lat = self.encode(context_images.reshape(N * Tc, *context_images.shape[2:]), flat_depth)  # (N Tc, C, h, w)
+        context = lat.reshape(N, Tc, *lat.shape[1:]).transpose(1, 2)  # (N, C, Tc, h, w)
+        acts = _to_tensor(actions, self.device)
+        offs = torch.as_tensor(offsets, device=self.device) if offsets is not None else None
+        prior = None
+        if self.geometric_prior:
+            prior = self.prior(context_images[:, -1], None if context_depth is None else context_depth[:, -1], acts)
+        gen = torch.Generator(device=self.device).manual_seed(seed)
+        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior)  # (N, C, L, h, w)
+        L = fut.shape[2]
+        rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
+        out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
+        out["depth"] = depth.reshape(N, L, *depth.shape[1:]) if depth is not None else None
+        return out

@@ -1,0 +1,122 @@
+"""The runtime world model and its controls: the geometric prior, per-frame FiLM, warp, copy, blind, the probe."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from navwm_cli.config import Config, load_config
+from navwm_cli.errors import ConfigError, DataError
+from navwm_cli.models import build_model
+from navwm_cli.models.prior import prior_channels
+from navwm_cli.plugins import make_codec
+from navwm_cli.training.loop import train
+from navwm_cli.training.world import WorldModelTask
+from navwm_cli.world.controls import BlindWorldModel, CopyWorldModel, WarpWorldModel
+from navwm_cli.world.model import WorldModel, WorldModelError
+
+from .test_training import TINY
+
+SMALL_NET = {"channels": (8, 16), "attention_levels": (False, True), "heads": 2, "norm_groups": 4,
+             "cross_attention_dim": 16}
+
+
+def _window(sim_dataset, size=32):
+    """One real window of the conftest simulator data: current frame, its depth, 11 actions."""
+    from navwm_cli.evaluation.generation import test_windows
+
+    ds, idx = test_windows([sim_dataset], Config().data, size, split="all")
+    item = ds[idx[2]]
+    return item["frames"][:1][None], item["depth"][:1][None], item["actions"][None]
+
+
+def _world_model(prior: bool, **net) -> WorldModel:
+    cfg = load_config(None, ["robot.image_size=32", f"model.geometric_prior={str(prior).lower()}"])
+    codec = make_codec("pixel", factor=4, with_depth=True)
+    c, _, _ = codec.latent_shape(32)
+    model = build_model("unet3d-tiny", in_channels=c, prior_channels=prior_channels(codec, 32) if prior else 0,
+                        **{**SMALL_NET, "zero_out": True, **net})
+    return WorldModel(model, codec, cfg)
+
+
+def test_an_untrained_prior_model_is_exactly_the_warp_baseline(sim_dataset):
+    """zero_out + predict_delta from the warp: before any training the model predicts the warp, not copy."""
+    frames, depth, actions = _window(sim_dataset)
+    wm = _world_model(prior=True)
+    mine = wm.imagine(frames, actions, context_depth=depth, mean=True)
+    warp = WarpWorldModel(wm.cfg).imagine(frames, actions, context_depth=depth)
+    assert np.abs(mine["rgb"].astype(int) - warp["rgb"]).max() <= 1
+    copy = CopyWorldModel(wm.cfg).imagine(frames, actions, context_depth=depth)
+    assert not np.array_equal(warp["rgb"], copy["rgb"])
+    with pytest.raises(WorldModelError, match="give the current depth"):
+        wm.imagine(frames, actions, mean=True)
+
+
+def test_per_frame_film_carries_actions_where_no_attention_is():
+    """With no attention anywhere, only per-frame FiLM can make the output depend on the actions."""
+    torch.manual_seed(0)
+    B = 2
+    x, ctx = torch.randn(B, 64, 11, 8, 8), torch.randn(B, 64, 1, 8, 8)
+    t, d = torch.rand(B), torch.rand(B)
+    a1, a2 = torch.randn(B, 11, 4), torch.randn(B, 11, 4)
+    for film in (False, True):
+        m = build_model("unet3d-tiny", in_channels=64, frame_film=film).eval()
+        if film:
+            assert torch.count_nonzero(m.frame_cond.weight) == 0  # starts as the model without FiLM
+            torch.nn.init.normal_(m.frame_cond.weight, std=0.05)
+        for block in m.modules():  # silence every cross-attention: actions then reach the net by FiLM only
+            if hasattr(block, "cross_attn"):
+                torch.nn.init.zeros_(block.cross_attn.to_out.weight)
+                torch.nn.init.zeros_(block.cross_attn.to_out.bias)
+        with torch.no_grad():
+            diff = (m(x, t, d, ctx, a1) - m(x, t, d, ctx, a2)).abs().max().item()
+        assert (diff > 1e-3) == film, (film, diff)
+
+
+def test_blind_control_imagines_every_candidate_alike(sim_dataset):
+    frames, depth, actions = _window(sim_dataset)
+    wm = _world_model(prior=True, zero_out=False)
+    blind = BlindWorldModel(wm)
+    many = np.concatenate([actions, actions[:, ::-1].copy(), np.zeros_like(actions) + np.array([0, 0, 1, 0])])  # 3 candidates
+    out = blind.imagine(np.repeat(frames, 3, 0), many, context_depth=np.repeat(depth, 3, 0), mean=True)["rgb"]
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
+    real = wm.imagine(np.repeat(frames, 3, 0), many, context_depth=np.repeat(depth, 3, 0), mean=True)["rgb"]
+    assert not np.array_equal(real[0], real[1])
+    assert blind.image_size == 32 and blind.cfg is wm.cfg
+
+
+def test_the_probe_measures_action_gain_and_training_logs_it(sim_dataset, tmp_path):
+    """A fresh copy-start model gains exactly 0; a fresh warp-start model gains what the warp gains; a run logs it."""
+    base = [*TINY, "train.probe_windows=8", "train.probe_every=2", "train.steps=2"]
+    for prior in (False, True):
+        cfg = load_config(None, [*base, f"model.geometric_prior={str(prior).lower()}", "model.overrides.frame_film=true"])
+        task = WorldModelTask(cfg, [sim_dataset])
+        fresh = task.probe(task.build_model())
+        assert set(fresh) == {"probe_psnr", "probe_psnr_shuffled", "probe_copy_psnr", "action_gain", "action_gain_late"}
+        if prior:
+            assert fresh["action_gain"] > 0.5 and fresh["probe_psnr"] > fresh["probe_copy_psnr"]
+        else:
+            assert fresh["action_gain"] == 0.0 and fresh["probe_psnr"] == fresh["probe_copy_psnr"]
+    train(task, tmp_path / "run", cfg.train)
+    logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [("action_gain" in r) for r in logged] == [False, True]
+
+
+def test_geometric_prior_refuses_what_it_cannot_do(tiny_dataset, sim_dataset, tmp_path):
+    rgb_only = tmp_path / "rgb"
+    import shutil
+
+    shutil.copytree(tiny_dataset, rgb_only)
+    for f in rgb_only.glob("*/depth.npz"):
+        f.unlink()
+    with pytest.raises(DataError, match="RGB only"):
+        WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true",
+                                          "model.codec_options={factor: 4, with_depth: false}"]), [rgb_only])
+    with pytest.raises(ConfigError, match="data.normalize=false"):
+        WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true", "data.normalize=true"]), [sim_dataset])
+    with pytest.raises(ConfigError, match="no prior input; use a unet3d"):
+        WorldModelTask(load_config(None, ["robot.image_size=32", "model.name=cdit-tiny", "model.geometric_prior=true",
+                                          "train.latent_cache=false"]), [sim_dataset])
