@@ -23,6 +23,18 @@ def _const(value: int, shape: tuple[int, ...] = (2, 3, 32, 32, 3)) -> np.ndarray
     return np.full(shape, value, dtype=np.uint8)
 
 
+def test_pooled_psnr_is_of_the_mean_error_so_exact_copies_do_not_dominate():
+    from navwm_cli.metrics.image import pooled_psnr
+
+    a = np.zeros((2, 3, 8, 8, 3), np.uint8)
+    b = a.copy()
+    b[1] += 20  # window 1 off by 20 everywhere, window 0 exact
+    got = pooled_psnr(b, a)
+    assert got.shape == (3,)
+    np.testing.assert_allclose(got, 10 * math.log10(255**2 / (400 / 2)))
+    assert psnr(b, a).mean() > 80  # the mean of per-window PSNRs: swamped by the exact window's 148 dB
+
+
 def test_psnr_hand_computed_and_reexported():
     a = np.random.default_rng(0).integers(0, 200, (2, 3, 16, 16, 3)).astype(np.uint8)
     got = psnr(a + 10, a)  # every pixel off by 10: MSE = 100

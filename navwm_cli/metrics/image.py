@@ -39,6 +39,18 @@ def psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     return 10 * np.log10(255.0**2 / np.maximum(mse, 1e-10))
 
 
+def pooled_psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """PSNR in dB of the mean squared error over the first axis: (N, ..., H, W, 3) uint8 -> (...).
+
+    Unlike the mean of per-image PSNRs, a few exactly predicted images (a robot standing still,
+    copied to the last pixel: 148 dB each) cannot dominate it.
+    """
+    pred, target = _pair(pred, target, "PSNR")
+    err = (pred.astype(np.float64) - target.astype(np.float64)) ** 2  # (N, ..., H, W, 3)
+    mse = err.reshape(*err.shape[:-3], -1).mean(-1).mean(0)  # (...)
+    return 10 * np.log10(255.0**2 / np.maximum(mse, 1e-10))
+
+
 def ssim(pred: np.ndarray, target: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """SSIM (torchmetrics, Gaussian 11x11, sigma 1.5) of uint8 images (..., H, W, 3), one value per image."""
     from torchmetrics.functional.image import structural_similarity_index_measure

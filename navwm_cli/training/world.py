@@ -251,8 +251,10 @@ class WorldModelTask:
     @torch.no_grad()
     def probe(self, model: torch.nn.Module) -> dict[str, float]:
         """Action gain of ``model`` on the fixed held-out windows: PSNR (dB, RGB) with each window's own
-        actions, with another window's, their difference (all frames, and frames 6-11), and copy's."""
-        from navwm_cli.metrics.image import psnr
+        actions, with another window's, their difference (mean over frames, and over frames 6-11), and
+        copy's. PSNR here is of the MSE pooled over the windows, per future frame: the robot's stops make
+        some frames exact copies, and their 148 dB would swamp a mean of per-window PSNRs."""
+        from navwm_cli.metrics.image import pooled_psnr as psnr
 
         batch = self._probe_batch()
         if batch is None or self.autoregressive:
@@ -261,16 +263,16 @@ class WorldModelTask:
         model.eval()
         try:
             truth = self._rgb(batch["future"])
-            true = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"])), truth)  # (B, L)
+            true = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"])), truth)  # (L,)
             shuffled = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"][batch["perm"]])), truth)
         finally:
             model.train(was_training)
         copy = psnr(self._rgb(batch["context"][:, :, -1:].expand_as(batch["future"])), truth)
-        gain = true - shuffled  # (B, L)
+        gain = true - shuffled  # (L,)
         late = slice(5, None)  # frames 6-11 (of 11)
         return {"probe_psnr": round(float(true.mean()), 3), "probe_psnr_shuffled": round(float(shuffled.mean()), 3),
                 "probe_copy_psnr": round(float(copy.mean()), 3), "action_gain": round(float(gain.mean()), 3),
-                "action_gain_late": round(float(gain[:, late].mean()), 3)}
+                "action_gain_late": round(float(gain[late].mean()), 3)}
 
     def checkpoint_config(self) -> dict[str, Any]:
         return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
