@@ -15,11 +15,13 @@ Layout (NOW's, which is diffusers' UNet3D with SD-style transformer blocks): eac
 2x spatial downsample (frames are never downsampled); a middle block; and the mirrored up path
 with ``layers_per_block + 1`` ResNet blocks per level fed by skip connections.
 
-Inside the network every frame is one image of the batch: activations are (B*T, C, H, W) in
-channels-last memory, so convolutions and group norms act per frame without reshaping, spatial
-attention reads its (B*T, H*W, C) tokens as a view, and only temporal attention regroups the
-frames (the per-frame 5-D layout with a rearrange around every conv spent a third of a CPU
-forward pass copying). Inputs and outputs stay (B, C, T, H, W).
+Inside the network every frame is one image of the batch: activations are (B*T, C, H, W), so
+convolutions and group norms act per frame without a reshape around each of them, and only the
+attention blocks regroup tokens. Inputs and outputs stay (B, C, T, H, W). The input convolution
+is applied per input group (noisy frames, repeated current frame, geometric prior) and summed,
+which is the same linear map as one convolution of their concatenation, without building a
+(B*T, 2C + Cp, H, W) tensor: the repeated current frame is convolved once per sample, not once
+per frame (on 2 CPU cores that concatenation was a fifth of a planning forward pass).
 
 Read top-down: small blocks, the model, the presets.
 """
@@ -70,6 +72,7 @@ class UNet3DConfig(ModelConfig):
     zero_out: bool = False  # zero-initialise the output conv (the model starts by predicting 0)
     frame_film: bool = False  # FiLM every frame's ResBlocks by the embedding of its own action and offset
     prior_channels: int = 0  # extra input channels per frame: the geometric prior (models/prior.py); 0 = none
+    in_kernel: int = 3  # kernel of the input conv; 1 embeds each latent cell alone (cheap with many input channels)
 
     def validate(self) -> None:
         if len(self.channels) != len(self.attention_levels):
@@ -91,6 +94,8 @@ class UNet3DConfig(ModelConfig):
                 raise ModelError(f"heads={self.heads} does not divide attention channels {c}")
         if not 0.0 <= self.dropout < 1.0:
             raise ModelError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.in_kernel not in (1, 3):
+            raise ModelError(f"in_kernel must be 1 or 3, got {self.in_kernel}")
         if self.prior_channels and self.prior_channels <= self.in_channels:
             raise ModelError(f"prior_channels must exceed in_channels ({self.in_channels}): the warped latents plus "
                              f"at least one mask channel, got {self.prior_channels}")
@@ -101,12 +106,12 @@ class UNet3DConfig(ModelConfig):
 # --------------------------------------------------------------------------------------------
 
 
-CHANNELS_LAST = torch.channels_last
-
-
 def to_frames(x: torch.Tensor) -> torch.Tensor:
-    """(B, C, T, H, W) -> (B*T, C, H, W) in channels-last memory: every frame is one image of the batch."""
-    return rearrange(x, "b c t h w -> (b t) c h w").contiguous(memory_format=CHANNELS_LAST)
+    """(B, C, T, H, W) -> (B*T, C, H, W): every frame is one image of the batch.
+
+    Plain (NCHW) memory: channels-last made CPU group norms 1.2-2.3x slower at these widths
+    (16-48 channels) and convolutions at most 1.1x faster (measured)."""
+    return rearrange(x, "b c t h w -> (b t) c h w").contiguous()
 
 
 class ResBlock(nn.Module):
@@ -187,14 +192,14 @@ class SpatialTransformer(nn.Module):
     def forward(self, x: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor) -> torch.Tensor:
         """x (B*T, C, H, W), tokens (B*T, L, Dc) each frame's action tokens, frame_emb (B*T, Df) offset features."""
         BT, C, H, W = x.shape
-        h = self.norm(x).permute(0, 2, 3, 1).reshape(BT, H * W, C)  # (B*T, H*W, C): a view in channels-last memory
+        h = self.norm(x).permute(0, 2, 3, 1).reshape(BT, H * W, C)  # (B*T, H*W, C)
         h = self.proj_in(h)
         h = h + self.self_attn(self.norm1(h))
         q_bias = self.frame_query(frame_emb)[:, None]  # (B*T, 1, C)
         h = h + self.cross_attn(self.norm2(h), context=tokens, q_bias=q_bias)
         h = h + self.ff(self.norm3(h))
         h = self.proj_out(h)
-        return x + h.reshape(BT, H, W, C).permute(0, 3, 1, 2)  # (B*T, C, H, W), channels-last
+        return x + h.reshape(BT, H, W, C).permute(0, 3, 1, 2)  # (B*T, C, H, W)
 
 
 class TemporalTransformer(nn.Module):
@@ -222,7 +227,7 @@ class TemporalTransformer(nn.Module):
         mh, mw = min(self.window, H), min(self.window, W)
         if H % mh or W % mw:
             raise ModelError(f"temporal_window={self.window} does not divide a {H}x{W} feature map")
-        h = self.norm(x).permute(0, 2, 3, 1)  # (B*T, H, W, C): a view in channels-last memory
+        h = self.norm(x).permute(0, 2, 3, 1)  # (B*T, H, W, C)
         h = rearrange(h, "(b t) (nh mh) (nw mw) c -> (b nh nw) (t mh mw) c", t=T, mh=mh, mw=mw)  # (B*nW, T*m*m, C)
         nwin = h.shape[0] // B
         pos = repeat(times, "b t -> (b n) (t m)", n=nwin, m=mh * mw)  # (B*nW, T*m*m)
@@ -231,7 +236,7 @@ class TemporalTransformer(nn.Module):
         h = h + self.ff(self.norm2(h))
         h = self.proj_out(h)
         h = rearrange(h, "(b nh nw) (t mh mw) c -> (b t) (nh mh) (nw mw) c", b=B, nh=H // mh, t=T, mh=mh)
-        return x + h.permute(0, 3, 1, 2)  # (B*T, C, H, W), channels-last
+        return x + h.permute(0, 3, 1, 2).contiguous()  # (B*T, C, H, W)
 
 
 class Layer(nn.Module):
@@ -289,7 +294,7 @@ class UNet3D(nn.Module):
 
         self.frame_cond = nn.Linear(cfg.cross_attention_dim, temb_dim) if cfg.frame_film else None
         cin = cfg.in_channels * (2 if cfg.concat_context else 1) + cfg.prior_channels
-        self.conv_in = nn.Conv2d(cin, ch[0], 3, padding=1)
+        self.conv_in = nn.Conv2d(cin, ch[0], cfg.in_kernel, padding=cfg.in_kernel // 2)
 
         self.down = nn.ModuleList()
         self.downsamplers = nn.ModuleList()
@@ -354,6 +359,30 @@ class UNet3D(nn.Module):
             nn.init.zeros_(self.conv_out.weight)
             nn.init.zeros_(self.conv_out.bias)
 
+    def _embed_input(self, x_t: torch.Tensor, context: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
+        """conv_in of [frames | repeated current frame | prior] per frame, one input group at a time.
+
+        x_t (B, C, L, H, W), context (B, C, Tc, H, W), prior (B, Cp, L, H, W) -> (B*T, C0, H, W).
+        Context frames get their own latents and an all-ones mask in the prior's channels.
+        """
+        cfg = self.config
+        B, C, Tc = context.shape[:3]
+        L = x_t.shape[2]
+        w, pad = self.conv_in.weight, self.conv_in.padding
+        w_frame, rest = w[:, :C], w[:, C:]  # the noisy / context frame's own channels first
+        h = F.conv2d(to_frames(torch.cat([context, x_t], dim=2)), w_frame, self.conv_in.bias, padding=pad)
+        h = h.view(B, Tc + L, *h.shape[1:])  # (B, T, C0, H, W)
+        if cfg.concat_context:
+            w_last, rest = rest[:, :C], rest[:, C:]
+            h = h + F.conv2d(context[:, :, -1], w_last, padding=pad)[:, None]  # once per sample, every frame
+        if prior is not None:
+            w_warp, w_mask = rest[:, :C], rest[:, C:]
+            fut = F.conv2d(to_frames(prior.to(x_t.dtype)), rest, padding=pad).view(B, L, *h.shape[2:])
+            ones = context.new_ones((B * Tc, cfg.prior_channels - C, *context.shape[-2:]))
+            ctx = F.conv2d(to_frames(context), w_warp, padding=pad) + F.conv2d(ones, w_mask, padding=pad)
+            h = h + torch.cat([ctx.view(B, Tc, *h.shape[2:]), fut], dim=1)  # a context frame is its own warp
+        return h.reshape(B * (Tc + L), *h.shape[2:])
+
     def forward(
         self,
         x_t: torch.Tensor,
@@ -394,15 +423,7 @@ class UNet3D(nn.Module):
         tokens = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc): every frame sees every action
         frame_emb = frame_emb.reshape(B * T, -1)  # (B*T, C0)
 
-        x = torch.cat([context, x_t], dim=2)  # (B, C, T, H, W)
-        if cfg.concat_context:
-            last = repeat(context[:, :, -1], "b c h w -> b c t h w", t=T)  # (B, C, T, H, W)
-            x = torch.cat([x, last], dim=1)  # (B, 2C, T, H, W)
-        if prior is not None:
-            ones = context.new_ones((B, cfg.prior_channels - cfg.in_channels, Tc, *context.shape[-2:]))
-            ctx_prior = torch.cat([context, ones], dim=1)  # (B, Cp, Tc, H, W): a context frame is its own warp
-            x = torch.cat([x, torch.cat([ctx_prior, prior.to(x.dtype)], dim=2)], dim=1)  # (B, .. + Cp, T, H, W)
-        x = self.conv_in(to_frames(x))  # (B*T, C0, H, W), channels-last
+        x = self._embed_input(x_t, context, prior)  # (B*T, C0, H, W)
 
         skips = [x]
         for layers, downsample in zip(self.down, self.downsamplers, strict=True):
@@ -439,6 +460,13 @@ PRESETS: dict[str, UNet3DConfig] = {
     "unet3d-tiny": UNet3DConfig(
         channels=(32, 48, 64), attention_levels=(False, True, True), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=8,
+    ),
+    # The planning model for CPUs: narrower, attention only at the coarsest level, a 1x1 input conv
+    # (the geometric prior brings 80 input channels more), per-frame FiLM so actions reach every
+    # level. Measured by benchmarks/plan_step.py; used with model.geometric_prior=true.
+    "unet3d-cpu": UNet3DConfig(
+        channels=(16, 32, 64), attention_levels=(False, False, True), layers_per_block=1, heads=4,
+        cross_attention_dim=128, norm_groups=8, frame_film=True, in_kernel=1,
     ),
     "unet3d-small": UNet3DConfig(
         channels=(64, 128, 192, 192), attention_levels=(True, True, True, False), layers_per_block=1, heads=8,
