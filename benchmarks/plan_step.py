@@ -1,87 +1,83 @@
-"""Time per plan step (CEM 32 x 5, image goal): batched imagination vs a per-candidate loop, same run.
+"""Seconds per plan step for several world models on the same frame, goal and CEM, in one run.
 
-    python benchmarks/plan_step.py --checkpoint runs/unet3d-tiny-apt7 [--device cuda] [--repeats 3]
-    python benchmarks/plan_step.py --checkpoint oracle          # the simulator as the model
+    python benchmarks/plan_step.py --checkpoint before=/tmp/before --checkpoint shipped --checkpoint warp
+    python benchmarks/plan_step.py --checkpoint shipped --samples 32 --iterations 3 --repeats 5
 
-The per-candidate loop calls the same model once per candidate (batch 1) inside each iteration;
-everything else (the scorer, CEM) is identical, so the difference is the batching alone.
+Every model plans from the same pose of ``--scene`` towards the same image goal with the same
+scorer (the weight-free image recipe by default) and CEM; the real depth frame is passed as the
+robot would. Each row is the median of ``--repeats`` plan steps after one warm-up, split into
+time inside the world model and inside the scorer, and its ratio to the first row (these
+machines are noisy: compare rows of one run only). ``oracle`` renders the true futures, ``warp``
+and ``copy`` are the weight-free models, anything else is a checkpoint, optionally ``NAME=PATH``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import sys
+import statistics
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from plan_trials import PooledL2
-
-from navwm_cli.planning import CEM, CEMConfig, OracleModel
-from navwm_cli.planning.models import WorldModelAdapter
-from navwm_cli.sim import make_env
+from navwm_cli.planning import CEM, CEMConfig, OracleModel  # noqa: E402
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer  # noqa: E402
+from navwm_cli.planning.models import GEOMETRIC_MODELS, geometric_model, load_world_model  # noqa: E402
+from navwm_cli.sim import make_env  # noqa: E402
 
 
-class PerCandidate:
-    """The same model, imagining one candidate per call."""
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-        for name in ("horizon", "context_frames", "image_size", "dt", "max_v", "max_w"):
-            setattr(self, name, getattr(model, name))
-
-    def imagine(self, context: np.ndarray, actions: np.ndarray, velocities: np.ndarray, seed: int = 0) -> dict[str, Any]:
-        outs = [self.model.imagine(context[n:n + 1], actions[n:n + 1], velocities=velocities[n:n + 1], seed=seed)
-                for n in range(len(actions))]
-        depth = None if outs[0]["depth"] is None else np.concatenate([o["depth"] for o in outs])
-        return {"rgb": np.concatenate([o["rgb"] for o in outs]), "depth": depth, "latents": None}
+def build(spec: str, env: Any, mean: bool) -> tuple[str, Any]:
+    name, _, path = spec.partition("=")
+    if not path:
+        name, path = spec, spec
+    if path == "oracle":
+        return name, OracleModel(env, final_frame_only=True)
+    if path in GEOMETRIC_MODELS:
+        return name, geometric_model(path, env.robot)
+    return name, load_world_model(path, mean=mean)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default="runs/unet3d-tiny-apt7", help="a checkpoint, or 'oracle'")
+    ap.add_argument("--checkpoint", action="append", required=True, help="oracle, warp, copy, PATH or NAME=PATH")
     ap.add_argument("--scene", default="apartment-7")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scorer", default=WEIGHT_FREE_IMAGE_SCORER)
     ap.add_argument("--samples", type=int, default=32)
-    ap.add_argument("--iterations", type=int, default=5)
+    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sample", action="store_true", help="one-step samples instead of the posterior mean")
     args = ap.parse_args()
 
-    if args.checkpoint == "oracle":
-        env = make_env(args.scene)
-        model: Any = OracleModel(env)
-    else:
-        from navwm_cli.world.model import WorldModel
-
-        model = WorldModelAdapter(WorldModel.from_checkpoint(args.checkpoint, device=args.device))
-        env = make_env(args.scene, image_size=model.image_size)
+    env = make_env(args.scene, image_size=64)
     rng = np.random.default_rng(0)
-    start = env.sample_free_pose(rng)
-    env.set_pose(start)
-    current = env.render().rgb
+    env.set_pose(env.sample_free_pose(rng, clearance=0.4))
+    here = env.render()
     goal = env.render_at(env.sample_free_pose(rng)).rgb
-    scorer = PooledL2()
-    state = scorer.encode_goal(goal)
-    cem = CEM(CEMConfig(samples=args.samples, iterations=args.iterations))
-    print(f"# plan step: {args.checkpoint} on {args.device}, CEM {args.samples} x {args.iterations}, image goal")
-    print(f"| imagination | s / plan step (median of {args.repeats}) | model s | scorer s |")
-    print("|---|---|---|---|")
-    for label, m in (("batched (1 call / iteration)", model), ("per-candidate loop", PerCandidate(model))):
-        cem.plan(m, current, state, scorer)  # warm-up
+    cem = CEM(CEMConfig(samples=args.samples, elites=min(5, args.samples), iterations=args.iterations))
+    print(f"# plan step on {args.scene}, CEM {args.samples} x {args.iterations}, scorer {args.scorer}, "
+          f"{'one-step samples' if args.sample else 'posterior means'}")
+    print(f"| model | s / plan step (median of {args.repeats}) | model s | scorer s | ratio to the first row |")
+    print("|---|---|---|---|---|")
+    first = None
+    for spec in args.checkpoint:
+        name, model = build(spec, env, mean=not args.sample)
+        scorer = resolve_scorer(args.scorer, "image")
+        scorer.reset()
+        scorer.observe(here.rgb, here.depth, np.zeros(3), env.robot)
+        state = scorer.encode_goal(goal)
         runs = []
-        for _ in range(args.repeats):
+        for k in range(args.repeats + 1):
             t0 = time.perf_counter()
-            r = cem.plan(m, current, state, scorer)
-            runs.append((time.perf_counter() - t0, r.model_seconds, r.scorer_seconds))
-        total, model_s, scorer_s = np.median(np.array(runs), axis=0)
-        print(f"| {label} | {total:.3f} | {model_s:.3f} | {scorer_s:.4f} |", flush=True)
+            r = cem.plan(model, here.rgb, state, scorer, context_depth=here.depth)
+            if k:  # the first is a warm-up
+                runs.append((time.perf_counter() - t0, r.model_seconds, r.scorer_seconds))
+        total, model_s, scorer_s = (statistics.median(v) for v in zip(*runs, strict=True))
+        first = first or total
+        print(f"| {name} | {total:.3f} | {model_s:.3f} | {scorer_s:.3f} | {total / first:.2f} |", flush=True)
+    env.close()
 
 
 if __name__ == "__main__":

@@ -139,7 +139,7 @@ def test_demo_quick(tmp_path):
     assert (demo / "finetune" / "checkpoints" / "latest").exists()
     records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
     assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
-        (m, t) for m in ("finetuned", "oracle", "baseline") for t in ("image", "point"))
+        (m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point"))
     report = json.loads((demo / "navigation" / "report.json").read_text())
-    assert report["methods"] == ["finetuned", "oracle", "baseline"]
+    assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "baseline"]
     assert "closed-loop navigation" in r.stdout and "finetuned" in r.stdout

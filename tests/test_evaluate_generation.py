@@ -88,6 +88,9 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
     grid = np.asarray(Image.open(out / "grid.png"))
     assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 4 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 4 x 3 frames
 
+    named = navwm("evaluate", "generation", "--checkpoint", f"mine={tiny_run}", "--data", str(tiny_dataset), "--out",
+                  str(tmp_path / "named"), "--metrics", "psnr", "--json")
+    assert [m["method"] for m in json.loads(named.stdout)["methods"]] == ["copy-current-frame", "warp", "mine"]
     table = navwm(*args[:-4], "--metrics", "psnr,fvd").stdout
     assert "PSNR dB ↑ per future frame" in table and "copy-current-frame" in table and "t+11" in table
     flat = " ".join(table.split())  # rich wraps headers in a narrow terminal

@@ -26,8 +26,9 @@ def demo(
     """Collect a scene, fine-tune the shipped world model on it, and evaluate closed-loop navigation.
 
     Stages: (1) collect expert trajectories in the default scene (apartment-7) and check them;
-    (2) fine-tune the shipped pre-trained unet3d-tiny on them; (3) image-goal and point-goal
-    episodes for the fine-tuned world model, the oracle and the no-model baseline; (4) the
+    (2) fine-tune the shipped pre-trained world model on them; (3) image-goal and point-goal
+    episodes for the fine-tuned world model, its blind control (every candidate imagined
+    standing still), the weight-free warp model, the oracle and the no-model baseline; (4) the
     table and report. Each stage resumes if the demo is interrupted and run again.
     """
     from navwm_cli.cli.evaluate_navigation import report_table
@@ -73,7 +74,8 @@ def demo(
         train(WorldModelTask(ft_cfg, [data_dir]), run_dir, ft_cfg.train, init_weights=init, progress=on_step)
 
     nav_dir = out_dir / "navigation"
-    methods = [parse_method(f"finetuned={run_dir}"), parse_method("oracle"), parse_method("baseline")]
+    methods = [parse_method(f"finetuned={run_dir}"), parse_method(f"blind={run_dir}"), parse_method("warp"),
+               parse_method("oracle"), parse_method("baseline")]
     nav = NavigationEval(
         methods=methods, tasks=["image", "point"], scenes=[scene], episodes=size["episodes"], seed=1000,
         scorers={"image": WEIGHT_FREE_IMAGE_SCORER, "point": "point"}, wm_mean=True, gifs=size["gifs"],
@@ -82,7 +84,7 @@ def demo(
         image_size=cfg.robot.image_size)
     total = len(methods) * 2 * size["episodes"]
     out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image and point goals; "
-              "world model, oracle, no-model baseline)")
+              "world model, its blind control, warp, oracle, no-model baseline)")
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=total, info="")
 

@@ -19,7 +19,7 @@ PathOpt = Optional[Path]
 
 
 def generation(
-    checkpoint: Annotated[list[str], typer.Option("--checkpoint", help="World-model checkpoint or run directory (`shipped` for navwm's); repeat to compare.")],
+    checkpoint: Annotated[list[str], typer.Option("--checkpoint", help="World-model checkpoint or run directory (`shipped` for navwm's), or NAME=PATH; repeat to compare.")],
     data: Annotated[list[Path], typer.Option("--data", help="GNM dataset whose test split is evaluated (repeatable).")],
     split: Annotated[str, typer.Option("--split", help="Trajectories evaluated: test, train, or all (for scenes no model saw).")] = "test",
     out_dir: OutOpt = Path("out/evaluate-generation"),

@@ -499,7 +499,10 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         raise ConfigError(f"--steps must be >= 1, got {steps}")
     methods, models = [Method("copy-current-frame", copy_baseline, reads_actions=False)], []
     for ck in checkpoints:
-        method, wm = world_model_method(ck, device=device, steps=steps, mean=mean, seed=seed)
+        label, sep, path = str(ck).partition("=")
+        if not sep or not label or "/" in label:  # a plain path (which may itself contain "=" after a "/")
+            label, path = None, str(ck)
+        method, wm = world_model_method(path, name=label, device=device, steps=steps, mean=mean, seed=seed)
         taken = {m.name for m in methods}
         base, k = method.name, 2
         while method.name in taken:
