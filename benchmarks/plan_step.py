@@ -23,10 +23,10 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from navwm_cli.planning import CEM, CEMConfig, OracleModel  # noqa: E402
-from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer  # noqa: E402
-from navwm_cli.planning.models import GEOMETRIC_MODELS, geometric_model, load_world_model  # noqa: E402
-from navwm_cli.sim import make_env  # noqa: E402
+from navwm_cli.planning import CEM, CEMConfig, OracleModel
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+from navwm_cli.planning.models import GEOMETRIC_MODELS, geometric_model, load_world_model
+from navwm_cli.sim import make_env
 
 
 def build(spec: str, env: Any, mean: bool) -> tuple[str, Any]:
