@@ -120,3 +120,31 @@ def test_geometric_prior_refuses_what_it_cannot_do(tiny_dataset, sim_dataset, tm
     with pytest.raises(ConfigError, match="no prior input; use a unet3d"):
         WorldModelTask(load_config(None, ["robot.image_size=32", "model.name=cdit-tiny", "model.geometric_prior=true",
                                           "train.latent_cache=false"]), [sim_dataset])
+
+
+def test_generate_and_plan_give_a_prior_model_its_depth(sim_dataset, tmp_path):
+    """The command line: --trajectory brings its depth, --image needs --depth, and says so in one line."""
+    from PIL import Image
+
+    from .test_cli import navwm
+
+    cfg = load_config(None, [*TINY, "train.steps=1", "model.geometric_prior=true"])
+    train(WorldModelTask(cfg, [sim_dataset]), tmp_path / "run", cfg.train)
+    run, traj = str(tmp_path / "run"), sim_dataset / "traj_00000"
+    r = navwm("generate", "--checkpoint", run, "--trajectory", str(traj), "--mean", "--out", str(tmp_path / "g1"), "--json")
+    assert json.loads(r.stdout)["frames"] == 11
+    Image.open(traj / "0.jpg").save(tmp_path / "now.png")
+    np.save(tmp_path / "now.npy", np.load(traj / "depth.npz")["depth"][0].astype(np.float32))
+    bad = navwm("generate", "--checkpoint", run, "--image", str(tmp_path / "now.png"), "--velocities", "0.3,0.2",
+                "--out", str(tmp_path / "g2"), check=False)
+    assert bad.returncode == 1 and "--depth FILE" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    navwm("generate", "--checkpoint", run, "--image", str(tmp_path / "now.png"), "--depth", str(tmp_path / "now.npy"),
+          "--velocities", "0.3,0.2", "--out", str(tmp_path / "g3"))
+    plan = navwm("plan", "--checkpoint", run, "--image", str(tmp_path / "now.png"), "--depth", str(tmp_path / "now.npy"),
+                 "--goal-point", "1.0,0.5", "--samples", "4", "--iterations", "1", "--out", str(tmp_path / "p"), "--json")
+    assert len(json.loads(plan.stdout)["velocities"]) == 11
+    broken = tmp_path / "broken.npy"
+    broken.write_text("not numpy")
+    bad = navwm("plan", "--checkpoint", run, "--image", str(tmp_path / "now.png"), "--depth", str(broken),
+                "--goal-point", "1,0", "--out", str(tmp_path / "p2"), check=False)
+    assert bad.returncode == 1 and "--depth" in bad.stderr and "not a depth file" in bad.stderr

@@ -17,6 +17,7 @@ def generate(
     image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
     waypoints: Annotated[Optional[Path], typer.Option("--waypoints", help="JSON list of L poses [x, y, yaw] relative to the robot (x forward, y left).", show_default=False)] = None,
     velocities: Annotated[Optional[str], typer.Option("--velocities", help="'v,w;v,w;...' per step (m/s, rad/s); one pair is repeated over the horizon.", show_default=False)] = None,
+    depth: Annotated[Optional[Path], typer.Option("--depth", help="With --image: its depth in metres (.npy of (H, W), or .npz with 'depth'); RGB-D models need it.", show_default=False)] = None,
     trajectory: Annotated[Optional[Path], typer.Option("--trajectory", help="DATASET/TRAJ: take the current frame and real actions from it, and show the ground truth.", show_default=False)] = None,
     start: Annotated[int, typer.Option("--start", help="Current frame index in --trajectory.")] = 0,
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
@@ -28,7 +29,7 @@ def generate(
     from navwm_cli.evaluation.imagine import generate_frames
 
     result = generate_frames(checkpoint, out_dir, image=image, waypoints=waypoints, velocities=velocities,
-                             trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean)
+                             trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean, depth_file=depth)
     if json_:
         print_json(result)
         return

@@ -15,6 +15,7 @@ def plan(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="World-model checkpoint (or its run directory), or 'oracle' (true futures from --scene).")],
     out_dir: OutOpt = Path("out/plan"),
     image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
+    depth: Annotated[Optional[Path], typer.Option("--depth", help="With --image: its depth in metres (.npy of (H, W), or .npz with 'depth'); RGB-D models need it.", show_default=False)] = None,
     goal_image: Annotated[Optional[Path], typer.Option("--goal-image", help="Goal frame.", show_default=False)] = None,
     goal_text: Annotated[Optional[str], typer.Option("--goal-text", help="Goal instruction, e.g. 'go to the red sofa'.", show_default=False)] = None,
     goal_point: Annotated[Optional[str], typer.Option("--goal-point", help="Goal 'x,y' metres from the robot (x forward, y left).", show_default=False)] = None,
@@ -32,7 +33,7 @@ def plan(
 
     result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
                              goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
-                             samples=samples, iterations=iterations)
+                             samples=samples, iterations=iterations, depth_file=depth)
     if json_:
         print_json(result)
         return

@@ -46,6 +46,8 @@ def images_from_uint8(array: np.ndarray) -> torch.Tensor:
         raise CodecError(f"images must be uint8 (H, W, 3) or (B, H, W, 3), got {array.shape} {array.dtype}")
     if array.ndim == 3:
         array = array[None]
+    if not array.flags.writeable:  # a broadcast or read-only view (the planner's candidates share one frame)
+        array = array.copy()
     x = torch.from_numpy(np.ascontiguousarray(array)).permute(0, 3, 1, 2)  # (B, 3, H, W)
     return x.float() / 127.5 - 1.0
 

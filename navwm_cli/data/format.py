@@ -171,6 +171,27 @@ def resize_depth(depth: np.ndarray, size: int | None) -> np.ndarray:
     return np.ascontiguousarray(depth[..., rows[:, None], cols[None, :]])
 
 
+def load_depth_file(path: str | Path, size: int | None = None, what: str = "") -> np.ndarray:
+    """A depth image (H, W) in metres from ``.npy`` or ``.npz`` (key ``depth``; a (T, H, W) stack gives
+    its first frame), resized to ``size`` like the frames; bad files are a DataError naming ``what``."""
+    path = Path(path)
+    try:
+        loaded = np.load(path, allow_pickle=False)
+        if isinstance(loaded, np.lib.npyio.NpzFile):
+            with loaded:
+                depth = np.asarray(loaded["depth"], dtype=np.float32)
+        else:
+            depth = np.asarray(loaded, dtype=np.float32)
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataError(f"{what}{path}: not a depth file (.npy of (H, W) metres, or .npz with 'depth'): {exc}") from None
+    if depth.ndim == 3:
+        depth = depth[0]
+    if depth.ndim != 2 or not np.all(np.isfinite(depth)) or depth.min() < 0:
+        raise DataError(f"{what}{path}: depth must be a finite, non-negative (H, W) array of metres, "
+                        f"got shape {depth.shape}")
+    return resize_depth(depth, size)
+
+
 def load_image(path: str | Path, size: int | None = None, what: str = "") -> np.ndarray:
     """Any image file as (H, W, 3) uint8, resized to ``size`` x ``size`` when given.
 

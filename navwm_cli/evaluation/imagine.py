@@ -59,7 +59,7 @@ def poses_to_actions(poses: np.ndarray) -> np.ndarray:
 
 def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
-                    seed: int = 0, mean: bool = False) -> dict[str, Any]:
+                    seed: int = 0, mean: bool = False, depth_file: Path | None = None) -> dict[str, Any]:
     from navwm_cli.world.model import WorldModel
 
     wm = WorldModel.from_checkpoint(checkpoint)
@@ -74,13 +74,15 @@ def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, 
         current = fmt.load_frame(trajectory, start, size)
         truth = np.stack([fmt.load_frame(trajectory, int(j), size) for j in future])
         full_depth = fmt.read_depth(trajectory)
-        depth = full_depth[start:start + 1][None] if full_depth is not None and full_depth.shape[1] == size else None
+        depth = fmt.resize_depth(full_depth[start:start + 1], size)[None] if full_depth is not None else None
     else:
         if image is None:
             raise DataError("give --image (with --waypoints or --velocities) or --trajectory")
         if (waypoints is None) == (velocities is None):
             raise DataError("give exactly one of --waypoints and --velocities with --image")
         current = fmt.load_image(image, size, "--image ")
+        if depth_file is not None:
+            depth = fmt.load_depth_file(depth_file, size, "--depth ")[None, None]  # (1, 1, H, W)
         rel = load_waypoints(waypoints, L) if waypoints else parse_velocities(velocities or "", L, 1.0 / wm.cfg.robot.fps)
         actions = poses_to_actions(rel)
     t0 = time.perf_counter()

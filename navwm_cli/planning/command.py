@@ -89,7 +89,7 @@ def load_image(path: Path, size: int, option: str) -> np.ndarray:
 def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,
                     goal_text: str | None = None, goal_point: str | None = None, scorer_id: str | None = None,
                     seed: int = 0, init: str = "anchor", scene: str | None = None, pose: str | None = None,
-                    samples: int = 32, iterations: int = 5) -> dict[str, Any]:
+                    samples: int = 32, iterations: int = 5, depth_file: Path | None = None) -> dict[str, Any]:
     """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``."""
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
@@ -98,6 +98,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     kind = given[0]
     scorer = resolve_scorer(scorer_id, kind)
     model: Any
+    depth = None
     if checkpoint == "oracle":
         from navwm_cli.planning.oracle import OracleModel
         from navwm_cli.plugins import make_env
@@ -110,6 +111,8 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         env.set_pose(parse_numbers(pose, 3, "--pose"))
         model = OracleModel(env)
         current = env.render().rgb
+        if depth_file is not None:
+            raise PlanningError("--depth is not used with --checkpoint oracle (the depth is rendered at --pose)")
     else:
         from navwm_cli.planning.models import load_world_model
 
@@ -117,11 +120,13 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
             raise PlanningError("give --image (the current frame) with a world-model --checkpoint")
         model = load_world_model(checkpoint)
         current = load_image(image, model.image_size, "--image")
+        if depth_file is not None:
+            depth = fmt.load_depth_file(depth_file, model.image_size, "--depth ")
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
     cem = CEM(CEMConfig(samples=samples, elites=min(5, samples), iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
-    result = cem.plan(model, current, scorer.encode_goal(goal), scorer)
+    result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
     Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)

@@ -107,7 +107,7 @@ class WorldModel:
         """The geometric prior of current frames (N, H, W, 3) uint8 with depth (N, H, W) metres."""
         if depth is None:
             raise WorldModelError("this world model reprojects the current frame through its depth (geometric "
-                                  "prior): give the current depth (context_depth / --depth)")
+                                  "prior): give the current frame's depth (--depth FILE with --image)")
         rgb = images_from_uint8(current).to(self.device)  # (N, 3, H, W)
         d = torch.as_tensor(np.asarray(depth), dtype=torch.float32, device=self.device)
         return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg)
