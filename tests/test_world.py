@@ -95,9 +95,11 @@ def test_the_probe_measures_action_gain_and_training_logs_it(sim_dataset, tmp_pa
         cfg = load_config(None, [*base, f"model.geometric_prior={str(prior).lower()}", "model.overrides.frame_film=true"])
         task = WorldModelTask(cfg, [sim_dataset])
         fresh = task.probe(task.build_model())
-        assert set(fresh) == {"probe_psnr", "probe_psnr_shuffled", "probe_copy_psnr", "action_gain", "action_gain_late"}
+        assert set(fresh) == {"probe_psnr", "probe_psnr_shuffled", "probe_copy_psnr", "probe_warp_psnr", "action_gain",
+                              "action_gain_late"}
+        assert fresh["probe_warp_psnr"] > fresh["probe_copy_psnr"]
         if prior:
-            assert fresh["action_gain"] > 0.5 and fresh["probe_psnr"] > fresh["probe_copy_psnr"]
+            assert fresh["action_gain"] > 0.5 and fresh["probe_psnr"] == fresh["probe_warp_psnr"]
         else:
             assert fresh["action_gain"] == 0.0 and fresh["probe_psnr"] == fresh["probe_copy_psnr"]
     train(task, tmp_path / "run", cfg.train)

@@ -36,4 +36,6 @@ def generate(
     out.print(f"{result['frames']} frames in {out_dir} ({result['gif']}); {result['seconds']:.3f} s for {steps} step(s)")
     if "psnr" in result:
         out.print(f"PSNR vs ground truth per frame: {', '.join(f'{p:.1f}' for p in result['psnr'])} dB "
-                  f"(copy-the-current-frame: {result['copy_psnr_mean']:.2f} dB mean, model {result['psnr_mean']:.2f} dB)")
+                  f"(copy-the-current-frame: {result['copy_psnr_mean']:.2f} dB mean"
+                  + (f", warp {result['warp_psnr_mean']:.2f} dB" if "warp_psnr_mean" in result else "")
+                  + f", model {result['psnr_mean']:.2f} dB)")

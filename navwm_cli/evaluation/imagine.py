@@ -103,4 +103,9 @@ def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, 
         p = psnr(frames, truth)
         info.update(psnr=p.round(2).tolist(), psnr_mean=float(p.mean()),
                     copy_psnr_mean=float(psnr(np.repeat(current[None], L, 0), truth).mean()))
+        if depth is not None:  # the weight-free control beside copy
+            from navwm_cli.world.controls import WarpWorldModel
+
+            warp = WarpWorldModel(wm.cfg).imagine(current[None, None], actions[None], context_depth=depth)["rgb"][0]
+            info["warp_psnr_mean"] = float(psnr(warp, truth).mean())
     return info

@@ -213,7 +213,12 @@ class WorldModelTask:
             if len(idx) < 2:
                 self._probe = {}
                 return None
-            batch = self._assemble([ds.spec(i) for i in idx])
+            specs = [ds.spec(i) for i in idx]
+            batch = self._assemble(specs)
+            if "current" not in batch and isinstance(self.codec, PixelCodec) and self.codec.with_depth:
+                Tc = self.cfg.data.context  # RGB-D data without the prior: the current frames for the warp control
+                batch["current"] = [self._current_rgbd(w.root, w.name, int(w.t), batch["context"][k, :, Tc - 1])
+                                    for k, w in enumerate(specs)]
             rng = np.random.default_rng(0)
             order = rng.permutation(len(idx))
             perm = np.empty_like(order)
@@ -226,7 +231,7 @@ class WorldModelTask:
     def _probe_predict(self, model: torch.nn.Module, batch: dict[str, Any], actions: torch.Tensor) -> torch.Tensor:
         """Future latents (B, C, L, h, w): the posterior mean (data parameterisation) or a fixed-noise 1-step sample."""
         context, offsets = batch["context"], batch["offsets"]
-        prior = self._prior(batch["current"], actions) if "current" in batch else None
+        prior = self._prior(batch["current"], actions) if self.cfg.model.geometric_prior else None
         B, C, _, h, w = context.shape
         shape = (B, C, actions.shape[1], h, w)
         x0 = torch.randn(shape, generator=torch.Generator().manual_seed(0)).to(context.device)
@@ -270,9 +275,13 @@ class WorldModelTask:
         copy = psnr(self._rgb(batch["context"][:, :, -1:].expand_as(batch["future"])), truth)
         gain = true - shuffled  # (L,)
         late = slice(5, None)  # frames 6-11 (of 11)
-        return {"probe_psnr": round(float(true.mean()), 3), "probe_psnr_shuffled": round(float(shuffled.mean()), 3),
-                "probe_copy_psnr": round(float(copy.mean()), 3), "action_gain": round(float(gain.mean()), 3),
-                "action_gain_late": round(float(gain[late].mean()), 3)}
+        out = {"probe_psnr": round(float(true.mean()), 3), "probe_psnr_shuffled": round(float(shuffled.mean()), 3),
+               "probe_copy_psnr": round(float(copy.mean()), 3), "action_gain": round(float(gain.mean()), 3),
+               "action_gain_late": round(float(gain[late].mean()), 3)}
+        if "current" in batch:  # the weight-free control beside copy
+            warp = psnr(self._rgb(self._prior(batch["current"], batch["actions"]).warp), truth)
+            out["probe_warp_psnr"] = round(float(warp.mean()), 3)
+        return out
 
     def checkpoint_config(self) -> dict[str, Any]:
         return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
