@@ -4,12 +4,12 @@ Every stage is a plain navwm command, printed before it runs, and each is resuma
 protocol can be stopped and restarted at will (hours on 2 CPU cores; minutes on a GPU):
 
 1. data: ``--train-scenes`` apartments for pre-training and 5 evaluation scenes, collected once;
-2. models: pre-train unet3d-tiny on the training scenes with random-trajectory sampling (the
+2. models: pre-train `--model` (unet3d-cpu with the geometric prior) on the training scenes with random-trajectory sampling (the
    paper's) and, for the ablation, with uniform sampling; fine-tune both on each evaluation scene;
    train one model from scratch per evaluation scene (the "without pre-training" ablation);
 3. evaluation on each evaluation scene, ``--episodes`` per scene and task (6 x 5 = 30 per task by
    default), image and point goals, same seeded episodes for every row:
-   NOW (fine-tuned, anchor init), oracle, no-model baseline, then the ablations
+   NOW (fine-tuned, anchor init), its blind control, the warp model, oracle, no-model baseline, then the ablations
    w/o random sampling, w/o pre-training, random CEM init;
 4. language goals with the BLIP / CLIP / SigLIP scorers where their weights are present
    (``--language-scorers siglip=DIR,clip=DIR,blip=DIR``; skipped otherwise);
@@ -48,22 +48,21 @@ def commands(args: argparse.Namespace) -> list[list[str]]:
         return ["navwm", verb, *data_flags, *extra, "--steps", str(steps), "--batch-size", "8",
                 "--set", "objective.loss_space=data", "--sampling", sampling, "--out", str(out_dir)]
 
+    model = ["--model", args.model, "--set", f"model.geometric_prior={str(args.prior).lower()}"]
     for sampling in ("random", "uniform"):
-        cmds.append(train("pretrain", pre_data, args.pretrain_steps, sampling, runs / f"pre-{sampling}",
-                          "--model", "unet3d-tiny"))
+        cmds.append(train("pretrain", pre_data, args.pretrain_steps, sampling, runs / f"pre-{sampling}", *model))
     for scene in EVAL_SCENES:
         scene_data = ["--data", str(data / scene)]
         for sampling in ("random", "uniform"):
             cmds.append(train("finetune", scene_data, args.finetune_steps, sampling, runs / f"ft-{sampling}-{scene}",
                               "--from", str(runs / f"pre-{sampling}")))
-        cmds.append(train("pretrain", scene_data, args.finetune_steps, "random", runs / f"scratch-{scene}",
-                          "--model", "unet3d-tiny"))
+        cmds.append(train("pretrain", scene_data, args.finetune_steps, "random", runs / f"scratch-{scene}", *model))
     nav = ["navwm", "evaluate", "navigation", "--episodes", str(args.episodes), "--image-scorer",
            args.image_scorer, "--wm-mean", "--gifs", "1", "--samples", str(args.samples),
            "--iterations", str(args.iterations), "--max-steps", str(args.max_steps)]
     for scene in EVAL_SCENES:
-        methods = [f"NOW=runs/ft-random-{scene}", "oracle", "baseline", f"no-random-sampling=runs/ft-uniform-{scene}",
-                   f"no-pretraining=runs/scratch-{scene}"]
+        methods = [f"NOW=runs/ft-random-{scene}", f"blind=runs/ft-random-{scene}", "warp", "oracle", "baseline",
+                   f"no-random-sampling=runs/ft-uniform-{scene}", f"no-pretraining=runs/scratch-{scene}"]
         methods = [m.replace("runs/", f"{runs}/") for m in methods]
         flags = [x for m in methods for x in ("--method", m)]
         cmds.append([*nav, *flags, "--task", "image", "--task", "point", "--scenes", scene,
@@ -85,6 +84,8 @@ def main() -> None:
     ap.add_argument("--train-scenes", type=int, default=20)
     ap.add_argument("--trajectories", type=int, default=100, help="per scene")
     ap.add_argument("--pretrain-steps", type=int, default=20000)
+    ap.add_argument("--model", default="unet3d-cpu", help="world-model preset")
+    ap.add_argument("--no-prior", dest="prior", action="store_false", help="train without the geometric prior")
     ap.add_argument("--finetune-steps", type=int, default=1000)
     ap.add_argument("--episodes", type=int, default=6, help="per evaluation scene and task")
     ap.add_argument("--samples", type=int, default=32, help="CEM candidates")
