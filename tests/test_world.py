@@ -51,7 +51,7 @@ def test_an_untrained_prior_model_is_exactly_the_warp_baseline(sim_dataset):
     assert np.abs(mine["rgb"].astype(int) - warp["rgb"]).max() <= 1
     copy = CopyWorldModel(wm.cfg).imagine(frames, actions, context_depth=depth)
     assert not np.array_equal(warp["rgb"], copy["rgb"])
-    with pytest.raises(WorldModelError, match="give the current depth"):
+    with pytest.raises(WorldModelError, match="give the current frame.s depth"):
         wm.imagine(frames, actions, mean=True)
 
 

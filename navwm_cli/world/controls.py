@@ -75,7 +75,7 @@ class WarpWorldModel:
         current, depth = _current(context_images, context_depth, "warp")
         rgb = images_from_uint8(np.ascontiguousarray(current)).to(self.device)  # (N, 3, H, W)
         poses = actions_to_poses(torch.as_tensor(np.asarray(actions), dtype=torch.float32, device=self.device))
-        warped, warped_depth, _valid = warp_with_fill(rgb, torch.as_tensor(depth, device=self.device), poses,
+        warped, warped_depth, _valid = warp_with_fill(rgb, torch.tensor(depth, device=self.device), poses,
                                                       self.cfg.robot.fov_deg, self.supersample)
         N, L = warped.shape[:2]
         frames = images_to_uint8(warped.reshape(N * L, *warped.shape[2:]))  # (N L, H, W, 3)

@@ -89,7 +89,7 @@ class WorldModel:
         """(N, H, W, 3) uint8 (+ depth (N, H, W) metres) -> latents (N, C, h, w)."""
         d = None
         if depth is not None and self.codec.with_depth:  # an RGB codec ignores the depth it is offered
-            d = torch.as_tensor(depth, dtype=torch.float32, device=self.device)
+            d = torch.tensor(np.asarray(depth, dtype=np.float32), device=self.device)  # a copy: views may be read-only
         if self.codec.with_depth and d is None:
             d = torch.full(images.shape[:3], 2.0, device=self.device)  # unknown depth: a neutral 2 m
         return self.codec.encode(images_from_uint8(images).to(self.device), d)
@@ -109,7 +109,7 @@ class WorldModel:
             raise WorldModelError("this world model reprojects the current frame through its depth (geometric "
                                   "prior): give the current frame's depth (--depth FILE with --image)")
         rgb = images_from_uint8(current).to(self.device)  # (N, 3, H, W)
-        d = torch.as_tensor(np.asarray(depth), dtype=torch.float32, device=self.device)
+        d = torch.tensor(np.asarray(depth, dtype=np.float32), device=self.device)
         return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg)
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
