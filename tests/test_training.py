@@ -201,13 +201,55 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     assert ckpt.load_checkpoint(tmp_path / "run").step == 3
 
 
-def test_shipped_checkpoint_loads_and_imagines():
+def test_shipped_checkpoint_follows_turns_on_an_unseen_apartment():
+    """The shipped model, turning in place on a scene it never trained on (apartment-3): for each
+    true future, the prediction from its own actions is closer than the one from the opposite
+    turn, and both beat copying the current frame (frames 6-11, where the two turns differ most)."""
+    from navwm_cli.data.windows import relative_actions
+    from navwm_cli.sim.env import make_env
+
     wm = WorldModel.from_checkpoint("shipped")
-    assert wm.cfg.model.name == "unet3d-tiny" and wm.image_size == 64
-    assert sum(p.numel() for p in wm.model.parameters()) == 2_057_680
-    ctx = np.full((1, 1, 64, 64, 3), 120, np.uint8)
-    actions = np.tile(np.array([0.1, 0.0, 1.0, 0.0], np.float32), (1, 11, 1)).cumsum(1)
-    out = wm.imagine(ctx, actions, mean=True)
-    assert out["rgb"].shape == (1, 11, 64, 64, 3) and out["depth"].shape == (1, 11, 64, 64)
+    assert wm.cfg.model.name == "unet3d-cpu" and wm.image_size == 64 and wm.geometric_prior
+    assert sum(p.numel() for p in wm.model.parameters()) == 1_410_640
+    rng = np.random.default_rng(0)
+    with make_env("apartment-3") as env:
+        for _ in range(3):
+            pose = env.sample_free_pose(rng, clearance=0.6)
+            now = env.render_at(pose)
+            actions, truths = [], []
+            for sign in (1, -1):  # left, then right, 6 degrees a frame
+                yaws = pose[2] + sign * np.deg2rad(6) * np.arange(1, 12)
+                poses = np.concatenate([pose[None], np.stack([np.full(11, pose[0]), np.full(11, pose[1]), yaws], 1)])
+                truths.append(np.stack([env.render_at(p).rgb for p in poses[1:]])[5:].astype(np.float64))
+                actions.append(relative_actions(poses, 0, np.arange(1, 12)))
+            out = wm.imagine(np.repeat(now.rgb[None, None], 2, 0), np.stack(actions),
+                             context_depth=np.repeat(now.depth[None, None], 2, 0), mean=True)
+            assert out["rgb"].shape == (2, 11, 64, 64, 3) and out["depth"].shape == (2, 11, 64, 64)
+            pred = out["rgb"][:, 5:].astype(np.float64)
+            copy = now.rgb.astype(np.float64)
+            for k in range(2):
+                own, other = ((pred[k] - truths[k]) ** 2).mean(), ((pred[1 - k] - truths[k]) ** 2).mean()
+                assert own < other and own < ((copy - truths[k]) ** 2).mean()
     with pytest.raises(ckpt.CheckpointError, match="no shipped checkpoint 'nope'"):
         ckpt.load_checkpoint("shipped:nope")
+
+
+class _Payload:
+    """Unpickling this touches a marker file: what a hostile state.pt would do."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_resume_state_with_a_pickle_payload_is_refused_and_never_runs(tmp_path):
+    model = torch.nn.Linear(2, 2)
+    path = ckpt.save_checkpoint(tmp_path / "run", 5, model, None, {"model": {}}, {"optimizer": {}})
+    assert ckpt.load_checkpoint(path).state()["step"] == 5  # an honest state loads
+    marker = tmp_path / "payload-ran"
+    torch.save({"optimizer": _Payload(marker), "step": 5}, path / "state.pt")
+    with pytest.raises(CheckpointError, match=r"state\.pt: refused to load"):
+        ckpt.load_checkpoint(path).state()
+    assert not marker.exists()

@@ -74,7 +74,7 @@ def _run(cfg: Any, data: list[Path], run_dir: Path, dry_run: bool, json_: bool, 
 def pretrain(
     data: DataOpt,
     run_dir: RunOpt,
-    model: Annotated[Optional[str], typer.Option("--model", help="World-model preset: unet3d-tiny|small|paper, cdit-tiny|small|paper.", show_default=False)] = None,
+    model: Annotated[Optional[str], typer.Option("--model", help="World-model preset: unet3d-tiny|cpu|small|paper, cdit-tiny|small|paper.", show_default=False)] = None,
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,
     sampling: SamplingOpt = None,

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +48,15 @@ class Checkpoint:
         return load_file(self.path / name)
 
     def state(self) -> dict[str, Any]:
-        return torch.load(self.path / "state.pt", map_location="cpu", weights_only=False)
+        """The resume state, read with torch's restricted unpickler: tensors and plain containers
+        only, so a shared run directory cannot run code through a crafted ``state.pt``."""
+        path = self.path / "state.pt"
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise CheckpointError(f"{path}: refused to load: it holds more than tensors and plain values "
+                                  f"(a resume state never does; {first})") from None
 
 
 def _state_dict(module: torch.nn.Module) -> dict[str, torch.Tensor]:
