@@ -149,24 +149,32 @@ def clean_partial(run_dir: str | Path) -> None:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
-def export_checkpoint(path: str | Path, out: str | Path, half: bool = True) -> Path:
+EXPORT_FILES = ("model.safetensors", "config.json")
+
+
+def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, force: bool = False) -> Path:
     """A slim inference checkpoint: the EMA weights (fp16 when ``half``) and config.json, no state.
 
-    The result loads like any checkpoint (``model.safetensors`` holds the EMA weights).
+    The result loads like any checkpoint (``model.safetensors`` holds the EMA weights). A
+    non-empty ``out`` is refused unless ``force``; even then only :data:`EXPORT_FILES` are
+    replaced (each written aside, then renamed into place) and everything else there is kept,
+    so exporting into a folder with a README and logs beside the weights loses nothing.
     """
     ck = load_checkpoint(path)
     weights = ck.weights(ema=True)
     if half:
         weights = {k: v.half() if v.is_floating_point() else v for k, v in weights.items()}
     out = Path(out)
-    tmp = out.with_name(f"{TMP_PREFIX}{out.name}.{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save_file(weights, tmp / "model.safetensors")
+    if out.exists() and not out.is_dir():
+        raise CheckpointError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise CheckpointError(f"--out {out}: not empty; --force replaces only navwm's own files there "
+                              f"({', '.join(EXPORT_FILES)}) and keeps everything else")
+    out.mkdir(parents=True, exist_ok=True)
     config = {**ck.config, "exported_from": str(ck.path), "dtype": "float16" if half else "float32"}
-    (tmp / "config.json").write_text(json.dumps(config, indent=1, default=str))
-    if out.exists():
-        shutil.rmtree(out)
-    os.replace(tmp, out)
+    tmp = {name: out / f"{TMP_PREFIX}{name}.{os.getpid()}" for name in EXPORT_FILES}
+    save_file(weights, tmp["model.safetensors"])
+    tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))
+    for name in EXPORT_FILES:
+        os.replace(tmp[name], out / name)
     return out
