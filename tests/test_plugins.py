@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -174,3 +175,21 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
         assert costs.shape == (2,) and costs[0] < costs[1]
     finally:
         sys.path.remove(str(target))
+    # and as a third party would use it: it has no reset/observe (it does not subclass GoalScorer),
+    # which both the planner and closed-loop evaluation must accept
+    from PIL import Image
+
+    Image.fromarray(np.full((64, 64, 3), 90, np.uint8)).save(tmp_path / "goal.png")
+    env["MUJOCO_GL"] = os.environ.get("MUJOCO_GL", "egl")
+    plan = subprocess.run([sys.executable, "-m", "navwm_cli", "plan", "--checkpoint", "oracle", "--scene", "apartment-7",
+                           "--pose", "4.5,2,0", "--goal-image", str(tmp_path / "goal.png"), "--scorer", "colour-hist",
+                           "--samples", "8", "--iterations", "1", "--out", str(tmp_path / "plan"), "--json"],
+                          capture_output=True, text=True, env=env)
+    assert plan.returncode == 0, plan.stderr
+    assert len(json.loads(plan.stdout)["velocities"]) == 11 and json.loads(plan.stdout)["scorer"] == "colour-hist"
+    nav = subprocess.run([sys.executable, "-m", "navwm_cli", "evaluate", "navigation", "--method", "oracle", "--task", "image",
+                          "--image-scorer", "colour-hist:revisit=0.05", "--scenes", "apartment-7", "--episodes", "1",
+                          "--samples", "8", "--iterations", "1", "--max-steps", "8", "--out", str(tmp_path / "nav")],
+                         capture_output=True, text=True, env=env)
+    assert nav.returncode == 0, nav.stderr
+    assert len((tmp_path / "nav" / "records.jsonl").read_text().splitlines()) == 1

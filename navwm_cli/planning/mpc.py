@@ -19,7 +19,7 @@ from navwm_cli.metrics.navigation import spl as spl_of
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import PlanResult
 from navwm_cli.planning.models import WorldModelLike
-from navwm_cli.scoring.base import GoalScorer
+from navwm_cli.scoring.base import GoalScorer, observe_scorer, reset_scorer
 from navwm_cli.sim.env import wrap_angle
 from navwm_cli.sim.tasks import Episode, goal_distance
 
@@ -113,7 +113,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     env.set_pose(episode.start_pose)
     env.reset_collisions()
     if scorer is not None:
-        scorer.reset()
+        reset_scorer(scorer)
     if goal_state is None:
         goal = episode_goal(env, episode)
         goal_state = goal if scorer is None else scorer.encode_goal(goal)
@@ -133,7 +133,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         context_depth = np.stack(depths[-tc:])  # (<= Tc, H, W)
         odom = odometry_pose(start, env.pose)
         if scorer is not None:
-            scorer.observe(observation.rgb, observation.depth, odom, env.robot)
+            observe_scorer(scorer, observation.rgb, observation.depth, odom, env.robot)
         if navigator is not None:
             goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
         plan = cem.plan(model, context, goal_state, scorer, pose=odom, warm_start=warm,

@@ -108,3 +108,18 @@ class GoalScorer:
         if not ok:
             raise ScorerError(f"scorer {self.scorer_id!r} wants a {self.goal_kind} goal, got {type(goal).__name__}"
                               f"{getattr(goal, 'shape', '')}")
+
+
+def reset_scorer(scorer: Any) -> None:
+    """Call ``scorer.reset()`` where it has one: plugin scorers need not subclass :class:`GoalScorer`,
+    and the per-episode hooks are optional for them."""
+    hook = getattr(scorer, "reset", None)
+    if hook is not None:
+        hook()
+
+
+def observe_scorer(scorer: Any, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+    """Call ``scorer.observe(...)`` where it has one (optional, as :func:`reset_scorer`)."""
+    hook = getattr(scorer, "observe", None)
+    if hook is not None:
+        hook(rgb, depth, pose, robot)

@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
+from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, observe_scorer, reset_scorer
 
 NORMALIZATIONS = ("none", "rank", "zscore")
 _ALIASES = {"z-score": "zscore", "z": "zscore", None: "none"}
@@ -98,14 +98,12 @@ class WeightedScorer(GoalScorer):
     def reset(self) -> None:
         """Reset every term (see ``GoalScorer.reset``)."""
         for scorer, *_ in self.terms:
-            if hasattr(scorer, "reset"):
-                scorer.reset()
+            reset_scorer(scorer)
 
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         """Pass the real frame to every term (see ``GoalScorer.observe``)."""
         for scorer, *_ in self.terms:
-            if hasattr(scorer, "observe"):
-                scorer.observe(rgb, depth, pose, robot)
+            observe_scorer(scorer, rgb, depth, pose, robot)
 
     def parts(self, imagination: Imagination) -> np.ndarray:
         """(K, N) raw costs of the K terms, before normalisation and weights (for logs and plots)."""

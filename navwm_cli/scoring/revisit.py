@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
+from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, observe_scorer, reset_scorer
 from navwm_cli.scoring.memory import DepthMap, VisitMemory
 
 
@@ -48,11 +48,11 @@ class EpisodeWrapper(GoalScorer):
         return self.inner.encode_goal(goal)
 
     def reset(self) -> None:
-        self.inner.reset()
+        reset_scorer(self.inner)
         self.forget()
 
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
-        self.inner.observe(rgb, depth, pose, robot)
+        observe_scorer(self.inner, rgb, depth, pose, robot)
         self.remember(depth, pose, robot)
 
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
