@@ -100,7 +100,7 @@ def save_checkpoint(
 
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
-SHIPPED_DEFAULT = "unet3d-tiny-apartments"
+SHIPPED_DEFAULT = "unet3d-cpu-apartments"
 
 
 def shipped(name: str = SHIPPED_DEFAULT) -> Path:
