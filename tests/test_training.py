@@ -16,7 +16,7 @@ import torch
 
 from navwm_cli.config import load_config
 from navwm_cli.errors import ConfigError, DataError
-from navwm_cli.evaluation.imagine import parse_velocities
+from navwm_cli.evaluation.imagine import load_waypoints, parse_velocities
 from navwm_cli.training import checkpoint as ckpt
 from navwm_cli.training.checkpoint import CheckpointError
 from navwm_cli.training.loop import lr_at, train
@@ -126,8 +126,18 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     v = json.loads(navwm("generate", "--checkpoint", str(fine), "--image", str(traj / "0.jpg"), "--velocities", "0.3,0.5",
                          "--out", str(tmp_path / "v"), "--json").stdout)
     assert len(v["actions"]) == 11 and sorted(p.name for p in (tmp_path / "v").glob("pred_*.png"))[-1] == "pred_11.png"
+
+
+def test_bad_velocities_and_waypoints_are_refused(tmp_path):
     with pytest.raises(DataError, match="'3' is not 'v,w'"):
         parse_velocities("1,2;3", 11, 0.25)
+    for bad in ("nan,nan", "inf,0", "0.3,-inf"):
+        with pytest.raises(DataError, match="is not finite"):
+            parse_velocities(bad, 11, 0.25)
+    wp = tmp_path / "wp.json"
+    wp.write_text(json.dumps([[0.1 * k, 0.0, 0.0] for k in range(10)] + [[1.0, "NaN", 0.0]]).replace('"NaN"', "NaN"))
+    with pytest.raises(DataError, match="row 10 is not finite"):
+        load_waypoints(wp, 11)
 
 
 def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
@@ -258,3 +268,34 @@ def test_resume_state_with_a_pickle_payload_is_refused_and_never_runs(tmp_path):
     with pytest.raises(CheckpointError, match=r"state\.pt: refused to load"):
         ckpt.load_checkpoint(path).state()
     assert not marker.exists()
+
+
+class _DivergingTask:
+    """A linear model whose loss turns NaN at ``bad_step`` (as a NaN position in the data would)."""
+
+    def __init__(self, bad_step: int) -> None:
+        self.bad_step = bad_step
+
+    def build_model(self) -> torch.nn.Module:
+        return torch.nn.Linear(3, 1)
+
+    def batch(self, step, rank, world):
+        x = torch.ones(4, 3)
+        return {"x": x * float("nan") if step + 1 == self.bad_step else x}
+
+    def loss(self, model, teacher, batch, generator):
+        return model(batch["x"]).pow(2).mean(), {}
+
+    def checkpoint_config(self):
+        return {"model": {}}
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
+    from navwm_cli.config import TrainSection
+    from navwm_cli.training.loop import TrainingDiverged
+
+    cfg = TrainSection(steps=6, batch_size=4, warmup=1, ckpt_every=2, log_every=1, probe_every=0)
+    with pytest.raises(TrainingDiverged, match=r"step 5: the loss is nan; .*step_00000004"):
+        train(_DivergingTask(bad_step=5), tmp_path / "run", cfg)
+    kept = ckpt.load_checkpoint(tmp_path / "run")
+    assert kept.step == 4 and all(torch.isfinite(w).all() for w in kept.weights(ema=False).values())

@@ -25,6 +25,8 @@ def parse_velocities(text: str, horizon: int, dt: float) -> np.ndarray:
             v, w = (float(x) for x in part.split(","))
         except ValueError:
             raise DataError(f"--velocities {text!r}: {part!r} is not 'v,w' (two numbers)") from None
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise DataError(f"--velocities {text!r}: {part!r} is not finite (v in m/s, w in rad/s)")
         pairs.append((v, w))
     if len(pairs) == 1:
         pairs *= horizon
@@ -49,6 +51,9 @@ def load_waypoints(path: Path, horizon: int) -> np.ndarray:
         raise DataError(f"--waypoints {path}: not a JSON list of [x, y, yaw] ({exc})") from None
     if data.shape != (horizon, 3):
         raise DataError(f"--waypoints {path}: shape {data.shape}, expected ({horizon}, 3) rows of [x, y, yaw]")
+    if not np.isfinite(data).all():
+        row = int(np.argwhere(~np.isfinite(data))[0, 0])
+        raise DataError(f"--waypoints {path}: row {row} is not finite: {data[row].tolist()}")
     return data
 
 

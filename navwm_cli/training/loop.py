@@ -28,6 +28,7 @@ from typing import Any, Protocol
 import torch
 
 from navwm_cli.config import TrainSection
+from navwm_cli.errors import NavwmError
 from navwm_cli.training import checkpoint as ckpt
 
 log = logging.getLogger(__name__)
@@ -159,6 +160,7 @@ def train(
         train_model.train()
         with autocast():
             loss, logs = task.loss(train_model, ema, batch, gen)
+        _stop_if_not_finite(loss, step + 1, run_dir, world)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else float("inf"))
@@ -185,6 +187,22 @@ def train(
         torch.distributed.barrier()
     return {"run_dir": str(run_dir), "steps": cfg.steps, "resumed_from": start, "bf16": bf16, "last": last,
             "params": sum(p.numel() for p in model.parameters())}
+
+
+class TrainingDiverged(NavwmError):
+    """The loss became NaN or infinite; the run stopped before that step changed any weights."""
+
+
+def _stop_if_not_finite(loss: torch.Tensor, step: int, run_dir: Path, world: int) -> None:
+    """Raise :class:`TrainingDiverged` (on every rank) when ``loss`` is not finite on any rank."""
+    bad = (~torch.isfinite(loss.detach())).float().reshape(1)
+    if world > 1:
+        torch.distributed.all_reduce(bad)
+    if bad.item() > 0:
+        found = ckpt.find_checkpoint(run_dir)
+        kept = f"the last checkpoint, {found}, is intact" if found is not None else "no checkpoint was written yet"
+        raise TrainingDiverged(f"step {step}: the loss is {float(loss.detach())}; stopped before this step updated "
+                               f"the weights ({kept}). Check the data with `navwm data check`, or lower train.lr")
 
 
 def _truncate_log(path: Path, step: int) -> None:
