@@ -299,3 +299,45 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
         train(_DivergingTask(bad_step=5), tmp_path / "run", cfg)
     kept = ckpt.load_checkpoint(tmp_path / "run")
     assert kept.step == 4 and all(torch.isfinite(w).all() for w in kept.weights(ema=False).values())
+
+
+class _SteadyTask(_DivergingTask):
+    def __init__(self, features: int = 3) -> None:
+        super().__init__(bad_step=-1)
+        self.features = features
+
+    def build_model(self) -> torch.nn.Module:
+        return torch.nn.Linear(self.features, 1)
+
+    def batch(self, step, rank, world):
+        return {"x": torch.ones(4, self.features)}
+
+
+def test_damaged_checkpoints_give_one_line_and_resume_falls_back_to_an_intact_one(tmp_path, caplog):
+    from navwm_cli.config import TrainSection
+
+    run = tmp_path / "run"
+    train(_SteadyTask(), run, TrainSection(steps=4, batch_size=4, warmup=1, ckpt_every=2, log_every=1, probe_every=0))
+    newest = run / "checkpoints" / "step_00000004"
+    data = (newest / "model.safetensors").read_bytes()
+    (newest / "model.safetensors").write_bytes(data[: len(data) // 2])  # truncated, as a full disk leaves it
+    with pytest.raises(CheckpointError, match=r"step_00000004/model\.safetensors: cannot be read .*damaged or truncated"):
+        ckpt.load_checkpoint(newest).weights(ema=False)
+    with caplog.at_level("WARNING"):
+        r = train(_SteadyTask(), run, TrainSection(steps=6, batch_size=4, warmup=1, ckpt_every=2, log_every=1, probe_every=0))
+    assert r["resumed_from"] == 2 and "skipping a damaged checkpoint" in caplog.text and "step_00000004" in caplog.text
+    log = run / "metrics.jsonl"
+    assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3, 4, 5, 6]
+    log.write_text(log.read_text() + '{"step": 7, "lo')  # a torn last line
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        train(_SteadyTask(), run, TrainSection(steps=7, batch_size=4, warmup=1, ckpt_every=1, log_every=1, probe_every=0))
+    assert "dropped 1 unreadable line" in caplog.text
+    assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [1, 2, 3, 4, 5, 6, 7]
+    state = run / "checkpoints" / "step_00000006" / "state.pt"
+    state.write_bytes(state.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match=r"state\.pt: cannot be read"):
+        ckpt.load_checkpoint(state.parent).state()
+    # another model in the same run directory: one line, not "Unexpected key(s) in state_dict"
+    with pytest.raises(CheckpointError, match=r"its weights do not fit this model .*another --model"):
+        train(_SteadyTask(features=5), run, TrainSection(steps=8, batch_size=4, warmup=1, ckpt_every=2, probe_every=0))

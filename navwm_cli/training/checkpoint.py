@@ -37,6 +37,24 @@ class CheckpointError(NavwmError):
     """A checkpoint is missing, incomplete, or does not fit the model asked for."""
 
 
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint file cannot be read: truncated or corrupted on disk."""
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def load_weights_into(module: torch.nn.Module, weights: dict[str, torch.Tensor], source: Path | str) -> None:
+    """``module.load_state_dict(weights)``, with a mismatch reported as one line naming ``source``."""
+    try:
+        module.load_state_dict(weights)
+    except RuntimeError as e:
+        raise CheckpointError(f"{source}: its weights do not fit this model ({_first_line(e).rstrip(':.')}); "
+                              "it was made with another --model or other model settings") from None
+
+
 @dataclass
 class Checkpoint:
     path: Path
@@ -45,7 +63,11 @@ class Checkpoint:
 
     def weights(self, ema: bool = True) -> dict[str, torch.Tensor]:
         name = "ema.safetensors" if ema and (self.path / "ema.safetensors").exists() else "model.safetensors"
-        return load_file(self.path / name)
+        path = self.path / name
+        try:
+            return load_file(path)
+        except Exception as e:  # safetensors raises its own SafetensorError, and OSError
+            raise DamagedCheckpoint(f"{path}: cannot be read ({_first_line(e)}); the file is damaged or truncated") from None
 
     def state(self) -> dict[str, Any]:
         """The resume state, read with torch's restricted unpickler: tensors and plain containers
@@ -53,10 +75,11 @@ class Checkpoint:
         path = self.path / "state.pt"
         try:
             return torch.load(path, map_location="cpu", weights_only=True)
+        except (EOFError, RuntimeError, OSError) as e:
+            raise DamagedCheckpoint(f"{path}: cannot be read ({_first_line(e)}); the file is damaged or truncated") from None
         except pickle.UnpicklingError as e:
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise CheckpointError(f"{path}: refused to load: it holds more than tensors and plain values "
-                                  f"(a resume state never does; {first})") from None
+                                  f"(a resume state never does; {_first_line(e)})") from None
 
 
 def _state_dict(module: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -132,12 +155,27 @@ def find_checkpoint(path: str | Path) -> Path | None:
     return None
 
 
+def resumable_checkpoints(run_dir: str | Path) -> list[Path]:
+    """A run directory's complete checkpoints, newest first (``latest`` first where it names one)."""
+    root = Path(run_dir) / CKPT_DIR
+    if not root.is_dir():
+        return []
+    steps = sorted((q for q in root.glob("step_*") if (q / "config.json").exists()), reverse=True)
+    latest = root / "latest"
+    named = root / latest.read_text().strip() if latest.exists() else None
+    return [named, *(q for q in steps if q != named)] if named in steps else steps
+
+
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Load the checkpoint at ``path`` (a checkpoint, run or checkpoints directory)."""
     found = find_checkpoint(path)
     if found is None:
         raise CheckpointError(f"{path}: no checkpoint there (expected config.json + model.safetensors, or a run directory)")
-    config = json.loads((found / "config.json").read_text())
+    try:
+        config = json.loads((found / "config.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DamagedCheckpoint(f"{found / 'config.json'}: cannot be read ({_first_line(e)}); "
+                                "the file is damaged or truncated") from None
     return Checkpoint(found, config, int(config.get("step", 0)))
 
 

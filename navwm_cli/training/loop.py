@@ -130,15 +130,19 @@ def train(
     start = 0
     if rank == 0:
         ckpt.clean_partial(run_dir)
-    found = ckpt.find_checkpoint(run_dir)
-    if found is not None:
-        resumed = ckpt.load_checkpoint(found)
-        model.load_state_dict(resumed.weights(ema=False))
-        ema.load_state_dict(resumed.weights(ema=True))
-        state = resumed.state()
+    for found in ckpt.resumable_checkpoints(run_dir):  # newest first
+        try:
+            resumed = ckpt.load_checkpoint(found)
+            online, averaged, state = resumed.weights(ema=False), resumed.weights(ema=True), resumed.state()
+        except ckpt.DamagedCheckpoint as e:
+            log.warning("skipping a damaged checkpoint: %s; trying the one before", e)
+            continue
+        ckpt.load_weights_into(model, online, found)
+        ckpt.load_weights_into(ema, averaged, found)
         opt.load_state_dict(state["optimizer"])
         start = int(state["step"])
         log.info("resumed %s at step %d", found, start)
+        break
     train_model: torch.nn.Module = model
     if world > 1:
         train_model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -209,5 +213,17 @@ def _truncate_log(path: Path, step: int) -> None:
     """Drop metrics lines past ``step`` (written after the checkpoint a resume starts from)."""
     if not path.exists():
         return
-    keep = [line for line in path.read_text().splitlines() if line.strip() and json.loads(line)["step"] <= step]
-    path.write_text("".join(line + "\n" for line in keep))
+    keep, torn = [], 0
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            row = json.loads(line) if line.strip() else None
+        except json.JSONDecodeError:
+            torn += 1  # a line cut short by a kill or a full disk
+            continue
+        if isinstance(row, dict) and row.get("step", step + 1) <= step:
+            keep.append(line)
+    if torn:
+        log.warning("%s: dropped %d unreadable line(s) (cut short by a kill or a full disk)", path, torn)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(line + "\n" for line in keep))
+    os.replace(tmp, path)

@@ -31,7 +31,7 @@ from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
 from navwm_cli.models.prior import GeometricPrior, geometric_prior
 from navwm_cli.objectives import sample
-from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint
+from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 
 ONE_PASS, AUTOREGRESSIVE = "one-step-video", "autoregressive-frame"
 #: The action of a frame that does not move: (x, y, cos phi, sin phi) of the identity pose.
@@ -73,7 +73,7 @@ class WorldModel:
         codec_cfg = dict(ck.config["codec"])
         codec = make_codec(codec_cfg.pop("codec"), **codec_cfg)
         model = build_model(ck.config["model"])
-        model.load_state_dict(ck.weights(ema=ema))
+        load_weights_into(model, ck.weights(ema=ema), ck.path)
         return cls(model, codec, cfg, device)
 
     @property
