@@ -164,6 +164,15 @@ def test_run_records_every_pair_once_and_reports(tmp_path):
     assert "| oracle |" in md and "| baseline |" in md and "point SPL" in md
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
     assert list((tmp_path / "gifs" / "oracle").glob("*.gif"))  # baselines imagine nothing: no GIF
+    # resuming into the same --out: other planner settings are refused, a subset of methods is fine
+    with pytest.raises(ConfigError, match=r"other settings: cem .*iterations': 2.*iterations': 3.*another --out"):
+        run_navigation(small_eval(cem=CEMConfig(samples=8, elites=2, iterations=3)), tmp_path)
+    with pytest.raises(ConfigError, match=r"the point scorer \('point' there, 'point:memory=false' now\)"):
+        run_navigation(small_eval(scorers={"point": "point:memory=false"}), tmp_path)
+    run_navigation(small_eval(methods=[parse_method("baseline")]), tmp_path)
+    described = json.loads((tmp_path / "evaluation.json").read_text())
+    assert [m["name"] for m in described["methods"]] == ["oracle", "baseline"]
+    assert (tmp_path / "records.jsonl").read_text() == before
 
 
 def test_shards_split_the_episodes_and_merge_to_the_whole(tmp_path):

@@ -338,6 +338,10 @@ def test_damaged_checkpoints_give_one_line_and_resume_falls_back_to_an_intact_on
     state.write_bytes(state.read_bytes()[:100])
     with pytest.raises(CheckpointError, match=r"state\.pt: cannot be read"):
         ckpt.load_checkpoint(state.parent).state()
+    # other training settings in the same run directory: refused, naming each
+    with pytest.raises(CheckpointError, match=r"cannot resume with other settings: train\.batch_size=8 \(the run has 4\); "
+                                              r"train\.lr=0\.001 \(the run has 0\.0003\)"):
+        train(_SteadyTask(), run, TrainSection(steps=8, batch_size=8, lr=1e-3, warmup=1, ckpt_every=2, probe_every=0))
     # another model in the same run directory: one line, not "Unexpected key(s) in state_dict"
     with pytest.raises(CheckpointError, match=r"its weights do not fit this model .*another --model"):
         train(_SteadyTask(features=5), run, TrainSection(steps=8, batch_size=4, warmup=1, ckpt_every=2, probe_every=0))

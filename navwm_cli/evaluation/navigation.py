@@ -281,7 +281,10 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "evaluation.json").write_text(json.dumps(_describe(cfg), indent=2) + "\n")
+    description = _resume_description(out_dir, cfg)
+    tmp = out_dir / f".evaluation.json.{os.getpid()}"
+    tmp.write_text(json.dumps(description, indent=2) + "\n")
+    os.replace(tmp, out_dir / "evaluation.json")
     episodes = episode_list(cfg)[shard[0]::shard[1]]
     log = RecordLog(records_path(out_dir, shard))
     done = log.done()
@@ -332,6 +335,45 @@ def _describe(cfg: NavigationEval) -> dict[str, Any]:
     d = asdict(cfg)
     d["methods"] = [asdict(m) for m in cfg.methods]
     return d
+
+
+# Settings that change what an episode's record says: a resumed evaluation must keep them.
+OUTCOME_SETTINGS = ("seed", "init", "cem", "mpc", "min_distance", "max_distance", "topomap_distance",
+                    "topomap_every", "image_size", "wm_steps", "wm_mean")
+
+
+def _resume_description(out_dir: Path, cfg: NavigationEval) -> dict[str, Any]:
+    """``evaluation.json`` for a run into ``out_dir``: this run's settings, merged with an earlier
+    run's there. More methods, tasks, scenes or episodes may join existing records; other planner,
+    scorer or episode settings may not (their records would sit in one table as if they matched)."""
+    current = _describe(cfg)
+    path = out_dir / "evaluation.json"
+    has_records = any(p.stat().st_size > 0 for p in out_dir.glob("records*.jsonl"))
+    if not (path.exists() and has_records):
+        return current
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(f"{path}: unreadable ({e}); it describes the records beside it, restore it or use "
+                        "another --out") from None
+    diff = [f"{k} ({previous[k]} there, {current[k]} now)" for k in OUTCOME_SETTINGS
+            if k in previous and previous[k] != current[k]]
+    old_scorers = previous.get("scorers", {})
+    diff += [f"the {t} scorer ({old_scorers[t]!r} there, {cfg.scorers[t]!r} now)" for t in cfg.tasks
+             if t in old_scorers and old_scorers[t] != cfg.scorers.get(t)]
+    old_methods = {m["name"]: m for m in previous.get("methods", [])}
+    diff += [f"--method {m['name']} ({old_methods[m['name']]} there, {m} now)" for m in current["methods"]
+             if m["name"] in old_methods and old_methods[m["name"]] != m]
+    if diff:
+        raise ConfigError(f"--out {out_dir} holds episodes evaluated with other settings: {'; '.join(diff)}. "
+                          "Use the same settings to resume or extend it, or another --out")
+    merged = dict(current)
+    merged["methods"] = [*old_methods.values(), *(m for m in current["methods"] if m["name"] not in old_methods)]
+    merged["tasks"] = list(dict.fromkeys([*previous.get("tasks", []), *cfg.tasks]))
+    merged["scenes"] = list(dict.fromkeys([*previous.get("scenes", []), *cfg.scenes]))
+    merged["episodes"] = max(int(previous.get("episodes", 0)), cfg.episodes)
+    merged["scorers"] = {**old_scorers, **{t: cfg.scorers[t] for t in cfg.tasks if t in cfg.scorers}}
+    return merged
 
 
 def _write_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> Path:

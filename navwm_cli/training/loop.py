@@ -137,6 +137,7 @@ def train(
         except ckpt.DamagedCheckpoint as e:
             log.warning("skipping a damaged checkpoint: %s; trying the one before", e)
             continue
+        _check_resume_settings(resumed.config, cfg, task.checkpoint_config(), run_dir)
         ckpt.load_weights_into(model, online, found)
         ckpt.load_weights_into(ema, averaged, found)
         opt.load_state_dict(state["optimizer"])
@@ -191,6 +192,26 @@ def train(
         torch.distributed.barrier()
     return {"run_dir": str(run_dir), "steps": cfg.steps, "resumed_from": start, "bf16": bf16, "last": last,
             "params": sum(p.numel() for p in model.parameters())}
+
+
+# What a resumed run must keep (train.steps, logging and checkpoint intervals may change).
+RESUME_FIXED = ("batch_size", "lr", "weight_decay", "warmup", "min_lr_ratio", "grad_clip", "ema_decay", "seed")
+
+
+def _check_resume_settings(saved: dict[str, Any], cfg: LoopConfig, task_config: dict[str, Any], run_dir: Path) -> None:
+    """Refuse to resume ``run_dir`` with settings that change what its steps compute."""
+    old_train, new_train = saved.get("train", {}), asdict(cfg)
+    diff = [f"train.{k}={new_train[k]!r} (the run has {old_train[k]!r})" for k in RESUME_FIXED
+            if k in old_train and old_train[k] != new_train[k]]
+    old_obj = saved.get("navwm", {}).get("objective")
+    new_obj = task_config.get("navwm", {}).get("objective")
+    if old_obj is not None and new_obj is not None:
+        diff += [f"objective.{k}={new_obj[k]!r} (the run has {old_obj[k]!r})" for k in new_obj
+                 if k in old_obj and old_obj[k] != new_obj[k]]
+    if diff:
+        raise ckpt.CheckpointError(f"{run_dir}: cannot resume with other settings: {'; '.join(diff)}. Resume "
+                                   "with the run's settings (only train.steps and the logging and checkpoint "
+                                   "intervals may change), or train into another --out")
 
 
 class TrainingDiverged(NavwmError):
