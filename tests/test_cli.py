@@ -143,3 +143,14 @@ def test_demo_quick(tmp_path):
     report = json.loads((demo / "navigation" / "report.json").read_text())
     assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "baseline"]
     assert "closed-loop navigation" in r.stdout and "finetuned" in r.stdout
+
+
+def test_an_out_that_is_a_file_gets_one_line_not_a_traceback(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    for args in (["collect", "--scene", "apartment-7", "--trajectories", "1"],
+                 ["evaluate", "navigation", "--method", "baseline", "--task", "point", "--episodes", "1"]):
+        r = navwm(*args, "--out", str(blocker), check=False)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert f"{blocker}: File exists (a file is in the way of a directory" in " ".join(r.stderr.split())
+    assert blocker.read_text() == "not a directory"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import logging
 import sys
 from typing import Annotated, Optional
@@ -75,6 +76,18 @@ def _register_plugin_commands() -> None:
         _commands_registered = True
 
 
+FILESYSTEM_ERRNOS = {
+    errno.EEXIST: "a file is in the way of a directory navwm must create",
+    errno.ENOTDIR: "a file is in the way of a directory navwm must create",
+    errno.EISDIR: "a directory is where navwm must write a file",
+    errno.EACCES: "no permission to write there",
+    errno.EPERM: "no permission to write there",
+    errno.EROFS: "a read-only file system",
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exhausted",
+}
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: one red line and exit 1 for a user error."""
     try:
@@ -87,3 +100,12 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         err.print("[yellow]interrupted[/yellow]: finished work is kept; run the same command again to resume")
         sys.exit(130)
+    except OSError as exc:
+        # A path the user gave that the file system refuses (an --out that is a file, a read-only
+        # mount, a full disk): one line naming it. OS errors without a path are bugs: re-raised.
+        if exc.filename is None or exc.errno not in FILESYSTEM_ERRNOS:
+            raise
+        hint = FILESYSTEM_ERRNOS[exc.errno]
+        err.print(f"[red]error:[/red] {escape(str(exc.filename))}: {escape(exc.strerror or hint)}"
+                  f"{f' ({hint})' if hint else ''}; finished work is kept")
+        sys.exit(1)
