@@ -94,6 +94,11 @@ def test_killed_collect_resumes_to_the_same_dataset(tmp_path):
     assert 3 <= len(done) < 12
     for name in done:  # everything visible is complete
         assert fmt.count_frames(killed / name) == len(fmt.read_poses(killed / name))
+    # the killed run wrote no dataset.yaml yet, but its settings were recorded when it started
+    for other in ("collect.seed=1", "robot.image_size=48"):
+        r = navwm(*args, "--out", str(killed), "--set", other, check=False)
+        assert r.returncode == 1 and "use another --out" in r.stderr and other.split("=")[0] in r.stderr, r.stderr
+    assert fmt.list_trajectories(killed) == done
     navwm(*args, "--out", str(killed))
     navwm(*args, "--out", str(fresh))
     assert not [p for p in killed.iterdir() if p.name.startswith(".tmp-")]

@@ -8,8 +8,10 @@ one atomic rename), temporary leftovers are removed, the rest is collected.
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing as mp
+import os
 import re
 import zlib
 from collections.abc import Callable, Iterator
@@ -181,24 +183,46 @@ def _run_tasks(tasks: list[tuple[str, int, str]], config: Config) -> Iterator[Tr
 # --------------------------------------------------------------------------- datasets
 
 
+SETTINGS_FILE = ".navwm-collect.json"  # the settings of a collection, written when it starts
+
+
 def _prepare(out: Path, scene: str, config: Config) -> None:
-    """Create ``out`` or check that an existing collection used the same settings."""
+    """Create ``out`` or check that an existing collection used the same settings.
+
+    The settings are recorded in :data:`SETTINGS_FILE` when a collection starts, so that a killed
+    run resumed with another seed, scene or image size is refused before it mixes trajectories
+    (``dataset.yaml`` is only written when a run finishes).
+    """
     out.mkdir(parents=True, exist_ok=True)
     removed = fmt.clean_partial(out)
     if removed:
         log.info("%s: removed %d partly written trajectories", out, len(removed))
-    info_path = out / fmt.DATASET_YAML
-    if not info_path.exists():
-        return
-    info = fmt.DatasetInfo.read(out)
-    if info.scene not in (None, scene):
-        raise DataError(f"{out}: holds scene {info.scene!r}, not {scene!r}; choose another --out")
-    old_robot = info.extra.get("robot", {})
-    old_collect = info.extra.get("collect", {})
+    started, info_path = out / SETTINGS_FILE, out / fmt.DATASET_YAML
+    if started.exists():
+        try:
+            recorded = json.loads(started.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise DataError(f"{started}: unreadable ({e}); it records how this collection was started") from None
+        _check_same_settings(out, scene, config, recorded.get("scene"), recorded.get("robot", {}),
+                             recorded.get("collect", {}))
+    elif info_path.exists():
+        info = fmt.DatasetInfo.read(out)
+        _check_same_settings(out, scene, config, info.scene, info.extra.get("robot", {}),
+                             {"explore": 0.0, **info.extra.get("collect", {})})  # before collect.explore: no detours
+    if not started.exists():
+        tmp = out / f"{SETTINGS_FILE}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps({"scene": scene, "robot": asdict(config.robot), "collect": asdict(config.collect)},
+                                  indent=1) + "\n")
+        os.replace(tmp, started)
+
+
+def _check_same_settings(out: Path, scene: str, config: Config, old_scene: str | None,
+                         old_robot: dict[str, Any], old_collect: dict[str, Any]) -> None:
+    if old_scene not in (None, scene):
+        raise DataError(f"{out}: holds scene {old_scene!r}, not {scene!r}; choose another --out")
     for key, value in asdict(config.robot).items():
         if key in old_robot and old_robot[key] != value:
             raise DataError(f"{out}: collected with robot.{key}={old_robot[key]!r}, now {value!r}; use another --out")
-    old_collect = {"explore": 0.0, **old_collect}  # collections from before collect.explore had no detours
     for key in _STABLE_KEYS:
         value = getattr(config.collect, key)
         if key in old_collect and old_collect[key] != value:
