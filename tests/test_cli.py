@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,6 +116,50 @@ def test_multi_scene_parallel_collect(tmp_path):
     for scene in ("apartment-0", "apartment-1"):
         assert fmt.list_trajectories(out / scene) == ["traj_00000", "traj_00001"]
         assert fmt.DatasetInfo.read(out / scene).scene == scene
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killed_parallel_collect_leaves_no_workers(tmp_path):
+    """SIGKILL the collecting process while its workers render long trajectories: they die with it
+    at once (without the parent-death signal each finished its trajectory first, then lingered)."""
+    out = tmp_path / "par"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "navwm_cli", "collect", "--scene", "apartment-5", "-n", "8", "-j", "2",
+                             "--out", str(out), "--set", "robot.image_size=256", "--set", "collect.min_steps=300",
+                             "--set", "collect.max_steps=400"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.time() + 120
+    workers: list[int] = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.1)
+        workers = [k for k in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+    assert len(workers) == 2
+    time.sleep(6)  # the workers are inside their first trajectory
+    assert not list(out.glob("traj_*")) and all(map(_alive, workers))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 2
+    while time.time() < deadline and any(map(_alive, workers)):
+        time.sleep(0.05)
+    assert not [w for w in workers if _alive(w)]
 
 
 def test_parse_scenes():

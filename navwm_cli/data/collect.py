@@ -13,6 +13,7 @@ import logging
 import multiprocessing as mp
 import os
 import re
+import sys
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
@@ -155,6 +156,28 @@ def _init_worker(robot: dict[str, Any], collect: dict[str, Any]) -> None:
     _worker_cfg = (robot, collect)
 
 
+def _die_with_parent(parent: int) -> None:
+    """Linux: have the kernel SIGKILL this worker when the collecting process dies (even by
+    SIGKILL), so no orphan keeps rendering; elsewhere, nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the call above took effect
+        os._exit(1)
+
+
+def _init_pool_worker(parent: int, robot: dict[str, Any], collect: dict[str, Any]) -> None:
+    _die_with_parent(parent)
+    _init_worker(robot, collect)
+
+
 def _work(task: tuple[str, int, str]) -> TrajSummary:
     scene, i, out = task
     assert _worker_cfg is not None
@@ -176,7 +199,7 @@ def _run_tasks(tasks: list[tuple[str, int, str]], config: Config) -> Iterator[Tr
             _worker_env.clear()
         return
     ctx = mp.get_context("spawn")  # GL contexts and threads do not survive fork
-    with ctx.Pool(config.collect.workers, initializer=_init_worker, initargs=(robot, collect)) as pool:
+    with ctx.Pool(config.collect.workers, initializer=_init_pool_worker, initargs=(os.getpid(), robot, collect)) as pool:
         yield from pool.imap_unordered(_work, tasks, chunksize=1)
 
 
