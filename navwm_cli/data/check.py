@@ -7,6 +7,7 @@ bad trajectory never hides the others.
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,8 +33,14 @@ class CheckReport:
         return not self.bad and not self.problems
 
 
-def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None) -> tuple[list[str], int]:
-    """Reasons ``traj_dir`` is bad (empty when it is fine) and its number of frames."""
+def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None,
+                     decode: bool = True) -> tuple[list[str], int]:
+    """Reasons ``traj_dir`` is bad (empty when it is fine) and its number of frames.
+
+    ``decode=False`` is the quick check training runs before its first step: poses, every frame
+    present, the first frame and the depth archive's directory readable, but not every JPEG
+    decoded nor every depth value read (a corrupt frame later still fails naming its file).
+    """
     reasons: list[str] = []
     try:
         position, yaw = fmt.read_traj_data(traj_dir)
@@ -48,14 +55,16 @@ def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None)
     if not np.isfinite(yaw).all():
         reasons.append(f"yaw has non-finite values at steps {np.where(~np.isfinite(yaw))[0][:5].tolist()}")
     jpgs = {p.name for p in traj_dir.glob("*.jpg")}
-    n_frames = fmt.count_frames(traj_dir)
+    n_frames = 0  # consecutively numbered frames present (fmt.count_frames, without a stat per frame)
+    while f"{n_frames}.jpg" in jpgs:
+        n_frames += 1
     missing = [i for i in range(n_poses) if f"{i}.jpg" not in jpgs]
     if missing:
         reasons.append(f"{len(missing)} frame(s) missing, first {missing[0]}.jpg, for {n_poses} poses")
     elif n_frames != n_poses:
         reasons.append(f"{n_frames} frames but {n_poses} poses")
     sizes: set[tuple[int, int]] = set()
-    for i in range(min(n_frames, n_poses)):
+    for i in range(min(n_frames, n_poses) if decode else min(n_frames, n_poses, 1)):
         path = fmt.frame_path(traj_dir, i)
         try:
             with Image.open(path) as im:
@@ -68,7 +77,13 @@ def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None)
         reasons.append(f"frames differ in size: {sorted(sizes)}")
     elif sizes and expect_size is not None and sizes != {tuple(expect_size)}:
         reasons.append(f"frames are {sizes.pop()} but dataset.yaml says image_size {list(expect_size)}")
-    if (traj_dir / fmt.DEPTH_FILE).exists():
+    if (traj_dir / fmt.DEPTH_FILE).exists() and not decode:
+        try:
+            with zipfile.ZipFile(traj_dir / fmt.DEPTH_FILE) as archive:
+                archive.namelist()
+        except (OSError, zipfile.BadZipFile) as exc:
+            reasons.append(f"depth.npz cannot be read ({exc.__class__.__name__}: {exc})")
+    elif (traj_dir / fmt.DEPTH_FILE).exists():
         try:
             depth = fmt.read_depth(traj_dir)
             assert depth is not None
@@ -149,3 +164,31 @@ def _check_splits(root: Path, splits_root: str | Path | None, names: set[str], r
     unlisted = sorted(names - set(seen))
     if unlisted:
         report.warnings.append(f"{len(unlisted)} trajectories are in no split, e.g. {unlisted[0]!r}")
+
+
+def validate_for_training(roots: list[Path]) -> None:
+    """Refuse, before any step, datasets with trajectories that training would choke on.
+
+    The quick form of ``navwm data check`` (``check_trajectory(decode=False)``) over every
+    trajectory of every root, whatever its split (the probe reads the test split); one error
+    names up to five bad trajectories and their reasons.
+    """
+    bad: list[str] = []
+    count = 0
+    for root in roots:
+        info = fmt.DatasetInfo.read(root)
+        expect = tuple(info.image_size) if info.image_size else None
+        names = fmt.list_trajectories(root)
+        for split in ("train", "test"):  # a split may name a trajectory whose traj_data.pkl is gone
+            if (fmt.splits_dir(root) / split / "traj_names.txt").exists():
+                names += fmt.read_split(root, split)
+        for name in dict.fromkeys(names):
+            reasons, _ = check_trajectory(root / name, expect, decode=False)  # type: ignore[arg-type]
+            if reasons:
+                count += 1
+                if len(bad) < 5:
+                    bad.append(f"{root / name}: {'; '.join(reasons)}")
+    if count:
+        more = f" (and {count - len(bad)} more)" if count > len(bad) else ""
+        raise DataError(f"{count} trajectories cannot be trained on{more}: " + " | ".join(bad)
+                        + ". Run `navwm data check DATASET` for the full report")

@@ -132,11 +132,14 @@ def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
         yaw = np.asarray(data["yaw"], dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise DataError(f"{path}: position/yaw are not numeric arrays ({exc})") from None
-    if yaw.ndim == 2 and yaw.shape[1] == 1:
+    if yaw.ndim == 2 and yaw.shape[1] == 1:  # (T, 1) is unambiguous: one yaw per pose
         yaw = yaw[:, 0]
-    if position.ndim != 2 or position.shape[1] < 2:
-        raise DataError(f"{path}: position must be (T, 2), got {position.shape}")
-    position = position[:, :2]
+    if position.ndim == 2 and position.shape[1] == 3:
+        raise DataError(f"{path}: position is (T, 3), expected (T, 2) planar (x, y) metres as GNM data have; "
+                        "navwm does not guess which axis is up (Habitat's (x, y, z) has y up: its plane is "
+                        "x and -z). Convert the trajectory to (T, 2) first")
+    if position.ndim != 2 or position.shape[1] != 2:
+        raise DataError(f"{path}: position must be (T, 2) planar (x, y) metres, got {position.shape}")
     if yaw.shape != (len(position),):
         raise DataError(f"{path}: yaw must be ({len(position)},) to match position, got {yaw.shape}")
     return position, yaw

@@ -30,6 +30,7 @@ import torch
 from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
 from navwm_cli.config import Config, ModelSection, ObjectiveSection
 from navwm_cli.data import format as fmt
+from navwm_cli.data.check import validate_for_training
 from navwm_cli.data.windows import WindowDataset
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.models import build_model
@@ -89,6 +90,7 @@ class WorldModelTask:
         self.model_cfg = model_config(cfg, self.codec)
         self.objective = build_objective(cfg.objective)
         self.roots = [Path(r) for r in data_dirs]
+        validate_for_training(self.roots)  # every trajectory, before the first step (seconds for 1,000)
         self.windows = WindowDataset(self.roots, "train", cfg.data, image_size=cfg.robot.image_size,
                                      seed=cfg.train.seed)
         if cfg.model.geometric_prior:
