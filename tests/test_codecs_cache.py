@@ -110,6 +110,18 @@ def test_rebuilt_when_dataset_changes(dataset):
     assert not list(again.path.parent.glob(".old-*"))
 
 
+def test_a_frame_changed_after_the_build_rebuilds_the_cache(dataset):
+    first = LatentCache.build_or_load(dataset, PixelCodec(), 16)
+    stale = first.frames("traj_001", [4]).copy()
+    from PIL import Image
+
+    Image.fromarray(np.full((16, 16, 3), 7, np.uint8)).save(dataset / "traj_001" / "4.jpg", quality=95)
+    again = LatentCache.build_or_load(dataset, PixelCodec(), 16)
+    fresh = again.frames("traj_001", [4])
+    assert not np.array_equal(fresh, stale)
+    np.testing.assert_array_equal(fresh, expected(dataset, "traj_001", PixelCodec(), 16).numpy()[4:5])
+
+
 def test_depth_channel(dataset, tmp_path):
     codec = PixelCodec(with_depth=True)
     cache = LatentCache.build_or_load(dataset, codec, 8)

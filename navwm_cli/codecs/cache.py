@@ -8,8 +8,9 @@
 ``key`` is a hash of the codec's fingerprint (its config, and for weighted codecs the weights
 directory and each weight file's size and mtime), the image size, the storage dtype and a format
 version, so changing any of them builds a new cache next to the old one. ``index.json`` also
-records the dataset manifest (trajectory names and frame counts); when the dataset changed the
-cache under the same key is rebuilt. A build writes into ``.tmp-<key>-<pid>/`` and appears by a
+records the dataset manifest (trajectory names, frame counts, and a stamp of each frame file's
+size and modification time); when the dataset changed, a frame included, the cache under the
+same key is rebuilt. A build writes into ``.tmp-<key>-<pid>/`` and appears by a
 rename, so a killed build never leaves a cache that looks complete; its leftovers are removed by
 the next build.
 """
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from navwm_cli.codecs.base import Codec, CodecError, images_from_uint8
-from navwm_cli.data.format import count_frames, list_trajectories, load_frame, read_depth, resize_depth
+from navwm_cli.data.format import DEPTH_FILE, list_trajectories, load_frame, read_depth, resize_depth
 
 CACHE_VERSION = 1
 CACHE_DIR = Path(".cache") / "latents"
@@ -172,19 +173,33 @@ class LatentCache:
         return cls(final)
 
     @staticmethod
-    def manifest(root: Path, codec: Codec) -> dict[str, int]:
-        """Trajectory name -> frame count (what the cache must hold)."""
-        return {name: count_frames(root / name) for name in list_trajectories(root)}
+    def manifest(root: Path, codec: Codec) -> dict[str, list[Any]]:
+        """Trajectory name -> [frame count, content stamp]: what the cache must hold, and a hash of
+        each frame's (and, for RGB-D codecs, ``depth.npz``'s) size and modification time, so that
+        a frame edited after the build rebuilds the cache instead of serving stale latents."""
+        out: dict[str, list[Any]] = {}
+        for name in list_trajectories(root):
+            with os.scandir(root / name) as entries:
+                stats = {e.name: [e.stat().st_size, e.stat().st_mtime_ns] for e in entries
+                         if e.name.endswith(".jpg") or e.name == DEPTH_FILE}
+            count = 0
+            while f"{count}.jpg" in stats:
+                count += 1
+            parts = [stats[f"{i}.jpg"] for i in range(count)]
+            if codec.with_depth and DEPTH_FILE in stats:
+                parts.append(stats[DEPTH_FILE])
+            out[name] = [count, hashlib.sha256(json.dumps(parts).encode()).hexdigest()[:16]]
+        return out
 
     @classmethod
-    def _try_load(cls, path: Path, key: str, manifest: dict[str, int]) -> LatentCache | None:
+    def _try_load(cls, path: Path, key: str, manifest: dict[str, list[Any]]) -> LatentCache | None:
         if not (path / INDEX_FILE).is_file():
             return None
         try:
             cache = cls(path)
         except (CodecError, KeyError, TypeError, ValueError):
             return None
-        total = sum(manifest.values())
+        total = sum(count for count, _ in manifest.values())
         if cache.index.get("key") != key or cache.index.get("dataset") != manifest or cache._latents.shape[0] != total:
             return None
         return cache
@@ -200,14 +215,14 @@ class LatentCache:
         dtype: str,
         data: dict[str, Any],
         key: str,
-        manifest: dict[str, int],
+        manifest: dict[str, list[Any]],
     ) -> None:
         shape = codec.latent_shape(image_size)
-        total = sum(manifest.values())
+        total = sum(count for count, _ in manifest.values())
         store = np.lib.format.open_memmap(tmp / LATENTS_FILE, mode="w+", dtype=np.dtype(dtype), shape=(total, *shape))
         spans: dict[str, list[int]] = {}
         offset = done = 0
-        for name, count in manifest.items():
+        for name, (count, _) in manifest.items():
             traj = root / name
             depth = None
             if codec.with_depth:
