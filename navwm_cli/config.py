@@ -90,6 +90,7 @@ class TrainSection:
     keep_last: int = 3  # checkpoints kept
     bf16: Literal["auto", "on", "off"] = "auto"  # auto: CUDA, or a CPU with AMX / AVX512-BF16
     latent_cache: bool = True  # encode each dataset once into a memory-mapped latent store
+    cache_dir: str | None = None  # where latent caches live; None: <dataset>/.cache, or the user cache for a read-only dataset
     probe_every: int = 100  # steps between action-gain probes on held-out windows (metrics.jsonl); 0 = off
     probe_windows: int = 32  # held-out windows (the datasets' test split) the probe scores
     seed: int = 0  # batches and noise of step s are a pure function of (seed, s, rank)

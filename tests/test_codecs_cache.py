@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -182,3 +183,28 @@ def test_killed_build_leaves_no_cache_and_next_build_recovers(dataset):
     np.testing.assert_array_equal(
         cache.frames("traj_001", range(9)), expected(dataset, "traj_001", PixelCodec(), 16).numpy()
     )
+
+
+def test_cache_dir_option_and_user_cache_for_a_read_only_dataset(dataset, tmp_path, monkeypatch):
+    elsewhere = LatentCache.build_or_load(dataset, PixelCodec(), 16, cache_dir=tmp_path / "caches")
+    assert elsewhere.path.is_relative_to(tmp_path / "caches") and not (dataset / ".cache").exists()
+    np.testing.assert_array_equal(elsewhere.frames("traj_001", range(9)), expected(dataset, "traj_001", PixelCodec(), 16).numpy())
+
+
+@pytest.mark.skipif(shutil.which("unshare") is None, reason="needs unshare(1)")
+def test_a_read_only_dataset_is_cached_in_the_user_cache(dataset, tmp_path):
+    """A real read-only bind mount in a private mount namespace (root ignores file modes)."""
+    script = textwrap.dedent(f"""
+        import sys
+        from navwm_cli.codecs import LatentCache, PixelCodec
+        cache = LatentCache.build_or_load({str(dataset)!r}, PixelCodec(), 16)
+        print(cache.path)
+    """)
+    mount = (f"mount --bind {dataset} {dataset} && mount -o remount,bind,ro {dataset} && "
+             f"XDG_CACHE_HOME={tmp_path / 'xdg'} {sys.executable} -c \"$0\"")
+    r = subprocess.run(["unshare", "-m", "bash", "-c", mount, script], capture_output=True, text=True)
+    if r.returncode != 0 and ("unshare failed" in r.stderr or "mount:" in r.stderr or "Operation not permitted" in r.stderr):
+        pytest.skip(f"no private mount namespace here: {r.stderr.strip()[:200]}")
+    assert r.returncode == 0, r.stderr
+    assert Path(r.stdout.strip()).is_relative_to(tmp_path / "xdg" / "navwm" / "latents")
+    assert not (dataset / ".cache").exists()

@@ -49,6 +49,36 @@ def cache_key(data: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def user_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/navwm/latents`` (``~/.cache/navwm/latents``): caches of read-only datasets."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "navwm" / "latents"
+
+
+def _writable_dir(path: Path) -> bool:
+    """Whether a directory can be created (if need be) and written at ``path``."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+def cache_base(root: Path, cache_dir: str | Path | None = None) -> Path:
+    """Where the caches of dataset ``root`` live: ``<cache_dir>/<dataset hash>`` when a cache
+    directory is given, else ``<root>/.cache/latents``, falling back to :func:`user_cache_dir`
+    when the dataset is read-only (a shared or mounted corpus can still be trained on)."""
+    root_id = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:16]
+    if cache_dir is not None:
+        return Path(cache_dir) / f"{Path(root).name}-{root_id}"
+    inside = Path(root) / CACHE_DIR
+    if inside.is_dir() or _writable_dir(inside):
+        return inside
+    return user_cache_dir() / f"{Path(root).name}-{root_id}"
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -133,8 +163,11 @@ class LatentCache:
         batch_size: int = 64,
         progress: Progress | None = None,
         dtype: str = "float32",
+        cache_dir: str | Path | None = None,
     ) -> LatentCache:
-        """Load the cache of ``root`` for this codec and image size, building it first if needed."""
+        """Load the cache of ``root`` for this codec and image size, building it first if needed
+        (in :func:`cache_base`: the dataset's own ``.cache`` unless ``cache_dir`` or a read-only
+        dataset says otherwise)."""
         root = Path(root)
         if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 1:
             raise CodecError(f"latent cache: image_size must be a positive int (square frames), got {image_size!r}")
@@ -144,7 +177,7 @@ class LatentCache:
             raise CodecError(f"latent cache: batch_size must be positive, got {batch_size}")
         data = key_data(codec, image_size, dtype)
         key = cache_key(data)
-        base = root / CACHE_DIR
+        base = cache_base(root, cache_dir)
         final = base / key
         manifest = cls.manifest(root, codec)
         if not manifest:

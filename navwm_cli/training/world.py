@@ -102,7 +102,8 @@ class WorldModelTask:
         self.caches: dict[Path, LatentCache] = {}
         if cfg.train.latent_cache:
             for root in self.roots:
-                self.caches[root] = LatentCache.build_or_load(root, self.codec, cfg.robot.image_size, progress=progress)
+                self.caches[root] = LatentCache.build_or_load(root, self.codec, cfg.robot.image_size, progress=progress,
+                                                             cache_dir=cfg.train.cache_dir)
         self._probe: dict[str, Any] | None = None
 
     def build_model(self) -> torch.nn.Module:
