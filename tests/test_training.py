@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -345,3 +346,35 @@ def test_damaged_checkpoints_give_one_line_and_resume_falls_back_to_an_intact_on
     # another model in the same run directory: one line, not "Unexpected key(s) in state_dict"
     with pytest.raises(CheckpointError, match=r"its weights do not fit this model .*another --model"):
         train(_SteadyTask(features=5), run, TrainSection(steps=8, batch_size=4, warmup=1, ckpt_every=2, probe_every=0))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs unshare(1) and tmpfs")
+def test_a_full_disk_stops_training_with_one_line_and_no_half_written_checkpoint(tmp_path):
+    """A 3 MB tmpfs in a private mount namespace: the first checkpoint (4 MB of weights) cannot fit."""
+    run = tmp_path / "full"
+    run.mkdir()
+    script = textwrap.dedent(f"""
+        import torch
+        from navwm_cli.config import TrainSection
+        from navwm_cli.training.loop import train
+        from navwm_cli.errors import NavwmError
+
+        class Big:
+            def build_model(self): return torch.nn.Linear(1000, 1000)
+            def batch(self, step, rank, world): return {{"x": torch.ones(2, 1000)}}
+            def loss(self, model, teacher, batch, gen): return model(batch["x"]).pow(2).mean(), {{}}
+            def checkpoint_config(self): return {{"model": {{}}}}
+
+        try:
+            train(Big(), {str(run)!r}, TrainSection(steps=2, batch_size=2, warmup=1, ckpt_every=1, probe_every=0))
+        except NavwmError as e:
+            print("ERROR", e)
+    """)
+    cmd = f"mount -t tmpfs -o size=3m tmpfs {run} && {sys.executable} -c \"$0\"; ls -A {run}/checkpoints"
+    r = subprocess.run(["unshare", "-m", "bash", "-c", cmd, script], capture_output=True, text=True)
+    if "mount:" in r.stderr or "unshare failed" in r.stderr:
+        pytest.skip(f"no private mount namespace here: {r.stderr.strip()[:200]}")
+    lines = r.stdout.strip().splitlines()
+    assert lines and lines[0].startswith("ERROR ") and "could not write the checkpoint of step 1" in lines[0], r.stdout + r.stderr
+    assert "disk full or read-only" in lines[0]
+    assert not [x for x in lines[1:] if x.startswith(".tmp-")]  # nothing half-written left behind

@@ -103,12 +103,17 @@ def save_checkpoint(
     tmp = root / f"{TMP_PREFIX}{name}.{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
-    tmp.mkdir()
-    save_file(_state_dict(model), tmp / "model.safetensors")
-    if ema is not None:
-        save_file(_state_dict(ema), tmp / "ema.safetensors")
-    (tmp / "config.json").write_text(json.dumps({**config, "step": step}, indent=1, default=str))
-    torch.save({**state, "step": step}, tmp / "state.pt")
+    try:
+        tmp.mkdir()
+        save_file(_state_dict(model), tmp / "model.safetensors")
+        if ema is not None:
+            save_file(_state_dict(ema), tmp / "ema.safetensors")
+        (tmp / "config.json").write_text(json.dumps({**config, "step": step}, indent=1, default=str))
+        torch.save({**state, "step": step}, tmp / "state.pt")
+    except Exception as e:  # a full disk or a read-only mount: OSError, or RuntimeError from torch.save
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise CheckpointError(f"{root}: could not write the checkpoint of step {step} ({_first_line(e)}); is the "
+                              "disk full or read-only? Earlier checkpoints are intact") from None
     final = root / name
     if final.exists():
         shutil.rmtree(final)
