@@ -14,3 +14,8 @@ data:
 objective:
   d_min: 0.0078125  # 1/128: the paper's and the official shortcut code's seven levels
   loss_space: velocity
+model:
+  name: unet3d-paper
+  codec: sd-vae  # needs the weights locally: a directory, or an already populated Hugging Face cache
+  codec_options:
+    pretrained: stabilityai/sd-vae-ft-ema

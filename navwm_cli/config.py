@@ -197,6 +197,8 @@ def _build(cls: type, values: dict[str, Any], prefix: str = "", base: Any = None
     """Build dataclass ``cls`` from ``values`` over ``base`` (or the defaults)."""
     types_ = _field_types(cls)
     obj = base if base is not None else cls()
+    if cls is ModelSection and "codec" in values and values["codec"] != obj.codec:
+        obj.codec_options = {}  # options belong to their codec: another codec starts from its own defaults
     for key, value in values.items():
         if key not in types_:
             raise _unknown(prefix, str(key), list(types_))

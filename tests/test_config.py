@@ -61,3 +61,12 @@ def test_round_trip_through_dict():
     d = config_to_dict(c)
     assert d["robot"]["image_size"] == 128
     assert isinstance(Config(), Config)
+
+
+def test_another_codec_starts_from_its_own_options():
+    """The pixel codec's default options are not merged into another codec's (they are unknown there)."""
+    paper = load_config("paper")
+    assert paper.model.codec == "sd-vae" and paper.model.codec_options == {"pretrained": "stabilityai/sd-vae-ft-ema"}
+    c = load_config(None, ["model.codec=taesd"])
+    assert c.model.codec_options == {}
+    assert load_config(None, ["model.codec_options={with_depth: false}"]).model.codec_options == {"factor": 4, "with_depth": False}
