@@ -105,7 +105,6 @@ def main(argv: list[str] | None = None) -> None:
         # mount, a full disk): one line naming it. OS errors without a path are bugs: re-raised.
         if exc.filename is None or exc.errno not in FILESYSTEM_ERRNOS:
             raise
-        hint = FILESYSTEM_ERRNOS[exc.errno]
-        err.print(f"[red]error:[/red] {escape(str(exc.filename))}: {escape(exc.strerror or hint)}"
-                  f"{f' ({hint})' if hint else ''}; finished work is kept")
+        err.print(f"[red]error:[/red] {escape(str(exc.filename))}: {escape(exc.strerror or '')} "
+                  f"({FILESYSTEM_ERRNOS[exc.errno]}); finished work is kept")
         sys.exit(1)

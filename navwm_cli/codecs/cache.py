@@ -29,7 +29,14 @@ import numpy as np
 import torch
 
 from navwm_cli.codecs.base import Codec, CodecError, images_from_uint8
-from navwm_cli.data.format import DEPTH_FILE, list_trajectories, load_frame, read_depth, resize_depth
+from navwm_cli.data.format import (
+    DEPTH_FILE,
+    consecutive_frames,
+    list_trajectories,
+    load_frame,
+    read_depth,
+    resize_depth,
+)
 
 CACHE_VERSION = 1
 CACHE_DIR = Path(".cache") / "latents"
@@ -213,11 +220,9 @@ class LatentCache:
         out: dict[str, list[Any]] = {}
         for name in list_trajectories(root):
             with os.scandir(root / name) as entries:
-                stats = {e.name: [e.stat().st_size, e.stat().st_mtime_ns] for e in entries
+                stats = {e.name: [(st := e.stat()).st_size, st.st_mtime_ns] for e in entries
                          if e.name.endswith(".jpg") or e.name == DEPTH_FILE}
-            count = 0
-            while f"{count}.jpg" in stats:
-                count += 1
+            count = consecutive_frames(stats)
             parts = [stats[f"{i}.jpg"] for i in range(count)]
             if codec.with_depth and DEPTH_FILE in stats:
                 parts.append(stats[DEPTH_FILE])

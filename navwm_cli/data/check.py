@@ -55,9 +55,7 @@ def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None,
     if not np.isfinite(yaw).all():
         reasons.append(f"yaw has non-finite values at steps {np.where(~np.isfinite(yaw))[0][:5].tolist()}")
     jpgs = {p.name for p in traj_dir.glob("*.jpg")}
-    n_frames = 0  # consecutively numbered frames present (fmt.count_frames, without a stat per frame)
-    while f"{n_frames}.jpg" in jpgs:
-        n_frames += 1
+    n_frames = fmt.consecutive_frames(jpgs)
     missing = [i for i in range(n_poses) if f"{i}.jpg" not in jpgs]
     if missing:
         reasons.append(f"{len(missing)} frame(s) missing, first {missing[0]}.jpg, for {n_poses} poses")
@@ -77,10 +75,10 @@ def check_trajectory(traj_dir: Path, expect_size: tuple[int, int] | None = None,
         reasons.append(f"frames differ in size: {sorted(sizes)}")
     elif sizes and expect_size is not None and sizes != {tuple(expect_size)}:
         reasons.append(f"frames are {sizes.pop()} but dataset.yaml says image_size {list(expect_size)}")
-    if (traj_dir / fmt.DEPTH_FILE).exists() and not decode:
+    if (traj_dir / fmt.DEPTH_FILE).exists() and not decode:  # the archive's directory only
         try:
-            with zipfile.ZipFile(traj_dir / fmt.DEPTH_FILE) as archive:
-                archive.namelist()
+            with zipfile.ZipFile(traj_dir / fmt.DEPTH_FILE):
+                pass
         except (OSError, zipfile.BadZipFile) as exc:
             reasons.append(f"depth.npz cannot be read ({exc.__class__.__name__}: {exc})")
     elif (traj_dir / fmt.DEPTH_FILE).exists():

@@ -242,6 +242,14 @@ def count_frames(traj_dir: Path) -> int:
     return n
 
 
+def consecutive_frames(names: set[str] | dict[str, object]) -> int:
+    """:func:`count_frames` from a directory listing already read (no stat per frame)."""
+    n = 0
+    while f"{n}.jpg" in names:
+        n += 1
+    return n
+
+
 def splits_dir(root: str | Path) -> Path:
     return Path(root) / "splits"
 

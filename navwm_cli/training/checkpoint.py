@@ -149,26 +149,25 @@ def find_checkpoint(path: str | Path) -> Path | None:
     if (p / "config.json").exists() and (p / "model.safetensors").exists():
         return p
     for root in (p / CKPT_DIR, p):
-        latest = root / "latest"
-        if latest.exists():
-            cand = root / latest.read_text().strip()
-            if (cand / "config.json").exists():
-                return cand
-        steps = sorted(q for q in root.glob("step_*") if (q / "config.json").exists()) if root.is_dir() else []
-        if steps:
-            return steps[-1]
+        found = _newest_first(root)
+        if found:
+            return found[0]
     return None
 
 
-def resumable_checkpoints(run_dir: str | Path) -> list[Path]:
-    """A run directory's complete checkpoints, newest first (``latest`` first where it names one)."""
-    root = Path(run_dir) / CKPT_DIR
+def _newest_first(root: Path) -> list[Path]:
+    """The complete checkpoints in a checkpoints/ folder, newest first (``latest`` first where it names one)."""
     if not root.is_dir():
         return []
     steps = sorted((q for q in root.glob("step_*") if (q / "config.json").exists()), reverse=True)
     latest = root / "latest"
     named = root / latest.read_text().strip() if latest.exists() else None
     return [named, *(q for q in steps if q != named)] if named in steps else steps
+
+
+def resumable_checkpoints(run_dir: str | Path) -> list[Path]:
+    """A run directory's complete checkpoints, newest first (``latest`` first where it names one)."""
+    return _newest_first(Path(run_dir) / CKPT_DIR)
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:

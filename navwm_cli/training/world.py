@@ -281,9 +281,11 @@ class WorldModelTask:
         out = {"probe_psnr": round(float(true.mean()), 3), "probe_psnr_shuffled": round(float(shuffled.mean()), 3),
                "probe_copy_psnr": round(float(copy.mean()), 3), "action_gain": round(float(gain.mean()), 3),
                "action_gain_late": round(float(gain[late].mean()), 3)}
-        if "current" in batch:  # the weight-free control beside copy
-            warp = psnr(self._rgb(self._prior(batch["current"], batch["actions"]).warp), truth)
-            out["probe_warp_psnr"] = round(float(warp.mean()), 3)
+        if "current" in batch:  # the weight-free control beside copy; the batch is fixed, so measured once
+            if "warp_psnr" not in batch:
+                warp = psnr(self._rgb(self._prior(batch["current"], batch["actions"]).warp), truth)
+                batch["warp_psnr"] = round(float(warp.mean()), 3)
+            out["probe_warp_psnr"] = batch["warp_psnr"]
         return out
 
     def checkpoint_config(self) -> dict[str, Any]:
