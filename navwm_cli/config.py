@@ -97,6 +97,25 @@ class TrainSection:
 
 
 @dataclass
+class PolicySection:
+    """The goal-conditioned network of ``navwm policy train`` (GNM / ViNT shape; models/gnm.py).
+
+    Samples are drawn as ViNT draws them: a current frame, and a goal offset uniform in
+    ``[0, max_distance]`` waypoint steps (clipped to the trajectory); offset 0 means a negative,
+    a frame of another trajectory labelled ``max_distance``. Waypoints are learned only where
+    ``min_action_distance < distance < max_action_distance`` and the goal is not a negative.
+    """
+
+    name: str = "gnm-tiny"  # a preset of navwm_cli.models.gnm.PRESETS
+    overrides: dict[str, Any] = field(default_factory=dict)  # preset fields to change, e.g. {embed: 64}
+    waypoint_spacing: int = 2  # frames per waypoint step: the unit of distances and predicted waypoints
+    max_distance: int = 20  # the largest goal offset in waypoint steps, and the label of negatives
+    min_action_distance: int = 0  # waypoints are learned for goals strictly farther than this...
+    max_action_distance: int = 20  # ...and strictly nearer than this (ViNT's action mask)
+    alpha: float = 0.5  # loss = alpha * 0.01 * distance MSE + (1 - alpha) * waypoint MSE (ViNT's weighting)
+
+
+@dataclass
 class Config:
     robot: RobotSection = field(default_factory=RobotSection)
     collect: CollectSection = field(default_factory=CollectSection)
@@ -104,6 +123,7 @@ class Config:
     model: ModelSection = field(default_factory=ModelSection)
     objective: ObjectiveSection = field(default_factory=ObjectiveSection)
     train: TrainSection = field(default_factory=TrainSection)
+    policy: PolicySection = field(default_factory=PolicySection)
     seed: int = 0  # global seed
 
 
@@ -302,6 +322,12 @@ def check_config(config: Config) -> None:
     _require(t.probe_windows >= 2, "train.probe_windows", t.probe_windows, "at least 2 (actions are permuted among them)")
     _require(0.0 <= c.explore <= 1.0, "collect.explore", c.explore, "a probability in [0, 1]")
     _require(t.log_every >= 1 and t.ckpt_every >= 1, "train.log_every/ckpt_every", (t.log_every, t.ckpt_every), "at least 1")
+    p = config.policy
+    _require(p.waypoint_spacing >= 1, "policy.waypoint_spacing", p.waypoint_spacing, "at least 1 frame")
+    _require(p.max_distance >= 1, "policy.max_distance", p.max_distance, "at least 1 waypoint step")
+    _require(0 <= p.min_action_distance < p.max_action_distance, "policy.min_action_distance", p.min_action_distance,
+             f"0 or more and below policy.max_action_distance={p.max_action_distance}")
+    _require(0.0 <= p.alpha <= 1.0, "policy.alpha", p.alpha, "in [0, 1]")
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
 

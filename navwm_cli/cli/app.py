@@ -20,6 +20,7 @@ from navwm_cli.cli import export as export_cmd
 from navwm_cli.cli import generate as generate_cmd
 from navwm_cli.cli import plan as plan_cmd
 from navwm_cli.cli import plugins_cmd
+from navwm_cli.cli import policy as policy_cmd
 from navwm_cli.cli import train as train_cmd
 from navwm_cli.cli.render import err
 from navwm_cli.errors import NavwmError
@@ -57,6 +58,7 @@ app.add_typer(data_cmd.app, name="data", rich_help_panel="Data")
 app.command("episodes", rich_help_panel="Data")(episodes_cmd.episodes)
 app.command("pretrain", rich_help_panel="Train")(train_cmd.pretrain)
 app.command("finetune", rich_help_panel="Train")(train_cmd.finetune)
+app.add_typer(policy_cmd.app, name="policy", rich_help_panel="Train")
 app.command("generate", rich_help_panel="Use")(generate_cmd.generate)
 app.command("plan", rich_help_panel="Use")(plan_cmd.plan)
 app.add_typer(evaluate_cmd.app, name="evaluate", rich_help_panel="Use")

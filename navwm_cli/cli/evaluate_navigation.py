@@ -13,7 +13,7 @@ from navwm_cli.cli.render import out, print_json, progress_bar
 
 
 def navigation(
-    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a checkpoint as PATH or NAME=PATH, or its blind control as blind=PATH or NAME=blind:PATH (repeatable).")],
+    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a checkpoint as PATH or NAME=PATH, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
     out_dir: OutOpt = Path("out/navigation"),
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
     scenes: Annotated[list[str], typer.Option("--scenes", help="Evaluation scenes, e.g. apartment-7 (repeatable).")] = ["apartment-7"],  # noqa: B006

@@ -34,7 +34,6 @@ def _run(cfg: Any, data: list[Path], run_dir: Path, dry_run: bool, json_: bool, 
 
     from navwm_cli.data.collect import expand_datasets
     from navwm_cli.models import count_parameters
-    from navwm_cli.training.loop import train
     from navwm_cli.training.world import WorldModelTask
 
     roots = expand_datasets(data)
@@ -47,14 +46,28 @@ def _run(cfg: Any, data: list[Path], run_dir: Path, dry_run: bool, json_: bool, 
         info = {"model": cfg.model.name, "parameters": count_parameters(model), "windows": len(task.windows),
                 "datasets": [str(r) for r in roots], "codec": task.codec.to_dict(),
                 "batch": {k: list(v.shape) for k, v in batch.items() if isinstance(v, torch.Tensor)}}
-        if json_:
-            print_json(info)
-        else:
-            out.print(f"{cfg.model.name}: {info['parameters']:,} parameters ({info['parameters'] / 1e6:.2f}M)")
-            out.print(f"{info['windows']} training windows from {len(roots)} dataset(s); codec {task.codec.to_dict()}")
-            for k, shape in info["batch"].items():
-                out.print(f"  batch[{k!r}]: {tuple(shape)}")
+        show_dry_run(info, [f"{cfg.model.name}: {info['parameters']:,} parameters ({info['parameters'] / 1e6:.2f}M)",
+                            f"{info['windows']} training windows from {len(roots)} dataset(s); codec {task.codec.to_dict()}"],
+                     json_)
         return
+    train_with_progress(task, run_dir, cfg, json_, init)
+
+
+def show_dry_run(info: dict[str, Any], summary: list[str], json_: bool) -> None:
+    """A dry run's report: ``info`` as JSON, or the summary lines and each batch tensor's shape."""
+    if json_:
+        print_json(info)
+        return
+    for line in summary:
+        out.print(line)
+    for k, shape in info["batch"].items():
+        out.print(f"  batch[{k!r}]: {tuple(shape)}")
+
+
+def train_with_progress(task: Any, run_dir: Path, cfg: Any, json_: bool, init: Any = None) -> None:
+    """Train ``task`` into ``run_dir`` (resuming) under a progress bar, then report the result."""
+    from navwm_cli.training.loop import train
+
     with progress_bar(info=True) as bar:
         tid = bar.add_task("train", total=cfg.train.steps, info="")
 

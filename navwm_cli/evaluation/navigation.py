@@ -13,7 +13,10 @@ bound; it renders only each candidate's final frame), ``baseline`` (the task's n
 baseline, :data:`~navwm_cli.planning.baselines.BASELINES`), a world-model checkpoint given as
 ``PATH`` or ``NAME=PATH``, and the controls of :mod:`navwm_cli.world.controls`: ``warp`` (the
 geometric world model, no weights), ``copy`` (current RGB and depth for every candidate) and
-``blind=PATH`` (that checkpoint imagining every candidate standing still). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+``blind=PATH`` (that checkpoint imagining every candidate standing still), and ``policy=PATH``
+(the goal network of ``navwm policy train`` driving by its own waypoints, no world model and no
+search: :mod:`navwm_cli.planning.policy`; image goals only, other tasks are skipped for it, and
+its long routes localise in the topological memory by its own distance head). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -40,8 +43,9 @@ from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
-METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy")
-RESERVED = ("oracle", "baseline", "warp", "copy", "blind")
+METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy", "policy")
+RESERVED = ("oracle", "baseline", "warp", "copy", "blind", "policy")
+PREFIXED = ("blind", "policy")  # kinds given as KIND=PATH or NAME=KIND:PATH
 RECORDS_GLOB = "records*.jsonl"
 
 
@@ -50,18 +54,23 @@ class Method:
     """One row of the table."""
 
     name: str
-    kind: str  # oracle | baseline | world-model | blind | warp | copy
+    kind: str  # oracle | baseline | world-model | blind | warp | copy | policy
     checkpoint: str | None = None
 
     @property
     def learned(self) -> bool:
         """A checkpoint is loaded (a world model or its blind control)."""
-        return self.kind in ("world-model", "blind")
+        return self.kind in ("world-model", "blind", "policy")
+
+    def can_do(self, task: str) -> bool:
+        """Whether this method drives to ``task``'s goals (a goal-image policy has no other goal)."""
+        return self.kind != "policy" or task == "image"
 
 
 def parse_method(text: str) -> Method:
     """``oracle``, ``baseline``, ``warp``, ``copy``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run
-    directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control)."""
+    directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control),
+    ``policy=PATH`` or ``NAME=policy:PATH`` (a goal network of ``navwm policy train``)."""
     text = text.strip()
     if text in ("oracle", "baseline", "warp", "copy"):
         return Method(text, text)
@@ -69,16 +78,18 @@ def parse_method(text: str) -> Method:
     if not sep:
         name, path = Path(text.rstrip("/")).name or text, text
     if not name or not path:
-        raise ConfigError(f"--method {text!r}: expected oracle, baseline, warp, copy, PATH, NAME=PATH or blind=PATH")
+        raise ConfigError(f"--method {text!r}: expected oracle, baseline, warp, copy, PATH, NAME=PATH, blind=PATH "
+                          "or policy=PATH")
     kind = "world-model"
-    if name == "blind":
-        kind = "blind"
-    elif path.startswith("blind:"):
-        kind, path = "blind", path[len("blind:"):]
+    prefix = path.partition(":")[0]
+    if name in PREFIXED:
+        kind = name
+    elif prefix in PREFIXED and ":" in path:
+        kind, path = prefix, path[len(prefix) + 1:]
     elif name in RESERVED:
         raise ConfigError(f"--method {text!r}: {name!r} is reserved; give the checkpoint another NAME=")
     if not path:
-        raise ConfigError(f"--method {text!r}: no checkpoint after blind")
+        raise ConfigError(f"--method {text!r}: no checkpoint after {kind}")
     return Method(name, kind, path)
 
 
@@ -216,6 +227,7 @@ class _Runner:
     def __init__(self, cfg: NavigationEval) -> None:
         self.cfg = cfg
         self.world_models: dict[str, Any] = {}
+        self.policies: dict[str, Any] = {}
         self.scorers: dict[str, Any] = {}
 
     def world_model(self, method: Method, env: Any = None) -> Any:
@@ -239,7 +251,17 @@ class _Runner:
             self.scorers[task] = resolve_scorer(self.cfg.scorers.get(task), kind)
         return self.scorers[task]
 
+    def policy(self, method: Method) -> Any:
+        """The method's goal network (``policy`` methods), loaded once."""
+        if method.name not in self.policies:
+            from navwm_cli.world.policy import GoalNetwork
+
+            self.policies[method.name] = GoalNetwork.from_checkpoint(method.checkpoint)
+        return self.policies[method.name]
+
     def image_size(self, method: Method) -> int:
+        if method.kind == "policy":
+            return self.policy(method).image_size
         return self.world_model(method).image_size if method.learned else self.cfg.image_size
 
     def setup(self, method: Method, env: Any, task: str) -> tuple[Any, Any, Any, MPCConfig]:
@@ -252,6 +274,12 @@ class _Runner:
         if method.kind == "baseline":
             r = env.robot
             return None, None, BASELINES[task](r.max_v, r.max_w, r.dt), replace(self.cfg.mpc, stop_on_collision=True)
+        if method.kind == "policy":  # its own distance head encodes the goal and localises on long routes
+            from navwm_cli.planning.policy import PolicyPlanner
+            from navwm_cli.scoring.distance import DistanceScorer
+
+            net, r = self.policy(method), env.robot
+            return None, DistanceScorer(network=net), PolicyPlanner(net, r.max_v, r.max_w, r.dt), self.cfg.mpc
         model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method, env)
         return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
 
@@ -288,8 +316,9 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
     episodes = episode_list(cfg)[shard[0]::shard[1]]
     log = RecordLog(records_path(out_dir, shard))
     done = log.done()
-    todo = [(e, m) for e in episodes for m in cfg.methods if (m.name, e.episode_id) not in done]
-    total, finished = len(episodes) * len(cfg.methods), len(episodes) * len(cfg.methods) - len(todo)
+    pairs = [(e, m) for e in episodes for m in cfg.methods if m.can_do(e.task)]
+    todo = [(e, m) for e, m in pairs if (m.name, e.episode_id) not in done]
+    total, finished = len(pairs), len(pairs) - len(todo)
     runner = _Runner(cfg)
     envs: dict[tuple[str, int], Any] = {}
     gif_counts: dict[tuple[str, str], int] = {}

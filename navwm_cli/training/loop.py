@@ -50,7 +50,8 @@ class Task(Protocol):
 
     def checkpoint_config(self) -> dict[str, Any]: ...
 
-    # Optional: ``probe(ema_model) -> {name: value}``, called every ``probe_every`` steps on log
+    # Optional: ``resume_sections``, the config sections a resumed run must keep (default
+    # ("objective",)); ``probe(ema_model) -> {name: value}``, called every ``probe_every`` steps on log
     # steps; its figures join that metrics.jsonl line (WorldModelTask logs the action gain).
 
 
@@ -137,7 +138,8 @@ def train(
         except ckpt.DamagedCheckpoint as e:
             log.warning("skipping a damaged checkpoint: %s; trying the one before", e)
             continue
-        _check_resume_settings(resumed.config, cfg, task.checkpoint_config(), run_dir)
+        _check_resume_settings(resumed.config, cfg, task.checkpoint_config(), run_dir,
+                               getattr(task, "resume_sections", ("objective",)))
         ckpt.load_weights_into(model, online, found)
         ckpt.load_weights_into(ema, averaged, found)
         opt.load_state_dict(state["optimizer"])
@@ -198,16 +200,18 @@ def train(
 RESUME_FIXED = ("batch_size", "lr", "weight_decay", "warmup", "min_lr_ratio", "grad_clip", "ema_decay", "seed")
 
 
-def _check_resume_settings(saved: dict[str, Any], cfg: LoopConfig, task_config: dict[str, Any], run_dir: Path) -> None:
+def _check_resume_settings(saved: dict[str, Any], cfg: LoopConfig, task_config: dict[str, Any], run_dir: Path,
+                           sections: tuple[str, ...] = ("objective",)) -> None:
     """Refuse to resume ``run_dir`` with settings that change what its steps compute."""
     old_train, new_train = saved.get("train", {}), asdict(cfg)
     diff = [f"train.{k}={new_train[k]!r} (the run has {old_train[k]!r})" for k in RESUME_FIXED
             if k in old_train and old_train[k] != new_train[k]]
-    old_obj = saved.get("navwm", {}).get("objective")
-    new_obj = task_config.get("navwm", {}).get("objective")
-    if old_obj is not None and new_obj is not None:
-        diff += [f"objective.{k}={new_obj[k]!r} (the run has {old_obj[k]!r})" for k in new_obj
-                 if k in old_obj and old_obj[k] != new_obj[k]]
+    for section in sections:  # the config sections that decide the task's samples and loss
+        old_sec = saved.get("navwm", {}).get(section)
+        new_sec = task_config.get("navwm", {}).get(section)
+        if old_sec is not None and new_sec is not None:
+            diff += [f"{section}.{k}={new_sec[k]!r} (the run has {old_sec[k]!r})" for k in new_sec
+                     if k in old_sec and old_sec[k] != new_sec[k]]
     if diff:
         raise ckpt.CheckpointError(f"{run_dir}: cannot resume with other settings: {'; '.join(diff)}. Resume "
                                    "with the run's settings (only train.steps and the logging and checkpoint "
