@@ -22,7 +22,10 @@ Forward splatting: every source pixel is split into ``supersample`` x ``supersam
 sub-pixels (so a point seen up close still covers the pixels it should after moving closer),
 each lands on its nearest target pixel, and a z-buffer keeps the nearest: one
 ``scatter_reduce(amin)`` over keys that pack the quantised depth (1 mm) above the sub-pixel's
-index, so the winner is found exactly and deterministically, batched over every frame at once.
+index, so the winner is found exactly and deterministically, batched over every frame at once (on
+CPU, over a few poses at a time, so that the working set stays in cache). The z-buffer has a one-pixel
+border that catches every point missing the frame, and the winner's key gives its source pixel and
+depth by table lookups, so no elementwise pass is spent on masks.
 """
 
 from __future__ import annotations
@@ -35,7 +38,9 @@ from navwm_cli.errors import NavwmError
 
 NEAR = 0.05  # metres: points closer to the moved camera than this are dropped
 DEPTH_QUANTUM = 1e-3  # metres: z-buffer resolution
-MAX_QUANTA = 50_000  # depth is clipped at 50 m (z-buffer keys: int32 up to 64 px at supersample 3)
+MAX_QUANTA = 50_000  # depth is clipped at 50 m
+FAR = 1e6  # metres: farther depth (+inf) is taken as this
+CHUNK_POINTS = 1 << 18  # on CPU, sub-pixels per z-buffer pass: what several poses need stays in cache
 
 
 class GeometryError(NavwmError):
@@ -66,6 +71,22 @@ def reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_d
     (B, L, H, W) metres (z in the new camera) and valid (B, L, H, W) bool. Invalid pixels of the
     warped image and depth are 0.
     """
+    return _reproject(rgb, depth, poses, fov_deg, supersample, fill=False)
+
+
+def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
+                   supersample: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`reproject`, with invalid pixels left as the current frame's (rgb and depth).
+
+    Returns (B, L, C, H, W), (B, L, H, W) and the valid mask (B, L, H, W). This is the
+    ``warp`` baseline's prediction and the geometric prior's starting point.
+    """
+    return _reproject(rgb, depth, poses, fov_deg, supersample, fill=True)
+
+
+def _reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float, supersample: int,
+               fill: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`reproject` (``fill=False``) or :func:`warp_with_fill` (``fill=True``)."""
     if rgb.ndim != 4 or depth.shape != (rgb.shape[0], *rgb.shape[-2:]):
         raise GeometryError(f"rgb must be (B, C, H, W) and depth (B, H, W) to match; got {tuple(rgb.shape)} "
                             f"and {tuple(depth.shape)}")
@@ -79,56 +100,91 @@ def reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_d
     L, s, dev = poses.shape[1], int(supersample), rgb.device
     f = focal_length(W, fov_deg)
     c = (W - 1) / 2.0
-    P = s * s * H * W  # sub-pixels per source frame
+    HW, P = H * W, s * s * H * W  # pixels and sub-pixels per source frame
+    # On CPU a few poses at a time, so that the intermediates stay in cache; elsewhere all at once.
+    per_pass = max(1, CHUNK_POINTS // P) if dev.type == "cpu" else B * L
+    nl = min(L, per_pass)  # poses per pass
+    nb = min(B, max(1, per_pass // L)) if nl == L else 1  # batch items per pass
+
+    # Sub-pixel (i, j) of pixel (r, c) sits at sub-row r s + i, sub-column c s + j; its index (the z-buffer's
+    # tie-break) is the row-major one over the (s H, s W) grid. Sub-pixels are stored [i, j, r c] here: the
+    # forward depth, the lateral offset and so the target column do not depend on i, so they are computed
+    # per [j, r c], and only the target row per sub-pixel.
     sub = (torch.arange(s * H, device=dev, dtype=torch.float32) + 0.5) / s - 0.5  # sub-pixel centres, pixel units
-    rows, cols = torch.meshgrid(sub, sub, indexing="ij")  # (sH, sW) each
-    z = depth.float().nan_to_num(0.0).repeat_interleave(s, 1).repeat_interleave(s, 2).reshape(B, 1, P)  # (B, 1, P)
-    left = -(cols.reshape(1, 1, P) - c) / f * z  # (B, 1, P) metres left of the optical axis
-    up_f = -(rows.reshape(1, 1, P) - c) * z  # (B, 1, P) metres up, times f
-    x, y, phi = (poses[..., k].float()[:, :, None] for k in range(3))  # (B, L, 1) each
-    cos, sin = torch.cos(phi), torch.sin(phi)
-    # Elementwise over (B, L, P), in place where possible: this is the whole cost.
-    dx, dy = z - x, left - y  # (B, L, P) the point relative to the new camera, old axes
-    fwd = dx * cos  # (B, L, P) the point's depth in the new camera
-    fwd.addcmul_(dy, sin)
-    left2 = dy.mul_(cos).sub_(dx.mul_(sin))  # (B, L, P) left in the new camera (dx, dy reused)
-    ok = (fwd > NEAR) & (z > 0)
-    inv = torch.where(ok, fwd, 1.0).reciprocal_()  # (B, L, P)
-    col = left2.mul_(inv).mul_(-f).add_(c + 0.5).floor_()  # (B, L, P) nearest target column
-    row = inv.mul_(up_f).neg_().add_(c + 0.5).floor_()  # (B, L, P) nearest target row
-    ok &= (col >= 0) & (col < W) & (row >= 0) & (row < H)
-    frame = torch.arange(B * L, device=dev, dtype=torch.int32).view(B, L, 1) * (H * W)
-    target = (row.to(torch.int32) * W).add_(col.to(torch.int32)).add_(frame)  # (B, L, P) flat output pixel
-    target.masked_fill_(~ok, B * L * H * W)  # dropped points go to one spare slot
-    # Keys pack the depth above the sub-pixel index; int32 while they fit (64 px), else int64.
-    kdt = torch.int32 if (MAX_QUANTA + 1) * P < 2**31 - 1 else torch.int64
-    quanta = fwd.div_(DEPTH_QUANTUM).clamp_(0, MAX_QUANTA).round_().to(kdt)  # (B, L, P)
-    key = quanta.mul_(P).add_(torch.arange(P, device=dev, dtype=kdt))  # (B, L, P): amin picks the nearest point
-    big = torch.iinfo(kdt).max
-    best = torch.full((B * L * H * W + 1,), big, dtype=kdt, device=dev)
-    best.scatter_reduce_(0, target.view(-1).long(), key.view(-1), reduce="amin")
-    best = best[:-1].view(B, L, H * W)  # (B, L, H W) winning keys
-    valid = best != big
-    winner = torch.where(valid, best % P, 0)  # sub-pixel index in the source frame
-    src_pixel = (winner // (s * W) // s) * W + (winner % (s * W)) // s  # (B, L, H W) source pixel index
-    flat = rgb.reshape(B, 1, C, H * W).expand(B, L, C, H * W)
-    warped = torch.gather(flat, 3, src_pixel.long()[:, :, None].expand(B, L, C, H * W)).view(B, L, C, H, W)
-    warped = warped * valid.view(B, L, 1, H, W).to(warped.dtype)
-    new_depth = torch.where(valid, (best // P).float() * DEPTH_QUANTUM, 0.0).view(B, L, H, W)
-    valid = valid.view(B, L, H, W)
-    return warped, new_depth, valid
+    sub = sub.view(H, s).t()[:, :, None]  # (s, H, 1): [i, r] the centre of sub-row r s + i (and of sub-columns)
+    left_per_z = (-(sub.transpose(1, 2) - c) / f).reshape(s, 1, W)  # (s, 1, W): [j, ., c] left per metre of z
+    down_per_z = (sub - c).expand(s, H, W).reshape(s, HW)  # (s, H W): [i, r c] down times f, per metre of z
+    # NaN and depth <= 0 are not seen; depth beyond FAR (+inf) is FAR, so that nothing below overflows.
+    z = depth.float().nan_to_num(0.0).clamp_max_(FAR).reshape(B, 1, H, W)  # (B, 1, H, W)
+    left = (left_per_z * z).reshape(B, 1, s, HW)  # (B, 1, s, H W): [b, ., j, r c] metres left of the optical axis
+    down_f = (down_per_z * z.view(B, 1, HW)).view(B, 1, s, 1, HW)  # (B, 1, s, 1, H W): [b, ., i, ., r c]
+    z = z.view(B, 1, 1, HW)
+    # A frame with a non-finite pose comes back all invalid (no point passes); its pose is zeroed meanwhile.
+    finite = poses.isfinite().all(-1)  # (B, L)
+    x, y, phi = (poses[..., k].float().nan_to_num(0.0, 0.0, 0.0).clamp(-FAR, FAR) for k in range(3))  # (B, L)
+    coef = torch.stack([x, y, phi.cos(), phi.sin()]).view(4, B, L, 1, 1)  # (4, B, L, 1, 1)
+    seen = (z > 0).float() * finite.float().view(B, L, 1, 1)  # (B, L, 1, H W) 1.0 or 0.0
 
+    # Keys pack the depth above the sub-pixel index in a field of `bits` bits (shift and mask take them apart),
+    # one spare: index P names the zero pixel, HW, that reproject gives invalid pixels. The z-buffer has a
+    # border of one pixel all round, (H + 2) x (W + 2): points that miss the frame (their row and column
+    # clamped to [-1, H]) and points dropped (too near, not seen) land there. An empty pixel's key is above
+    # every point's: its depth field indexes past the quanta's depths into the fill values (0 for reproject,
+    # the current frame's depth for warp_with_fill) and its index field names the zero pixel (reproject) or
+    # the pixel itself (warp_with_fill).
+    bits, Wp = P.bit_length(), W + 2
+    index = torch.arange(P, device=dev).view(H, s, W, s).permute(1, 3, 0, 2).reshape(s, s, HW)  # [i, j, r c]
+    pixel = torch.full((1 << bits,), HW, dtype=torch.int64, device=dev)  # the source pixel of each index
+    pixel[index] = torch.arange(HW, device=dev).expand(s, s, HW)
+    empty = torch.full((nb, 1, H + 2, Wp), MAX_QUANTA + 1, dtype=torch.int64, device=dev)  # depth fields
+    low = torch.full((H + 2, Wp), P, dtype=torch.int64, device=dev)  # index fields
+    if fill:
+        empty[:, :, 1:-1, 1:-1] += torch.arange(nb * HW, device=dev).view(nb, 1, H, W)
+        low[1:-1, 1:-1] = index[0, 0].view(H, W)  # sub-pixel (0, 0) of each pixel
+    empty = ((empty << bits) + low).view(nb, 1, (H + 2) * Wp)  # (nb, 1, (H + 2) (W + 2))
+    kdt = torch.int32 if int(empty.max()) < 2**31 else torch.int64
+    empty, index = empty.to(kdt), index.to(kdt)
+    # Tables: metres per depth field (quanta, then the fill values of this pass's frames), and the rgb of each
+    # frame's pixels with the zero pixel after them (rgb times 0, what reproject's invalid pixels are).
+    depth_table = torch.zeros(MAX_QUANTA + 1 + (nb * HW if fill else 1), device=dev)
+    depth_table[:MAX_QUANTA + 1] = torch.arange(MAX_QUANTA + 1, device=dev).float() * DEPTH_QUANTUM
+    flat = rgb.reshape(B, C, HW)
+    flat = torch.cat([flat, flat[:, :, :1] * 0], 2)  # (B, C, H W + 1)
 
-def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
-                   supersample: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`reproject`, with invalid pixels left as the current frame's (rgb and depth).
-
-    Returns (B, L, C, H, W), (B, L, H, W) and the valid mask (B, L, H, W). This is the
-    ``warp`` baseline's prediction and the geometric prior's starting point.
-    """
-    warped, new_depth, valid = reproject(rgb, depth, poses, fov_deg, supersample)
-    L = poses.shape[1]
-    cur = rgb[:, None].expand(-1, L, -1, -1, -1)  # (B, L, C, H, W)
-    filled = torch.where(valid[:, :, None], warped, cur)
-    filled_depth = torch.where(valid, new_depth, depth.float()[:, None].expand(-1, L, -1, -1))
-    return filled, filled_depth, valid
+    warped = torch.empty(B, L, C, HW, dtype=rgb.dtype, device=dev)
+    new_depth = torch.empty(B, L, HW, device=dev)
+    valid = torch.empty(B, L, HW, dtype=torch.bool, device=dev)
+    for b0 in range(0, B, nb):
+        bs = slice(b0, min(B, b0 + nb))
+        n = bs.stop - bs.start
+        flat_rgb = flat[bs].transpose(0, 1).reshape(C, n * (HW + 1))  # (C, n (H W + 1))
+        if fill:
+            depth_table[MAX_QUANTA + 1:MAX_QUANTA + 1 + n * HW] = depth[bs].reshape(-1)
+        for l0 in range(0, L, nl):
+            ls = slice(l0, min(L, l0 + nl))
+            xb, yb, cb, sb = coef[:, bs, ls]  # (n, nl, 1, 1) each
+            # Per pixel [b, l, ., r c], then per sub-column [b, l, j, r c], then per sub-pixel [b, l, i, j, r c].
+            dx = z[bs] - xb  # (n, nl, 1, H W) the point relative to the new camera, old axes
+            dy = left[bs] - yb  # (n, nl, s, H W)
+            fwd = torch.addcmul(dx * cb, dy, sb)  # (n, nl, s, H W) the point's depth in the new camera
+            left2 = dy.mul_(cb).sub_(dx.mul_(sb))  # (n, nl, s, H W) left in the new camera (dx, dy reused)
+            ok = torch.gt(fwd, NEAR, out=torch.empty_like(fwd)).mul_(seen[bs, ls])  # (n, nl, s, H W) 1.0 or 0.0
+            inv = fwd.clamp_min(NEAR).reciprocal_()  # (n, nl, s, H W)
+            col = left2.mul_(inv).mul_(-f).add_(c + 0.5).clamp_(-1, W).floor_()  # (n, nl, s, H W) target column
+            col = torch.addcmul(ok, col, ok).add_(Wp)  # (col + 1) ok + W + 2: dropped points go to column -1
+            quanta = fwd.div_(DEPTH_QUANTUM).clamp_(0, MAX_QUANTA).round_().to(kdt)  # (n, nl, s, H W)
+            row = torch.mul(inv[:, :, None], down_f[bs]).add_(c + 0.5).clamp_(-1, H).floor_()  # (n, nl, s, s, H W)
+            # Float arithmetic on small integers is exact; via int32, the conversion to int64 is cheaper.
+            target = torch.add(col[:, :, None], row, alpha=Wp).to(torch.int32).view(n, -1, P).long()
+            key = torch.add(index, quanta[:, :, None], alpha=1 << bits).view(target.shape)  # amin: the nearest
+            best = empty[:n].expand(n, ls.stop - ls.start, -1).clone()  # (n, nl, (H + 2) (W + 2))
+            best.scatter_reduce_(2, target, key, reduce="amin")
+            # Decode: valid, the depth (by table), the source pixel (by table), its rgb.
+            best = best.view(n, -1, H + 2, Wp)[:, :, 1:-1, 1:-1]  # (n, nl, H, W) the winning keys
+            torch.lt(best, (MAX_QUANTA + 1) << bits, out=valid[bs, ls].view(best.shape))
+            torch.index_select(depth_table, 0, (best >> bits).reshape(-1), out=new_depth[bs, ls].view(-1))
+            src = pixel.index_select(0, (best & ((1 << bits) - 1)).reshape(-1)).view(n, -1, HW)  # (n, nl, H W)
+            if n > 1:
+                src += torch.arange(0, n * (HW + 1), HW + 1, device=dev).view(n, 1, 1)  # frame b's row in flat_rgb
+            warped[bs, ls] = flat_rgb.index_select(1, src.view(-1)).view(C, n, -1, HW).permute(1, 2, 0, 3)
+    return warped.view(B, L, C, H, W), new_depth.view(B, L, H, W), valid.view(B, L, H, W)

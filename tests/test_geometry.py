@@ -8,7 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from navwm_cli.geometry import GeometryError, actions_to_poses, focal_length, reproject, warp_with_fill
+from navwm_cli import geometry
+from navwm_cli.geometry import (
+    DEPTH_QUANTUM,
+    MAX_QUANTA,
+    NEAR,
+    GeometryError,
+    actions_to_poses,
+    focal_length,
+    reproject,
+    warp_with_fill,
+)
 from navwm_cli.metrics.image import psnr
 from navwm_cli.sim import make_env
 
@@ -89,3 +99,112 @@ def test_actions_to_poses_and_bad_inputs():
         reproject(torch.zeros(1, 3, 8, 8), torch.zeros(1, 8, 8), torch.zeros(1, 1, 4), 90.0)
     with pytest.raises(GeometryError, match="fov_deg"):
         focal_length(64, 180.0)
+
+
+# The straightforward implementation that reproject replaced (commit 4e17fb5), kept as the reference its
+# output must equal: every sub-pixel over (B, L, P) at once, one elementwise pass per operation.
+def reference_reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
+                        supersample: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    B, C, H, W = rgb.shape
+    L, s, dev = poses.shape[1], int(supersample), rgb.device
+    f = focal_length(W, fov_deg)
+    c = (W - 1) / 2.0
+    P = s * s * H * W
+    sub = (torch.arange(s * H, device=dev, dtype=torch.float32) + 0.5) / s - 0.5
+    rows, cols = torch.meshgrid(sub, sub, indexing="ij")
+    z = depth.float().nan_to_num(0.0).repeat_interleave(s, 1).repeat_interleave(s, 2).reshape(B, 1, P)
+    left = -(cols.reshape(1, 1, P) - c) / f * z
+    up_f = -(rows.reshape(1, 1, P) - c) * z
+    x, y, phi = (poses[..., k].float()[:, :, None] for k in range(3))
+    cos, sin = torch.cos(phi), torch.sin(phi)
+    dx, dy = z - x, left - y
+    fwd = dx * cos
+    fwd.addcmul_(dy, sin)
+    left2 = dy.mul_(cos).sub_(dx.mul_(sin))
+    ok = (fwd > NEAR) & (z > 0)
+    inv = torch.where(ok, fwd, 1.0).reciprocal_()
+    col = left2.mul_(inv).mul_(-f).add_(c + 0.5).floor_()
+    row = inv.mul_(up_f).neg_().add_(c + 0.5).floor_()
+    ok &= (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    frame = torch.arange(B * L, device=dev, dtype=torch.int32).view(B, L, 1) * (H * W)
+    target = (row.to(torch.int32) * W).add_(col.to(torch.int32)).add_(frame)
+    target.masked_fill_(~ok, B * L * H * W)
+    kdt = torch.int32 if (MAX_QUANTA + 1) * P < 2**31 - 1 else torch.int64
+    quanta = fwd.div_(DEPTH_QUANTUM).clamp_(0, MAX_QUANTA).round_().to(kdt)
+    key = quanta.mul_(P).add_(torch.arange(P, device=dev, dtype=kdt))
+    big = torch.iinfo(kdt).max
+    best = torch.full((B * L * H * W + 1,), big, dtype=kdt, device=dev)
+    best.scatter_reduce_(0, target.view(-1).long(), key.view(-1), reduce="amin")
+    best = best[:-1].view(B, L, H * W)
+    valid = best != big
+    winner = torch.where(valid, best % P, 0)
+    src_pixel = (winner // (s * W) // s) * W + (winner % (s * W)) // s
+    flat = rgb.reshape(B, 1, C, H * W).expand(B, L, C, H * W)
+    warped = torch.gather(flat, 3, src_pixel.long()[:, :, None].expand(B, L, C, H * W)).view(B, L, C, H, W)
+    warped = warped * valid.view(B, L, 1, H, W).to(warped.dtype)
+    new_depth = torch.where(valid, (best // P).float() * DEPTH_QUANTUM, 0.0).view(B, L, H, W)
+    return warped, new_depth, valid.view(B, L, H, W)
+
+
+def reference_warp_with_fill(rgb, depth, poses, fov_deg, supersample=2):
+    warped, new_depth, valid = reference_reproject(rgb, depth, poses, fov_deg, supersample)
+    cur = rgb[:, None].expand(-1, poses.shape[1], -1, -1, -1)
+    filled = torch.where(valid[:, :, None], warped, cur)
+    filled_depth = torch.where(valid, new_depth, depth.float()[:, None].expand(-1, poses.shape[1], -1, -1))
+    return filled, filled_depth, valid
+
+
+def realistic_inputs(B: int, L: int, size: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random rgb, depth 0.3-8 m of tilted planes plus noise with 2 % zeros and 1 % NaN, and poses: forward
+    and backward motion, strafing and turns up to 60 degrees, the identity and a pure turn among them."""
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(B, 3, size, size, generator=g) * 2 - 1
+    v, u = torch.meshgrid(torch.linspace(-1, 1, size), torch.linspace(-1, 1, size), indexing="ij")
+    a, b, d = (torch.rand(3, B, 1, 1, generator=g) * torch.tensor([7.7, 2.0, 2.0]).view(3, 1, 1, 1)).unbind(0)
+    depth = (0.3 + a + b * v + (d - 1) * u).clamp(0.3, 8.0) + 0.05 * torch.rand(B, size, size, generator=g)
+    holes = torch.rand(B, size, size, generator=g)
+    depth[holes < 0.02] = 0.0
+    depth[(holes >= 0.02) & (holes < 0.03)] = float("nan")
+    x = torch.rand(B, L, generator=g) * 1.5 - 0.3
+    y = (torch.rand(B, L, generator=g) - 0.5) * 0.6
+    phi = (torch.rand(B, L, generator=g) - 0.5) * 2.1
+    poses = torch.stack([x, y, phi], -1)
+    poses[:, 0] = 0.0  # the identity
+    poses[:, 1, :2] = 0.0  # a pure turn
+    return rgb, depth, poses
+
+
+def differing(new: tuple, ref: tuple) -> tuple[int, int]:
+    """Pixels (of B L H W) where warped rgb, depth or valid are not bit for bit the reference's."""
+    (w1, d1, v1), (w2, d2, v2) = new, ref
+    assert w1.shape == w2.shape and d1.shape == d2.shape and v1.shape == v2.shape
+    same = (w1.view(torch.int32) == w2.view(torch.int32)).all(2) & (d1.view(torch.int32) == d2.view(torch.int32))
+    same &= v1 == v2
+    return int((~same).sum()), same.numel()
+
+
+@pytest.mark.parametrize("supersample", [1, 2, 3])
+@pytest.mark.parametrize("chunk", [None, 5000])  # the default passes, and one pose (or a few frames) per pass
+def test_reproject_equals_the_reference_implementation(supersample, chunk, monkeypatch):
+    """Bit for bit on realistic inputs (the per-element float operations are those of the reference):
+    the tolerance the world model allows, 0.01 % of pixels, is not needed."""
+    if chunk is not None:
+        monkeypatch.setattr(geometry, "CHUNK_POINTS", chunk)
+    cases = [(4, 5, 64, 90.0, 0), (3, 4, 64, 90.0, 1), (5, 3, 15, 70.0, 2), (2, 6, 17, 100.0, 3)]
+    for B, L, size, fov, seed in cases:
+        rgb, depth, poses = realistic_inputs(B, L, size, seed)
+        for new, ref in ((reproject, reference_reproject), (warp_with_fill, reference_warp_with_fill)):
+            got, want = new(rgb, depth, poses, fov, supersample), ref(rgb, depth, poses, fov, supersample)
+            bad, total = differing(got, want)
+            assert bad <= 1e-4 * total, (new.__name__, B, L, size, supersample, bad, total)
+            assert bad == 0, (new.__name__, B, L, size, supersample, bad, total)
+            assert 0.3 < want[2].float().mean() < 0.95  # a realistic share of the frame is valid
+
+
+def test_non_finite_poses_give_invalid_frames_as_before():
+    rgb, depth, poses = realistic_inputs(2, 4, 16, 4)
+    poses[0, 2, 0], poses[1, 3, 2], poses[1, 1, 1] = float("nan"), float("inf"), -float("inf")
+    for new, ref in ((reproject, reference_reproject), (warp_with_fill, reference_warp_with_fill)):
+        got, want = new(rgb, depth, poses, 90.0, 2), ref(rgb, depth, poses, 90.0, 2)
+        assert differing(got, want)[0] == 0
+        assert not got[2][0, 2].any() and not got[2][1, 3].any() and not got[2][1, 1].any()
