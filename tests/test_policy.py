@@ -122,6 +122,7 @@ def test_method_parsing():
     assert parse_method("policy=runs/p") == Method("policy", "policy", "runs/p")
     assert parse_method("gnm=policy:shipped:gnm-tiny-apartments") == Method("gnm", "policy", "shipped:gnm-tiny-apartments")
     assert parse_method("wm=shipped:unet3d-cpu-apartments").kind == "world-model"
+    assert parse_method("oracle-distance=oracle") == Method("oracle-distance", "oracle")
     assert not Method("p", "policy", "x").can_do("point") and Method("p", "policy", "x").can_do("image")
 
 
@@ -140,3 +141,38 @@ def test_policy_commands_follow_the_waypoints():
     assert behind[0, 0] == 0 and behind[0, 1] == -1.0  # turns in place towards it, at the limit
     fast = p.commands(np.array([[5.0, 0.0, 0.0]]))
     assert fast[0, 0] == 0.5  # clipped to max_v
+
+
+def test_shipped_goal_network_ranks_frames_of_an_unseen_apartment():
+    """The shipped goal network on expert routes of apartment-3 (never trained on): of two frames on
+    the way to a goal, the nearer one is predicted nearer far more often than chance, and the
+    distance scorer prefers the candidate whose last frame is the nearer one."""
+    from navwm_cli.scoring.base import Imagination
+    from navwm_cli.scoring.distance import DistanceScorer
+    from navwm_cli.sim.env import make_env
+    from navwm_cli.sim.expert import geodesic_distance, rollout_expert
+    from navwm_cli.world.policy import GoalNetwork
+
+    net = GoalNetwork.from_checkpoint()
+    assert net.image_size == 64 and net.spacing == 2 and net.context == 1
+    assert sum(p.numel() for p in net.model.parameters()) == 723_813
+    scorer = DistanceScorer(network=net)
+    rng = np.random.default_rng(0)
+    right = total = 0
+    with make_env("apartment-3") as env:
+        while total < 24:
+            start, goal = env.sample_free_pose(rng, clearance=0.4), env.sample_free_pose(rng, clearance=0.4)
+            if not 2.0 < geodesic_distance(env, start[:2], goal[:2]) < 3.5:
+                continue
+            route = rollout_expert(env, start, goal[:2], rng)
+            frames = route.rgb  # (T, 64, 64, 3), the last one at the goal
+            if len(frames) < 30:
+                continue
+            state = scorer.encode_goal(frames[-1])
+            for far, near in [(-30, -16), (-26, -10), (-20, -6), (-16, -4)]:
+                cand = Imagination(rgb=np.stack([frames[far][None], frames[near][None]]), waypoints=np.zeros((2, 1, 3)),
+                                   pose=np.zeros(3))
+                cost = scorer.score(cand, state)
+                right += int(cost[1] < cost[0])
+                total += 1
+    assert right / total >= 0.75, (right, total)

@@ -70,13 +70,16 @@ class Method:
 def parse_method(text: str) -> Method:
     """``oracle``, ``baseline``, ``warp``, ``copy``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run
     directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control),
-    ``policy=PATH`` or ``NAME=policy:PATH`` (a goal network of ``navwm policy train``)."""
+    ``policy=PATH`` or ``NAME=policy:PATH`` (a goal network of ``navwm policy train``); ``NAME=oracle``
+    (or baseline, warp, copy) names a weight-free method's row."""
     text = text.strip()
     if text in ("oracle", "baseline", "warp", "copy"):
         return Method(text, text)
     name, sep, path = text.partition("=")
     if not sep:
         name, path = Path(text.rstrip("/")).name or text, text
+    elif path in ("oracle", "baseline", "warp", "copy"):  # a second row of one, e.g. under another scorer
+        return Method(name, path)
     if not name or not path:
         raise ConfigError(f"--method {text!r}: expected oracle, baseline, warp, copy, PATH, NAME=PATH, blind=PATH "
                           "or policy=PATH")
