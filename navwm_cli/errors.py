@@ -21,6 +21,10 @@ class DataError(NavwmError):
     """A dataset, trajectory or file on disk is malformed."""
 
 
+class OutputError(NavwmError):
+    """An output could not be written (a full disk, a read-only mount); what was written before is intact."""
+
+
 class UnsafePickleError(DataError):
     """A pickle tried to load something other than plain data."""
 

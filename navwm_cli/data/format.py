@@ -29,7 +29,7 @@ import yaml
 from PIL import Image
 
 from navwm_cli.data.safepickle import safe_load
-from navwm_cli.errors import DataError
+from navwm_cli.errors import DataError, OutputError
 
 TRAJ_DATA = "traj_data.pkl"
 DEPTH_FILE = "depth.npz"
@@ -96,26 +96,52 @@ def write_trajectory(
         raise DataError(f"trajectory {name}: rgb must be (T, H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
     if poses.shape != (len(rgb), 3):
         raise DataError(f"trajectory {name}: poses must be ({len(rgb)}, 3), got {poses.shape}")
+    if depth is not None and depth.shape != rgb.shape[:3]:
+        raise DataError(f"trajectory {name}: depth must be {rgb.shape[:3]}, got {depth.shape}")
     final = root / name
     tmp = root / f"{TMP_PREFIX}{name}.{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    for i, frame in enumerate(rgb):
-        Image.fromarray(frame).save(frame_path(tmp, i), quality=jpeg_quality)
-    traj_data = {"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}
-    with open(tmp / TRAJ_DATA, "wb") as f:
-        pickle.dump(traj_data, f, protocol=4)
-    if depth is not None:
-        if depth.shape != rgb.shape[:3]:
-            raise DataError(f"trajectory {name}: depth must be {rgb.shape[:3]}, got {depth.shape}")
-        np.savez_compressed(tmp / DEPTH_FILE, depth=depth.astype(np.float16))
-    if meta is not None:
-        (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
+    try:
+        for i, frame in enumerate(rgb):
+            Image.fromarray(frame).save(frame_path(tmp, i), quality=jpeg_quality)
+        traj_data = {"position": poses[:, :2].astype(np.float64), "yaw": poses[:, 2].astype(np.float64)}
+        with open(tmp / TRAJ_DATA, "wb") as f:
+            pickle.dump(traj_data, f, protocol=4)
+        if depth is not None:
+            np.savez_compressed(tmp / DEPTH_FILE, depth=depth.astype(np.float16))
+        if meta is not None:
+            (tmp / META_FILE).write_text(json.dumps(meta, indent=1))
+    except OSError as exc:  # a full disk (PIL and numpy raise without naming the file)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OutputError(f"{root}: could not write trajectory {name} ({exc.strerror or exc}); is the disk full? "
+                          "The trajectories before it are intact: free space and run again to resume") from None
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
     return final
+
+
+def append_json_line(path: str | Path, value: Any, sync: bool = False) -> None:
+    """Append ``value`` as one JSON line (``sync``: fsync it); a write that fails (a full disk) leaves
+    the file as it was, without a half-written line, and raises :class:`OutputError` naming it."""
+    path = Path(path)
+    line = (json.dumps(value) + "\n").encode("utf-8")
+    with path.open("ab") as f:
+        size = f.tell()
+        try:
+            f.write(line)
+            f.flush()
+            if sync:
+                os.fsync(f.fileno())
+        except OSError as exc:
+            try:
+                f.truncate(size)
+            except OSError:
+                pass  # a torn line is repaired on the next read
+            raise OutputError(f"{path}: could not append a line ({exc.strerror or exc}); is the disk full? "
+                              "Every line before it is intact") from None
 
 
 def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:

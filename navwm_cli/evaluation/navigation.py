@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.data.format import json_lines
+from navwm_cli.data.format import append_json_line, json_lines
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.metrics.navigation import summarize
 from navwm_cli.planning.cem import CEM, CEMConfig
@@ -192,10 +192,7 @@ class RecordLog:
         return {(r["method"], r["episode_id"]) for r in self.records}
 
     def append(self, record: dict[str, Any]) -> None:
-        with self.path.open("a", encoding="utf-8") as f:
-            f.write(json.dumps(record) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        append_json_line(self.path, record, sync=True)
         self.records.append(record)
 
 

@@ -28,6 +28,7 @@ from typing import Any, Protocol
 import torch
 
 from navwm_cli.config import TrainSection
+from navwm_cli.data.format import append_json_line
 from navwm_cli.errors import NavwmError
 from navwm_cli.training import checkpoint as ckpt
 
@@ -184,8 +185,7 @@ def train(
                 last.update(probe(ema))
             t_last, s_last = time.perf_counter(), done
             if rank == 0:
-                with open(metrics_path, "a") as f:
-                    f.write(json.dumps(last) + "\n")
+                append_json_line(metrics_path, last)
         if rank == 0 and (done % cfg.ckpt_every == 0 or done == cfg.steps):
             ckpt.save_checkpoint(run_dir, done, model, ema, ckpt_config, {"optimizer": opt.state_dict()}, cfg.keep_last)
         if progress is not None and rank == 0:
