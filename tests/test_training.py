@@ -97,6 +97,60 @@ def test_killed_training_resumes(sim_data, tmp_path):
     assert steps == list(range(1, 17))  # no gap, no duplicate after the resume
 
 
+KILL_IN_SECOND_CHECKPOINT = """
+import os, signal, sys
+from pathlib import Path
+from navwm_cli.training import checkpoint
+
+written = []
+real_save_file = checkpoint.save_file
+
+def save_file(tensors, path, *args, **kwargs):
+    real_save_file(tensors, path, *args, **kwargs)
+    if Path(path).name == "model.safetensors":
+        written.append(path)
+        if len(written) == 2:  # the second checkpoint, mid-write: model.safetensors is in its temporary directory
+            os.kill(os.getpid(), signal.SIGKILL)
+
+checkpoint.save_file = save_file
+sys.argv = ["navwm", *ARGS]
+from navwm_cli.cli.app import main
+main()
+"""
+
+
+def test_killed_while_writing_a_checkpoint_resumes_from_the_one_before(sim_data, tmp_path):
+    """SIGKILL `navwm pretrain` inside its second checkpoint's write (model.safetensors written into
+    the temporary directory, the rest not): the first checkpoint is intact and still `latest`, the
+    half-written one is never taken for a checkpoint, and the rerun resumes from the first, removes
+    the leftover and finishes with every step logged once. With keep_last=1, the strictest pruning,
+    the kill must not have pruned the old checkpoint before the new one was complete."""
+    run = tmp_path / "run"
+    args = ["pretrain", "--data", str(sim_data / "apartment-1"), "--out", str(run), "--steps", "6",
+            *sets([*TINY, "train.keep_last=1"])]  # checkpoints at steps 2, 4, 6
+    killed = subprocess.run([sys.executable, "-c", KILL_IN_SECOND_CHECKPOINT.replace("ARGS", repr(args))],
+                            capture_output=True, text=True, timeout=120)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    root = run / "checkpoints"
+    first = root / "step_00000002"
+    [leftover] = [p for p in root.iterdir() if p.name.startswith(ckpt.TMP_PREFIX)]
+    assert leftover.name.startswith(".tmp-step_00000004.") and sorted(p.name for p in leftover.iterdir()) == ["model.safetensors"]
+    assert sorted(p.name for p in root.iterdir() if not p.name.startswith(ckpt.TMP_PREFIX)) == ["latest", "step_00000002"]
+    assert (root / "latest").read_text().strip() == "step_00000002"
+    assert ckpt.resumable_checkpoints(run) == [first] and ckpt.find_checkpoint(run) == first
+    intact = ckpt.load_checkpoint(run)
+    assert intact.step == 2 and intact.state()["step"] == 2
+    assert intact.weights(ema=False).keys() == intact.weights(ema=True).keys()
+    assert [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()] == [1, 2, 3, 4]
+    r = navwm(*args, "--json")
+    result = json.loads(r.stdout)
+    assert result["resumed_from"] == 2 and result["steps"] == 6
+    assert sorted(p.name for p in root.iterdir()) == ["latest", "step_00000006"]  # leftover removed, keep_last=1
+    assert ckpt.load_checkpoint(run).step == 6
+    steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5, 6]  # steps 3-4 of the killed run dropped, redone once
+
+
 def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     pre, fine = tmp_path / "pre", tmp_path / "fine"
     dry = json.loads(navwm("pretrain", "--data", str(sim_data), "--out", str(pre), "--dry-run", "--json", *sets(TINY)).stdout)
