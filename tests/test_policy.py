@@ -85,6 +85,7 @@ def test_policy_train_cli_resumes_and_feeds_scorer_evaluate_and_policy(sim_datas
             "--set", "train.ckpt_every=4", "--set", "train.probe_every=4", "--set", "train.probe_windows=4"]
     navwm(*args, "--steps", "4")
     navwm(*args, "--steps", "6")  # resumes at step 4
+    assert "already at step 6 of 6" in navwm(*args, "--steps", "6").stdout  # nothing to do, and says so
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [2, 4, 6]
     assert "probe_spearman" in rows[1] and "distance_loss" in rows[0]

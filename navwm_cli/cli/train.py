@@ -78,6 +78,9 @@ def train_with_progress(task: Any, run_dir: Path, cfg: Any, json_: bool, init: A
         result = train(task, run_dir, cfg.train, init_weights=init, progress=progress)
     if json_:
         print_json(result)
+    elif result["resumed_from"] >= result["steps"]:  # nothing ran: no loss to report
+        out.print(f"{run_dir} is already at step {result['resumed_from']} of {result['steps']}; nothing to train "
+                  "(give a larger --steps to continue)")
     else:
         last = result["last"]
         out.print(f"trained {result['params']:,} parameters to step {result['steps']} in {run_dir} "
