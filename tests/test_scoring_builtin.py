@@ -20,8 +20,8 @@ def imagination(rgb, waypoints=None, pose=(0.0, 0.0, 0.0), depth=None, latents=N
 
 
 def test_scorers_export():
-    assert [c.scorer_id for c in SCORERS] == ["lpips", "latent-l2", "point"]
-    assert [c.goal_kind for c in SCORERS] == ["image", "image", "point"]
+    assert [c.scorer_id for c in SCORERS] == ["lpips", "latent-l2", "distance", "point"]
+    assert [c.goal_kind for c in SCORERS] == ["image", "image", "image", "point"]
 
 
 # ---------------------------------------------------------------- latent-l2

@@ -166,12 +166,18 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     with pytest.raises(CheckpointError, match="robot.image_size=64 does not match"):
         finetune_setup(pre, None, None, ["robot.image_size=64"])
     exp = json.loads(navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), "--json").stdout)
-    assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["config.json", "model.safetensors"]
+    assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["MODEL_CARD.md", "config.json",
+                                                                                          "model.safetensors"]
+    card = (tmp_path / "exp" / "MODEL_CARD.md").read_text()
+    assert "# unet3d-tiny (unet3d)" in card and "step 2 of 2" in card and str(sim_data / "apartment-2") in card
+    assert "objective shortcut" in card and "float16" in card
     (tmp_path / "exp" / "README.md").write_text("the model card")  # a folder with more than navwm wrote
     refused = navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), check=False)
     assert refused.returncode == 1 and "not empty" in refused.stderr and "--force" in refused.stderr
     navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), "--force")
-    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["README.md", "config.json", "model.safetensors"]
+    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["MODEL_CARD.md", "README.md", "config.json",
+                                                                    "model.safetensors"]
+    assert (tmp_path / "exp" / "README.md").read_text() == "the model card"  # kept as it was
     full, slim = WorldModel.from_checkpoint(fine), WorldModel.from_checkpoint(tmp_path / "exp")
     for (k, a), (_, b) in zip(full.model.state_dict().items(), slim.model.state_dict().items(), strict=True):
         torch.testing.assert_close(a, b, atol=2e-3, rtol=2e-3, msg=k)  # fp16-rounded EMA weights

@@ -191,11 +191,56 @@ def clean_partial(run_dir: str | Path) -> None:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
-EXPORT_FILES = ("model.safetensors", "config.json")
+EXPORT_FILES = ("model.safetensors", "config.json", "MODEL_CARD.md")
+
+
+def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool) -> str:
+    """MODEL_CARD.md of an export: what the model is, what it was trained on and how, and the last
+    held-out figures its run logged (the ``probe_*`` and action-gain fields of ``metrics.jsonl``)."""
+    cfg, model = ck.config.get("navwm", {}), ck.config.get("model", {})
+    train, arch = cfg.get("train", {}), model.get("arch", "?")
+    params = sum(v.numel() for v in weights.values())
+    name = (cfg.get("policy", {}).get("name") if arch == "gnm" else cfg.get("model", {}).get("name")) or arch
+    datasets = ck.config.get("datasets") or ck.config.get("policy", {}).get("datasets") or ["(not recorded)"]
+    lines = [f"# {name} ({arch})", "",
+             f"- parameters: {params:,}; weights: EMA, {'float16' if half else 'float32'}",
+             f"- trained: step {ck.step} of {train.get('steps', '?')}, batch {train.get('batch_size', '?')}, "
+             f"lr {train.get('lr', '?')}, seed {train.get('seed', '?')}",
+             f"- frames: {cfg.get('robot', {}).get('image_size', '?')} px",
+             "- data: " + ", ".join(str(d) for d in datasets)]
+    if arch == "gnm":
+        p = cfg.get("policy", {})
+        lines.append(f"- goal network: waypoint step {p.get('waypoint_spacing')} frames, distances up to "
+                     f"{p.get('max_distance')} steps, ViNT sampling and loss (alpha {p.get('alpha')})")
+    else:
+        o, m = cfg.get("objective", {}), cfg.get("model", {})
+        lines.append(f"- world model: codec {ck.config.get('codec', {}).get('codec', m.get('codec'))}, objective "
+                     f"{o.get('name')} (d_min {o.get('d_min')}, {o.get('parameterization')} parameterisation), "
+                     f"sampling {cfg.get('data', {}).get('sampling')}, geometric prior {m.get('geometric_prior')}")
+    lines.append(f"- exported from: {ck.path}")
+    metrics = ck.path.parent.parent / "metrics.jsonl"
+    probes = []
+    if metrics.is_file():
+        for line in metrics.read_text(errors="replace").splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(row, dict) and row.get("step", 0) <= ck.step and any(k.startswith(("probe_", "action_gain"))
+                                                                              for k in row):
+                probes.append(row)
+    if probes:
+        last = probes[-1]
+        figures = ", ".join(f"{k} {v:.3f}" for k, v in last.items()
+                            if k.startswith(("probe_", "action_gain")) and isinstance(v, int | float))
+        lines += ["", f"Last held-out probe of its run (step {last['step']}, `metrics.jsonl`): {figures}."]
+    else:
+        lines += ["", "No held-out probe was logged by its run (no `metrics.jsonl` beside its checkpoints)."]
+    return "\n".join(lines) + "\n"
 
 
 def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, force: bool = False) -> Path:
-    """A slim inference checkpoint: the EMA weights (fp16 when ``half``) and config.json, no state.
+    """A slim inference checkpoint: the EMA weights (fp16 when ``half``), config.json and a model card, no state.
 
     The result loads like any checkpoint (``model.safetensors`` holds the EMA weights). A
     non-empty ``out`` is refused unless ``force``; even then only :data:`EXPORT_FILES` are
@@ -217,6 +262,7 @@ def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, forc
     tmp = {name: out / f"{TMP_PREFIX}{name}.{os.getpid()}" for name in EXPORT_FILES}
     save_file(weights, tmp["model.safetensors"])
     tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))
+    tmp["MODEL_CARD.md"].write_text(model_card(ck, weights, half))
     for name in EXPORT_FILES:
         os.replace(tmp[name], out / name)
     return out

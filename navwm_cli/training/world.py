@@ -289,7 +289,8 @@ class WorldModelTask:
         return out
 
     def checkpoint_config(self) -> dict[str, Any]:
-        return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict()}
+        return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict(),
+                "datasets": [str(r) for r in self.roots]}
 
 
 def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,
