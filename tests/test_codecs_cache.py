@@ -200,6 +200,11 @@ def test_a_read_only_dataset_is_cached_in_the_user_cache(dataset, tmp_path):
         cache = LatentCache.build_or_load({str(dataset)!r}, PixelCodec(), 16)
         print(cache.path)
     """)
+    shipped = textwrap.dedent(f"""
+        from navwm_cli.codecs import LatentCache, PixelCodec
+        print(LatentCache.build_or_load({str(dataset)!r}, PixelCodec(), 16).path)  # the one it came with
+        print(LatentCache.build_or_load({str(dataset)!r}, PixelCodec(factor=2), 16).path)  # a new key
+    """)
     mount = (f"mount --bind {dataset} {dataset} && mount -o remount,bind,ro {dataset} && "
              f"XDG_CACHE_HOME={tmp_path / 'xdg'} {sys.executable} -c \"$0\"")
     r = subprocess.run(["unshare", "-m", "bash", "-c", mount, script], capture_output=True, text=True)
@@ -208,3 +213,12 @@ def test_a_read_only_dataset_is_cached_in_the_user_cache(dataset, tmp_path):
     assert r.returncode == 0, r.stderr
     assert Path(r.stdout.strip()).is_relative_to(tmp_path / "xdg" / "navwm" / "latents")
     assert not (dataset / ".cache").exists()
+    # A read-only dataset that carries its own .cache: read from it where it has the key, and a
+    # cache it lacks is built in the user cache (it cannot be written beside the others).
+    own = LatentCache.build_or_load(dataset, PixelCodec(), 16)
+    assert own.path.is_relative_to(dataset / ".cache")
+    r = subprocess.run(["unshare", "-m", "bash", "-c", mount, shipped], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    first, second = (Path(line) for line in r.stdout.split())
+    assert first == own.path
+    assert second.is_relative_to(tmp_path / "xdg" / "navwm" / "latents") and second.name != own.path.name

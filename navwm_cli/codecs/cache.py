@@ -77,13 +77,17 @@ def cache_base(root: Path, cache_dir: str | Path | None = None) -> Path:
     """Where the caches of dataset ``root`` live: ``<cache_dir>/<dataset hash>`` when a cache
     directory is given, else ``<root>/.cache/latents``, falling back to :func:`user_cache_dir`
     when the dataset is read-only (a shared or mounted corpus can still be trained on)."""
-    root_id = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:16]
     if cache_dir is not None:
-        return Path(cache_dir) / f"{Path(root).name}-{root_id}"
+        return Path(cache_dir) / _dataset_id(root)
     inside = Path(root) / CACHE_DIR
     if inside.is_dir() or _writable_dir(inside):
         return inside
-    return user_cache_dir() / f"{Path(root).name}-{root_id}"
+    return user_cache_dir() / _dataset_id(root)
+
+
+def _dataset_id(root: Path) -> str:
+    """``<name>-<hash of the resolved path>``: one folder per dataset in a shared cache directory."""
+    return f"{Path(root).name}-{hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:16]}"
 
 
 def _pid_alive(pid: int) -> bool:
@@ -192,6 +196,14 @@ class LatentCache:
         existing = cls._try_load(final, key, manifest)
         if existing is not None:
             return existing
+        if cache_dir is None and not _writable_dir(base):
+            # The dataset's own .cache exists but is read-only (a shared corpus shipped with caches of
+            # other codecs or sizes): this one is built in the user cache.
+            base = user_cache_dir() / _dataset_id(root)
+            final = base / key
+            existing = cls._try_load(final, key, manifest)
+            if existing is not None:
+                return existing
         base.mkdir(parents=True, exist_ok=True)
         _remove_leftovers(base, key)
         tmp = base / f".tmp-{key}-{os.getpid()}"
