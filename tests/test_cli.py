@@ -20,8 +20,9 @@ from navwm_cli.errors import DataError
 SMALL = ["--set", "robot.image_size=32", "--set", "collect.max_steps=30"]
 
 
-def navwm(*args: str, check: bool = True, **kw) -> subprocess.CompletedProcess:
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+def navwm(*args: str, check: bool = True, env: dict[str, str] | None = None, **kw) -> subprocess.CompletedProcess:
+    """Run the CLI in a subprocess; ``env`` adds to (or overrides) this process's environment."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})}
     r = subprocess.run([sys.executable, "-m", "navwm_cli", *args], capture_output=True, text=True, env=env, **kw)
     if check:
         assert r.returncode == 0, f"navwm {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}"

@@ -227,3 +227,20 @@ def test_the_controls_drive_the_same_episodes(tmp_path):
     assert len({r["episode_id"] for r in records.values()}) == 1
     for r in records.values():
         assert r["plan_steps"] >= 1 and len(r["trajectory"]) == r["steps"] + 1
+
+
+def test_missing_weights_fail_before_the_first_episode(tmp_path):
+    """A scorer without its weights, or a policy checkpoint that is not there, stops the evaluation
+    before any episode runs (here the baseline's would otherwise come first)."""
+    from tests.test_cli import navwm
+
+    env = {"TORCH_HOME": str(tmp_path / "torch"), "HF_HOME": str(tmp_path / "hf")}
+    out = tmp_path / "nav"
+    r = navwm("evaluate", "navigation", "--method", "baseline", "--method", "oracle", "--task", "image",
+              "--image-scorer", "lpips", "--episodes", "1", "--out", str(out), check=False, env=env)
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "lpips" in r.stderr.lower(), r.stderr[-1500:]
+    assert not (out / "records.jsonl").exists() or not (out / "records.jsonl").read_text().strip()
+    r = navwm("evaluate", "navigation", "--method", "baseline", "--method", f"policy={tmp_path / 'nope'}",
+              "--task", "image", "--episodes", "1", "--out", str(out), check=False)
+    assert r.returncode == 1 and "nope" in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]
+    assert not (out / "records.jsonl").exists() or not (out / "records.jsonl").read_text().strip()

@@ -46,23 +46,30 @@ def one_line_error(r: subprocess.CompletedProcess, *words: str) -> str:
     return lines[0]
 
 
-def test_read_only_outputs_and_files_in_the_way_give_one_line(tmp_path):
+def test_read_only_outputs_and_files_in_the_way_give_one_line(tmp_path, tiny_dataset):
     ro = tmp_path / "ro"
     ro.mkdir()
     afile = tmp_path / "afile"
     afile.write_text("not a directory")
     nav = ["evaluate", "navigation", "--method", "baseline", "--task", "point", "--episodes", "1"]
+    pre = ["pretrain", "--data", str(tiny_dataset), "--steps", "1", "--set", "robot.image_size=16",
+           "--set", "model.overrides={channels: [8, 16], attention_levels: [false, true], heads: 2, norm_groups: 4, "
+                    "cross_attention_dim: 16}", "--set", "train.batch_size=2", "--set", "train.latent_cache=false"]
     results = in_private_mounts(
         tmp_path, f"mount --bind -o ro {ro} {ro}",
         [*NAVWM, "collect", "-n", "1", "--out", str(ro / "ds"), *TINY],
         [*NAVWM, "collect", "-n", "1", "--out", str(afile), *TINY],
         [*NAVWM, *nav, "--out", str(ro / "nav")],
         [*NAVWM, *nav, "--out", str(afile)],
+        [*NAVWM, *pre, "--out", str(ro / "run")],
+        [*NAVWM, *pre, "--out", str(afile)],
     )
     one_line_error(results[0], str(ro / "ds"), "read-only")
     one_line_error(results[1], str(afile), "in the way")
     one_line_error(results[2], str(ro / "nav"), "read-only")
     one_line_error(results[3], str(afile), "in the way")
+    one_line_error(results[4], str(ro / "run"), "read-only")
+    one_line_error(results[5], str(afile), "in the way")
     assert afile.read_text() == "not a directory"
 
 

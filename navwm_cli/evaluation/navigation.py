@@ -243,6 +243,16 @@ class _Runner:
                                                               mean=self.cfg.wm_mean, blind=method.kind == "blind")
         return self.world_models[method.name]
 
+    def preload(self, todo: list[tuple[Episode, Method]]) -> None:
+        """Load every checkpoint and build every scorer the pairs ``todo`` will use, once, up front."""
+        for method in dict.fromkeys(m for _, m in todo):
+            if method.kind == "policy":
+                self.policy(method)
+            elif method.learned:
+                self.world_model(method)
+        for task in dict.fromkeys(e.task for e, m in todo if m.kind not in ("baseline", "policy")):
+            self.scorer(task)
+
     def scorer(self, task: str) -> Any:
         if task not in self.scorers:
             from navwm_cli.planning.command import resolve_scorer
@@ -320,6 +330,7 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
     todo = [(e, m) for e, m in pairs if (m.name, e.episode_id) not in done]
     total, finished = len(pairs), len(pairs) - len(todo)
     runner = _Runner(cfg)
+    runner.preload(todo)  # a missing checkpoint or scorer weight fails now, not after hours of episodes
     envs: dict[tuple[str, int], Any] = {}
     gif_counts: dict[tuple[str, str], int] = {}
     try:
