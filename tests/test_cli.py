@@ -35,6 +35,7 @@ def test_version_and_help():
     for word in ("collect", "data", "episodes", "demo", "plugins", "Data", "Use", "Plugins"):
         assert word in helptext
     assert "Usage" in navwm("-h").stdout
+    assert "poses [x, y, yaw] relative" in navwm("generate", "--help", env={"COLUMNS": "200"}).stdout  # not eaten as markup
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ def generate(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="World-model checkpoint (or its run directory).")],
     out_dir: OutOpt = Path("out/generate"),
     image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
-    waypoints: Annotated[Optional[Path], typer.Option("--waypoints", help="JSON list of L poses [x, y, yaw] relative to the robot (x forward, y left).", show_default=False)] = None,
+    waypoints: Annotated[Optional[Path], typer.Option("--waypoints", help="JSON list of L poses \\[x, y, yaw] relative to the robot (x forward, y left).", show_default=False)] = None,
     velocities: Annotated[Optional[str], typer.Option("--velocities", help="'v,w;v,w;...' per step (m/s, rad/s); one pair is repeated over the horizon.", show_default=False)] = None,
     depth: Annotated[Optional[Path], typer.Option("--depth", help="With --image: its depth in metres (.npy of (H, W), or .npz with 'depth'); RGB-D models need it.", show_default=False)] = None,
     trajectory: Annotated[Optional[Path], typer.Option("--trajectory", help="DATASET/TRAJ: take the current frame and real actions from it, and show the ground truth.", show_default=False)] = None,
