@@ -191,9 +191,10 @@ def test_demo_quick(tmp_path):
     assert (demo / "finetune" / "checkpoints" / "latest").exists()
     records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
     assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
-        (m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point"))
+        [(m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point")]
+        + [("policy", "image")])  # the goal-network policy has image goals only
     report = json.loads((demo / "navigation" / "report.json").read_text())
-    assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "baseline"]
+    assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "policy", "baseline"]
     assert "closed-loop navigation" in r.stdout and "finetuned" in r.stdout
 
 

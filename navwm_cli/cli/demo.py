@@ -28,7 +28,8 @@ def demo(
     Stages: (1) collect expert trajectories in the default scene (apartment-7) and check them;
     (2) fine-tune the shipped pre-trained world model on them; (3) image-goal and point-goal
     episodes for the fine-tuned world model, its blind control (every candidate imagined
-    standing still), the weight-free warp model, the oracle and the no-model baseline; (4) the
+    standing still), the weight-free warp model, the oracle, the shipped goal network driving alone
+    (image goals) and the no-model baseline; (4) the
     table and report. Each stage resumes if the demo is interrupted and run again.
     """
     from navwm_cli.cli.evaluate_navigation import report_table
@@ -75,16 +76,17 @@ def demo(
 
     nav_dir = out_dir / "navigation"
     methods = [parse_method(f"finetuned={run_dir}"), parse_method(f"blind={run_dir}"), parse_method("warp"),
-               parse_method("oracle"), parse_method("baseline")]
+               parse_method("oracle"), parse_method("policy=shipped:gnm-tiny-apartments"), parse_method("baseline")]
     nav = NavigationEval(
         methods=methods, tasks=["image", "point"], scenes=[scene], episodes=size["episodes"], seed=1000,
         scorers={"image": WEIGHT_FREE_IMAGE_SCORER, "point": "point"}, wm_mean=True, gifs=size["gifs"],
         cem=CEMConfig(samples=size["samples"], elites=min(5, size["samples"]), iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=cfg.robot.image_size)
-    total = len(methods) * 2 * size["episodes"]
+    total = sum(m.can_do(task) for m in methods for task in nav.tasks) * size["episodes"]
     out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image and point goals; "
-              "world model, its blind control, warp, oracle, no-model baseline)")
+              "world model, its blind control, warp, oracle, the shipped goal-network policy on image goals, "
+              "no-model baseline)")
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=total, info="")
 
