@@ -79,20 +79,21 @@ def distance(
     if split not in ("test", "train", "all"):
         raise ConfigError(f"--split {split!r}: expected test, train or all")
     roots = expand_datasets(data)
-    specs = [(n, p) if sep else (spec, spec) for spec in checkpoint for n, sep, p in [spec.partition("=")]]
+    specs = [spec.partition("=")[::2] if "=" in spec else (spec, spec) for spec in checkpoint]
     nets = {name: GoalNetwork.from_checkpoint(path) for name, path in specs if path != "pixels"}
     first = next(iter(nets.values()), None)  # `pixels` is drawn as the first network draws
     rows = []
     for name, path in specs:
-        net = nets.get(name) if path != "pixels" else first
+        net = nets[name] if path != "pixels" else first
         cfg = load_config_dict(net.navwm_config if net is not None else {})  # the sampling it was trained with
         context, waypoints = (net.context, net.model.config.waypoints) if net is not None else (1, 1)
         for root in roots:
             sampler = GoalSampler([root], split, cfg, context, waypoints)
-            fn = nets[name].model if path != "pixels" else (lambda q, s=sampler: pixel_distance(s, q))
-            q = distance_quality(fn, sampler, pairs=pairs, seed=seed)
             if path == "pixels":
-                q["mae"] = None  # pixel distances are not steps
+                q = {**distance_quality(lambda qs, s=sampler: pixel_distance(s, qs), sampler, pairs, seed),
+                     "mae": None}  # pixel distances are not steps
+            else:
+                q = distance_quality(net.model, sampler, pairs, seed)
             rows.append({"checkpoint": name, "dataset": str(root), **q})
     if json_:
         print_json(rows)

@@ -91,14 +91,21 @@ def predict_distances(model: torch.nn.Module, sampler: Any, queries: list[tuple[
 
 
 def pixel_distance(sampler: Any, queries: list[tuple[int, int, int, int]], pool: int = 8) -> np.ndarray:
-    """(Q,) mean squared difference of ``pool`` x ``pool``-pooled pixels in [-1, 1] (the control)."""
-    import torch.nn.functional as F
+    """(Q,) the control: the weight-free recipe's image term, ``latent-l2:pool=8`` itself, of each
+    query's frame against its goal (queries sharing a goal are scored in one call)."""
+    from navwm_cli.scoring.base import Imagination
+    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 
-    from navwm_cli.codecs import images_from_uint8
-
-    obs = images_from_uint8(np.stack([sampler.frame(k, t) for k, t, _, _ in queries]))
-    goal = images_from_uint8(np.stack([sampler.frame(gk, g) for _, _, gk, g in queries]))
-    return ((F.avg_pool2d(obs, pool) - F.avg_pool2d(goal, pool)) ** 2).mean(dim=(1, 2, 3)).double().numpy()
+    scorer = LatentL2Scorer(pool=pool)
+    out = np.zeros(len(queries))
+    by_goal: dict[tuple[int, int], list[int]] = {}
+    for i, (_, _, gk, g) in enumerate(queries):
+        by_goal.setdefault((gk, g), []).append(i)
+    for (gk, g), idx in by_goal.items():
+        frames = np.stack([sampler.frame(queries[i][0], queries[i][1]) for i in idx])[:, None]  # (n, 1, H, W, 3)
+        batch = Imagination(rgb=frames, waypoints=np.zeros((len(idx), 1, 3)), pose=np.zeros(3))
+        out[idx] = scorer.score(batch, scorer.encode_goal(sampler.frame(gk, g)))
+    return out
 
 
 def distance_quality(model: torch.nn.Module | Callable[[list[tuple[int, int, int, int]]], np.ndarray], sampler: Any,

@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from navwm_cli.errors import NavwmError
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.point import nearest_obstacle_penalty
 from navwm_cli.sim.robot import RobotConfig
@@ -41,7 +42,6 @@ class DistanceScorer(GoalScorer):
 
     def __init__(self, checkpoint: str | None = None, frames: str = "last", obstacle_weight: float = 0.0,
                  min_clearance: float = 0.5, batch_size: int = 256, network: Any = None) -> None:
-        from navwm_cli.errors import NavwmError
         from navwm_cli.world.policy import SHIPPED_POLICY, GoalNetwork
 
         if frames not in FRAMES:
@@ -76,7 +76,7 @@ class DistanceScorer(GoalScorer):
         self.check_goal(goal)
         try:
             return self.network.encode_goal(goal)
-        except Exception as exc:
+        except NavwmError as exc:  # frames or goal that do not fit the network
             raise ScorerError(f"scorer 'distance': {exc}") from None
 
     def _contexts(self, imagination: Imagination) -> tuple[np.ndarray, int]:
@@ -99,7 +99,7 @@ class DistanceScorer(GoalScorer):
         contexts, picked = self._contexts(imagination)
         try:
             steps = self.network.distance(contexts, goal_state, self.batch_size)  # (N * L',)
-        except Exception as exc:
+        except NavwmError as exc:  # frames or goal that do not fit the network
             raise ScorerError(f"scorer 'distance': {exc}") from None
         d = steps.reshape(len(imagination), picked) / self.network.max_distance  # (N, L')
         cost = d.min(axis=1) if self.frames == "min" else d.mean(axis=1)

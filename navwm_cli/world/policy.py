@@ -39,7 +39,6 @@ class GoalNetwork:
         self.max_distance = float(navwm.get("policy", {}).get("max_distance", 20))
         self.metres_per_unit = float(policy.get("metres_per_unit", 1.0))
         self.context = int(model.config.context)
-        self.source = config.get("source", "")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path = SHIPPED_POLICY, device: torch.device | str = "cpu") -> GoalNetwork:
@@ -49,7 +48,7 @@ class GoalNetwork:
                                   f"{ck.config.get('model', {}).get('arch')!r}; `navwm policy train` writes 'gnm')")
         model = build_gnm(ck.config["model"])
         load_weights_into(model, ck.weights(ema=True), ck.path)
-        return cls(model, {**ck.config, "source": str(ck.path)}, device)
+        return cls(model, ck.config, device)
 
     def _frames(self, frames: np.ndarray, what: str) -> torch.Tensor:
         frames = np.asarray(frames)
