@@ -238,7 +238,7 @@ class Pretrain(Operation):
         return TRAIN_STEPS
 
     def lost_at_kill(self, out: Path, kill: Kill) -> tuple[int, str]:
-        from navwm_cli.training import checkpoint as ckpt
+        from navwm_cli import checkpoint as ckpt
 
         logged = max((row["step"] for row in _metrics(out / "metrics.jsonl", torn_ok=True)), default=0)
         found = ckpt.resumable_checkpoints(out)
@@ -251,7 +251,7 @@ class Pretrain(Operation):
     def compare(self, out: Path, reference: Path, output: str = "") -> list[str]:
         import torch
 
-        from navwm_cli.training import checkpoint as ckpt
+        from navwm_cli import checkpoint as ckpt
 
         problems = []
         said = re.findall(r"resumed\s+from\s+(\d+)", output)

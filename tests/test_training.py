@@ -18,8 +18,8 @@ import torch
 from navwm_cli.config import load_config
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.imagine import load_waypoints, parse_velocities
-from navwm_cli.training import checkpoint as ckpt
-from navwm_cli.training.checkpoint import CheckpointError
+from navwm_cli import checkpoint as ckpt
+from navwm_cli.checkpoint import CheckpointError
 from navwm_cli.training.loop import lr_at, train
 from navwm_cli.training.world import WorldModelTask, finetune_setup
 from navwm_cli.world.model import WorldModel
@@ -100,7 +100,7 @@ def test_killed_training_resumes(sim_data, tmp_path):
 KILL_IN_SECOND_CHECKPOINT = """
 import os, signal, sys
 from pathlib import Path
-from navwm_cli.training import checkpoint
+from navwm_cli import checkpoint
 
 written = []
 real_save_file = checkpoint.save_file

@@ -19,7 +19,7 @@ def export(
     json_: JsonOpt = False,
 ) -> None:
     """Write the EMA weights and the config that built them, without optimiser state."""
-    from navwm_cli.training.checkpoint import EXPORT_FILES, export_checkpoint, load_checkpoint
+    from navwm_cli.checkpoint import EXPORT_FILES, export_checkpoint, load_checkpoint
 
     path = export_checkpoint(checkpoint, out_dir, half=not full_precision, force=force)
     size = sum((path / name).stat().st_size for name in EXPORT_FILES)

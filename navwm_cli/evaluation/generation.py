@@ -166,7 +166,7 @@ def warp_method(cfg: Any, supersample: int = 2) -> Method:
 
 def checkpoint_name(checkpoint: str | Path) -> str:
     """A method name for a checkpoint argument: the shipped model's name, else the path's last part."""
-    from navwm_cli.training.checkpoint import find_checkpoint
+    from navwm_cli.checkpoint import find_checkpoint
 
     text = str(checkpoint)
     if text == "shipped" or text.startswith("shipped:"):

@@ -14,7 +14,7 @@ import torch
 
 from navwm_cli.config import Config, config_to_dict
 from navwm_cli.models.gnm import GNMConfig, build_gnm
-from navwm_cli.training.checkpoint import find_checkpoint, save_checkpoint
+from navwm_cli.checkpoint import find_checkpoint, save_checkpoint
 
 SIZE = 32
 

@@ -36,7 +36,7 @@ from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.models import build_model
 from navwm_cli.models.prior import GeometricPrior, geometric_prior, prior_channels
 from navwm_cli.objectives import OBJECTIVES, ShortcutConfig, ShortcutObjective, sample
-from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 
 
 def build_codec(section: ModelSection) -> Codec:

@@ -31,7 +31,7 @@ from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
 from navwm_cli.models.prior import GeometricPrior, geometric_prior
 from navwm_cli.objectives import sample
-from navwm_cli.training.checkpoint import CheckpointError, load_checkpoint, load_weights_into
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 
 ONE_PASS, AUTOREGRESSIVE = "one-step-video", "autoregressive-frame"
 #: The action of a frame that does not move: (x, y, cos phi, sin phi) of the identity pose.

@@ -127,7 +127,7 @@ def save_checkpoint(
     return final
 
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+ASSETS = Path(__file__).resolve().parent / "assets"
 SHIPPED_DEFAULT = "unet3d-cpu-apartments"
 
 
