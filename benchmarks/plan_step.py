@@ -2,6 +2,7 @@
 
     python benchmarks/plan_step.py --checkpoint before=/tmp/before --checkpoint shipped --checkpoint warp
     python benchmarks/plan_step.py --checkpoint shipped --samples 32 --iterations 3 --repeats 5
+    python benchmarks/plan_step.py --checkpoint shipped --runtimes    # eager vs TorchScript vs ONNX Runtime
 
 Every model plans from the same pose of ``--scene`` towards the same image goal with the same
 scorer (the weight-free image recipe by default) and CEM; the real depth frame is passed as the
@@ -9,6 +10,8 @@ robot would. Each row is the median of ``--repeats`` plan steps after one warm-u
 time inside the world model and inside the scorer, and its ratio to the first row (these
 machines are noisy: compare rows of one run only). ``oracle`` renders the true futures, ``warp``
 and ``copy`` are the weight-free models, anything else is a checkpoint, optionally ``NAME=PATH``.
+With ``--runtimes`` every checkpoint is also exported (``navwm export --format torchscript`` and
+``onnx``, into a temporary directory) and planned with through each graph, right after its eager row.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from typing import Any
 
@@ -49,7 +53,21 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sample", action="store_true", help="one-step samples instead of the posterior mean")
+    ap.add_argument("--runtimes", action="store_true", help="add each checkpoint's TorchScript and ONNX Runtime rows")
     args = ap.parse_args()
+    specs = list(args.checkpoint)
+    if args.runtimes:
+        from navwm_cli.world.graph import export_graph
+
+        tmp = tempfile.mkdtemp(prefix="navwm-plan-step-")
+        specs = []
+        for spec in args.checkpoint:
+            specs.append(spec)
+            name, _, path = spec.partition("=")
+            if path or name not in ("oracle", *GEOMETRIC_MODELS):
+                for fmt, label in (("torchscript", "torchscript"), ("onnx", "onnxruntime")):
+                    out = export_graph(path or name, f"{tmp}/{name}-{fmt}", fmt)["out"]
+                    specs.append(f"{name} ({label})={out}")
 
     env = make_env(args.scene, image_size=64)
     rng = np.random.default_rng(0)
@@ -62,7 +80,7 @@ def main() -> None:
     print(f"| model | s / plan step (median of {args.repeats}) | model s | scorer s | ratio to the first row |")
     print("|---|---|---|---|---|")
     first = None
-    for spec in args.checkpoint:
+    for spec in specs:
         name, model = build(spec, env, mean=not args.sample)
         scorer = resolve_scorer(args.scorer, "image")
         scorer.reset()

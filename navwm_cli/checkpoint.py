@@ -30,6 +30,8 @@ from safetensors.torch import load_file, save_file
 from navwm_cli.errors import NavwmError
 
 CKPT_DIR = "checkpoints"
+#: What a checkpoint directory holds its network in: weights, or an exported graph (``world/graph.py``).
+WEIGHT_FILES = ("model.safetensors", "model.onnx", "model.torchscript.pt")
 TMP_PREFIX = ".tmp-"
 
 
@@ -62,6 +64,10 @@ class Checkpoint:
     step: int
 
     def weights(self, ema: bool = True) -> dict[str, torch.Tensor]:
+        if self.config.get("graph"):
+            raise CheckpointError(f"{self.path}: holds an exported {self.config['graph'].get('format')} graph, not "
+                                  "weights: plan, generate and evaluate run it; training and export need the "
+                                  "checkpoint it was exported from")
         name = "ema.safetensors" if ema and (self.path / "ema.safetensors").exists() else "model.safetensors"
         path = self.path / name
         try:
@@ -146,7 +152,7 @@ def find_checkpoint(path: str | Path) -> Path | None:
     if text == "shipped" or text.startswith("shipped:"):
         return shipped(text.partition(":")[2] or SHIPPED_DEFAULT)
     p = Path(path)
-    if (p / "config.json").exists() and (p / "model.safetensors").exists():
+    if (p / "config.json").exists() and any((p / name).exists() for name in WEIGHT_FILES):
         return p
     for root in (p / CKPT_DIR, p):
         found = _newest_first(root)
@@ -234,9 +240,25 @@ def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool) -> 
         figures = ", ".join(f"{k} {v:.3f}" for k, v in last.items()
                             if k.startswith(("probe_", "action_gain")) and isinstance(v, int | float))
         lines += ["", f"Last held-out probe of its run (step {last['step']}, `metrics.jsonl`): {figures}."]
+    elif (ck.path / "MODEL_CARD.md").is_file() and "Last held-out probe" in (ck.path / "MODEL_CARD.md").read_text():
+        # An export of an export (e.g. of a shipped asset): the figures its own card recorded.
+        card = (ck.path / "MODEL_CARD.md").read_text()
+        lines += ["", card[card.index("Last held-out probe"):].split("\n\n")[0].strip()]
     else:
         lines += ["", "No held-out probe was logged by its run (no `metrics.jsonl` beside its checkpoints)."]
     return "\n".join(lines) + "\n"
+
+
+def prepare_export_dir(out: str | Path, force: bool, names: tuple[str, ...]) -> Path:
+    """``out``, created; a non-empty one only with ``force`` (then only ``names`` will be replaced there)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CheckpointError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise CheckpointError(f"--out {out}: not empty; --force replaces only navwm's own files there "
+                              f"({', '.join(names)}) and keeps everything else")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
 
 
 def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, force: bool = False) -> Path:
@@ -251,13 +273,7 @@ def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, forc
     weights = ck.weights(ema=True)
     if half:
         weights = {k: v.half() if v.is_floating_point() else v for k, v in weights.items()}
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise CheckpointError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise CheckpointError(f"--out {out}: not empty; --force replaces only navwm's own files there "
-                              f"({', '.join(EXPORT_FILES)}) and keeps everything else")
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_export_dir(out, force, EXPORT_FILES)
     config = {**ck.config, "exported_from": str(ck.path), "dtype": "float16" if half else "float32"}
     tmp = {name: out / f"{TMP_PREFIX}{name}.{os.getpid()}" for name in EXPORT_FILES}
     save_file(weights, tmp["model.safetensors"])

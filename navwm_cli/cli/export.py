@@ -1,4 +1,4 @@
-"""``navwm export``: a slim checkpoint for inference and shipping."""
+"""``navwm export``: a slim checkpoint, or a TorchScript / ONNX graph, for inference and shipping."""
 
 from __future__ import annotations
 
@@ -14,16 +14,32 @@ from navwm_cli.cli.render import out, print_json
 def export(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="A checkpoint or run directory.")],
     out_dir: Annotated[Path, typer.Option("-o", "--out", help="Directory to write.")],
-    full_precision: Annotated[bool, typer.Option("--fp32", help="Keep float32 weights (default: float16).")] = False,
-    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out: replaces only model.safetensors and config.json, keeps the rest.")] = False,
+    fmt: Annotated[str, typer.Option("--format", help="safetensors (weights, the default), torchscript or onnx "
+                                     "(a float32 graph of the network, dynamic batch, checked against eager).")] = "safetensors",
+    full_precision: Annotated[bool, typer.Option("--fp32", help="safetensors: keep float32 weights (default: "
+                                                 "float16). Graphs are always float32.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Write into a non-empty --out: replaces only navwm's own "
+                                        "files there (the weights or graph, config.json, MODEL_CARD.md), keeps the rest.")] = False,
     json_: JsonOpt = False,
 ) -> None:
-    """Write the EMA weights and the config that built them, without optimiser state."""
+    """Write the EMA weights (or a graph of the network) and the config that built them, without optimiser state."""
     from navwm_cli.checkpoint import EXPORT_FILES, export_checkpoint, load_checkpoint
+    from navwm_cli.world.graph import FORMATS, GraphError, export_graph
 
+    if fmt not in FORMATS:
+        raise GraphError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if fmt != "safetensors":
+        info = export_graph(checkpoint, out_dir, fmt, force=force)
+        if json_:
+            print_json(info)
+        else:
+            out.print(f"exported step {info['step']} as {fmt} to {info['out']}/{info['file']} "
+                      f"({info['bytes'] / 1e6:.1f} MB); parity with eager PyTorch: max |difference| "
+                      f"{info['parity_max_abs_diff']:.2g} (tolerance {info['parity_tolerance']:g})")
+        return
     path = export_checkpoint(checkpoint, out_dir, half=not full_precision, force=force)
     size = sum((path / name).stat().st_size for name in EXPORT_FILES)
-    info = {"out": str(path), "bytes": size, "step": load_checkpoint(path).step}
+    info = {"out": str(path), "format": fmt, "bytes": size, "step": load_checkpoint(path).step}
     if json_:
         print_json(info)
     else:

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 from navwm_cli.codecs import Codec, images_from_uint8, images_to_uint8
 from navwm_cli.config import Config
 from navwm_cli.errors import ConfigError, NavwmError
@@ -31,7 +32,6 @@ from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
 from navwm_cli.models.prior import GeometricPrior, geometric_prior
 from navwm_cli.objectives import sample
-from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 
 ONE_PASS, AUTOREGRESSIVE = "one-step-video", "autoregressive-frame"
 #: The action of a frame that does not move: (x, y, cos phi, sin phi) of the identity pose.
@@ -62,6 +62,7 @@ class WorldModel:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True) -> WorldModel:
+        """A checkpoint, run directory or exported directory (weights, TorchScript or ONNX graph)."""
         from navwm_cli.config import load_config_dict
         from navwm_cli.plugins import make_codec
 
@@ -72,6 +73,10 @@ class WorldModel:
         cfg = load_config_dict(ck.config["navwm"])
         codec_cfg = dict(ck.config["codec"])
         codec = make_codec(codec_cfg.pop("codec"), **codec_cfg)
+        if ck.config.get("graph"):  # an exported TorchScript / ONNX graph of the network (world/graph.py)
+            from navwm_cli.world.graph import load_graph
+
+            return cls(load_graph(ck.path, ck.config), codec, cfg, device)
         model = build_model(ck.config["model"])
         load_weights_into(model, ck.weights(ema=ema), ck.path)
         return cls(model, codec, cfg, device)

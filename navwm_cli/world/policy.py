@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 from navwm_cli.codecs import images_from_uint8
 from navwm_cli.errors import NavwmError
 from navwm_cli.models.gnm import GNM, build_gnm
-from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 
 SHIPPED_POLICY = "shipped:gnm-tiny-apartments"
 

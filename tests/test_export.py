@@ -1,0 +1,102 @@
+"""`navwm export --format torchscript|onnx`: parity with eager, dynamic batch, and the exported
+directory planned with through the same commands as a checkpoint."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint
+from navwm_cli.config import load_config
+from navwm_cli.training.loop import train
+from navwm_cli.training.world import WorldModelTask
+from navwm_cli.world.graph import GraphError, GraphNetwork, export_graph, parity
+from navwm_cli.world.model import WorldModel
+
+from .test_training import TINY
+
+pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def prior_run(sim_dataset, tmp_path_factory):
+    """A one-step tiny unet3d with the geometric prior (the shipped model's kind) on real sim frames."""
+    root = tmp_path_factory.mktemp("export")
+    cfg = load_config(None, [*TINY, "train.steps=1", "model.geometric_prior=true", "model.overrides.frame_film=true"])
+    train(WorldModelTask(cfg, [sim_dataset]), root / "run", cfg.train)
+    return root / "run"
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_a_graph_matches_eager_at_another_batch_size_and_imagines_the_same(prior_run, sim_dataset, tmp_path, fmt):
+    info = export_graph(prior_run, tmp_path / fmt, fmt)
+    assert info["parity_max_abs_diff"] <= 1e-4
+    config = json.loads((tmp_path / fmt / "config.json").read_text())
+    assert config["graph"]["format"] == fmt and "prior" in config["graph"]["inputs"]
+    assert "graph of the denoiser network" in (tmp_path / fmt / "MODEL_CARD.md").read_text()
+    eager, graph = WorldModel.from_checkpoint(prior_run), WorldModel.from_checkpoint(tmp_path / fmt)
+    assert isinstance(graph.model, GraphNetwork) and graph.geometric_prior
+    # Through the whole runtime (encode, prior, sampler, decode) at a batch the graph was not traced at.
+    rgb = np.stack([np.asarray(Image.open(sim_dataset / "traj_00000" / f"{k}.jpg")) for k in range(5)])[:, None]
+    depth = np.load(sim_dataset / "traj_00000" / "depth.npz")["depth"][:5, None].astype(np.float32)
+    actions = np.tile(np.array([0.1, 0.0, 1.0, 0.0], np.float32), (5, 11, 1)) * np.arange(1, 12)[None, :, None]
+    actions[..., 2:] = [1.0, 0.0]
+    a = eager.imagine(rgb, actions, context_depth=depth, mean=True)
+    b = graph.imagine(rgb, actions, context_depth=depth, mean=True)
+    assert a["rgb"].shape == b["rgb"].shape == (5, 11, 32, 32, 3)
+    assert float((a["latents"] - b["latents"]).abs().max()) < 1e-4
+
+
+def test_an_exported_graph_plans_through_navwm_plan(prior_run, sim_dataset, tmp_path):
+    from .test_cli import navwm
+
+    out = navwm("export", "--checkpoint", str(prior_run), "--out", str(tmp_path / "onnx"), "--format", "onnx", "--json")
+    assert json.loads(out.stdout)["format"] == "onnx"
+    traj = sim_dataset / "traj_00000"
+    Image.open(traj / "0.jpg").save(tmp_path / "now.png")
+    np.save(tmp_path / "now.npy", np.load(traj / "depth.npz")["depth"][0].astype(np.float32))
+    plans = {}
+    for name, ck in (("eager", prior_run), ("onnx", tmp_path / "onnx")):
+        r = navwm("plan", "--checkpoint", str(ck), "--image", str(tmp_path / "now.png"), "--depth",
+                  str(tmp_path / "now.npy"), "--goal-point", "1.0,0.5", "--samples", "6", "--iterations", "2",
+                  "--out", str(tmp_path / f"p-{name}"), "--json")
+        plans[name] = json.loads(r.stdout)
+    np.testing.assert_allclose(plans["onnx"]["waypoints"], plans["eager"]["waypoints"], atol=1e-3)
+
+
+def test_export_refuses_what_it_cannot_do(prior_run, tmp_path):
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "README.md").write_text("mine")
+    with pytest.raises(CheckpointError, match="not empty"):
+        export_graph(prior_run, tmp_path / "busy", "onnx")
+    export_graph(prior_run, tmp_path / "busy", "torchscript", force=True)
+    assert (tmp_path / "busy" / "README.md").read_text() == "mine"  # --force keeps what it did not write
+    assert not [p for p in (tmp_path / "busy").iterdir() if p.name.startswith(".tmp-")]
+    with pytest.raises(GraphError, match="already an exported torchscript graph"):
+        export_graph(tmp_path / "busy", tmp_path / "again", "onnx")
+    with pytest.raises(CheckpointError, match="holds an exported torchscript graph, not weights"):
+        load_checkpoint(tmp_path / "busy").weights()
+    with pytest.raises(GraphError, match="--format 'tflite'"):
+        export_graph(prior_run, tmp_path / "x", "tflite")
+    # A tolerance no graph can meet fails the export and writes nothing.
+    with pytest.raises(GraphError, match="differs from eager"):
+        export_graph(prior_run, tmp_path / "strict", "onnx", tolerance=-1.0)
+    assert not any((tmp_path / "strict").iterdir())
+
+
+def test_parity_catches_a_graph_that_is_not_the_model(prior_run, tmp_path):
+    """The check can fail: a graph of other weights differs from eager by far more than the tolerance."""
+    export_graph(prior_run, tmp_path / "ts", "torchscript")
+    wm = WorldModel.from_checkpoint(prior_run)
+    graph = WorldModel.from_checkpoint(tmp_path / "ts").model
+    other = WorldModel.from_checkpoint(prior_run).model
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    shape = tuple(wm.codec.latent_shape(wm.image_size))
+    assert parity(wm.model, graph, shape) < 1e-5
+    assert parity(other, graph, shape) > 1e-3
