@@ -19,7 +19,8 @@ from navwm_cli.metrics.navigation import spl as spl_of
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import PlanResult
 from navwm_cli.planning.models import WorldModelLike
-from navwm_cli.scoring.base import GoalScorer, observe_scorer, reset_scorer
+from navwm_cli.planning.session import PlanSession
+from navwm_cli.scoring.base import GoalScorer
 from navwm_cli.sim.env import wrap_angle
 from navwm_cli.sim.tasks import Episode, goal_distance
 
@@ -112,33 +113,21 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         tc = int(model.context_frames)
     env.set_pose(episode.start_pose)
     env.reset_collisions()
-    if scorer is not None:
-        reset_scorer(scorer)
+    session = PlanSession(model, scorer, cem, goal_state, env.robot, config.execute_steps, config.warm_start,
+                          navigator, seed)  # resets the scorer
     if goal_state is None:
-        goal = episode_goal(env, episode)
-        goal_state = goal if scorer is None else scorer.encode_goal(goal)
+        session.set_goal(episode_goal(env, episode))
     start = np.asarray(episode.start_pose, dtype=np.float64)
     observation = env.render()
-    history = [observation.rgb]  # observed frames, newest last
-    depths = [observation.depth]  # their depth, metres
+    session.add_frame(observation.rgb, observation.depth)
     trajectory = [env.pose]
     path = 0.0
     steps = 0
-    plans: list[PlanResult] = []
+    plans = session.plans
     success = goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius
     stopped = False
     while not success and not stopped and steps < config.max_steps:
-        warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
-        context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
-        context_depth = np.stack(depths[-tc:])  # (<= Tc, H, W)
-        odom = odometry_pose(start, env.pose)
-        if scorer is not None:
-            observe_scorer(scorer, observation.rgb, observation.depth, odom, env.robot)
-        if navigator is not None:
-            goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
-        plan = cem.plan(model, context, goal_state, scorer, pose=odom, warm_start=warm,
-                        seed=seed * 100003 + len(plans), **({} if model is None else {"context_depth": context_depth}))
-        plans.append(plan)
+        plan = session.plan(None, None, odometry_pose(start, env.pose))
         stopped = len(plan.velocities) == 0
         for v, w in plan.velocities[: min(config.execute_steps, config.max_steps - steps)]:
             before = env.collisions
@@ -149,8 +138,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
             trajectory.append(pose)
             if tc > 1:
                 observation = env.render()
-                history = [*history[-(tc - 1):], observation.rgb]
-                depths = [*depths[-(tc - 1):], observation.depth]
+                session.add_frame(observation.rgb, observation.depth)
             if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
                 success = True
                 break
@@ -159,9 +147,9 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
                 break
         if tc == 1 and not success:
             observation = env.render()
-            history, depths = [observation.rgb], [observation.depth]
+            session.add_frame(observation.rgb, observation.depth)
         if on_plan is not None:
-            on_plan(plan, history[-1])
+            on_plan(plan, session.history[-1])
         if progress is not None:
             progress(len(plans), steps, goal_distance(episode, env.pose[:2], env.spec))
     geodesic = float(episode.geodesic_distance)

@@ -1,0 +1,72 @@
+"""One robot's planning state between frames: what a plan step needs besides the new frame.
+
+A :class:`PlanSession` holds the goal (encoded once), the scorer's episode memories (its
+``reset`` / ``observe`` hooks: revisits, the point scorer's occupancy memory), the warm start
+(the previous plan's unexecuted tail), the topological navigator of a long image-goal route, the
+last ``Tc`` observed frames and the plan counter that seeds each plan. The closed-loop evaluation
+(:func:`~navwm_cli.planning.mpc.run_episode`) and ``navwm serve`` drive the same class, so an
+episode driven through the server plans exactly as the in-process evaluation does.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from navwm_cli.planning.cem import PlanResult
+from navwm_cli.scoring.base import observe_scorer, reset_scorer
+
+
+class PlanSession:
+    """Plan step after plan step for one robot: ``plan(rgb, depth, odometry pose) -> PlanResult``.
+
+    ``planner`` is a :class:`~navwm_cli.planning.cem.CEM` or anything with its ``plan`` signature;
+    ``model`` None is a no-model baseline (it gets the raw goal); ``robot`` is the RobotConfig the
+    scorer's ``observe`` hook is given (camera field of view, radius). Plan ``i`` of the session uses
+    seed ``seed * 100003 + i``; the warm start is the previous plan shifted by ``execute_steps``.
+    The scorer is reset when the session starts; ``goal_state`` is an encoded goal, or None and
+    then :meth:`set_goal` (encoding after the reset, as a scorer with episode memory expects).
+    """
+
+    def __init__(self, model: Any, scorer: Any, planner: Any, goal_state: Any, robot: Any, execute_steps: int = 4,
+                 warm_start: bool = True, navigator: Any = None, seed: int = 0) -> None:
+        self.model, self.scorer, self.planner, self.robot = model, scorer, planner, robot
+        self.goal_state = goal_state
+        self.execute_steps, self.warm_start = int(execute_steps), bool(warm_start)
+        self.navigator = navigator
+        self.seed = int(seed)
+        self.context_frames = 1 if model is None else int(model.context_frames)
+        self.plans: list[PlanResult] = []
+        self.history: list[np.ndarray] = []  # observed frames, newest last (at most Tc)
+        self.depths: list[np.ndarray | None] = []
+        if scorer is not None:
+            reset_scorer(scorer)
+
+    def set_goal(self, goal: Any) -> None:
+        """Encode a raw goal (image, point, sentence) with the scorer (a baseline keeps it raw)."""
+        self.goal_state = goal if self.scorer is None else self.scorer.encode_goal(goal)
+
+    def add_frame(self, rgb: np.ndarray, depth: np.ndarray | None) -> None:
+        """A frame observed between plans (kept as context for models with Tc > 1)."""
+        self.history = [*self.history[-(self.context_frames - 1):], rgb] if self.context_frames > 1 else [rgb]
+        self.depths = [*self.depths[-(self.context_frames - 1):], depth] if self.context_frames > 1 else [depth]
+
+    def plan(self, rgb: np.ndarray | None, depth: np.ndarray | None, pose: np.ndarray) -> PlanResult:
+        """Plan from the current frame (None: the last one added) at odometry ``pose`` (x, y, yaw)."""
+        if rgb is not None:
+            self.add_frame(rgb, depth)
+        current, current_depth = self.history[-1], self.depths[-1]
+        warm = self.plans[-1].shifted(self.execute_steps) if self.warm_start and self.plans else None
+        if self.scorer is not None:
+            observe_scorer(self.scorer, current, current_depth, pose, self.robot)
+        goal_state = self.goal_state
+        if self.navigator is not None:
+            goal_state = self.scorer.encode_goal(self.navigator.subgoal(current).image)
+        extra: dict[str, Any] = {}
+        if self.model is not None and all(d is not None for d in self.depths):
+            extra["context_depth"] = np.stack(self.depths)
+        plan = self.planner.plan(self.model, np.stack(self.history), goal_state, self.scorer, pose=pose,
+                                 warm_start=warm, seed=self.seed * 100003 + len(self.plans), **extra)
+        self.plans.append(plan)
+        return plan
