@@ -21,6 +21,7 @@ from navwm_cli.cli import generate as generate_cmd
 from navwm_cli.cli import plan as plan_cmd
 from navwm_cli.cli import plugins_cmd
 from navwm_cli.cli import policy as policy_cmd
+from navwm_cli.cli import serve as serve_cmd
 from navwm_cli.cli import train as train_cmd
 from navwm_cli.cli.render import err
 from navwm_cli.errors import NavwmError
@@ -64,6 +65,7 @@ app.command("plan", rich_help_panel="Use")(plan_cmd.plan)
 app.add_typer(evaluate_cmd.app, name="evaluate", rich_help_panel="Use")
 app.command("demo", rich_help_panel="Use")(demo_cmd.demo)
 app.command("export", rich_help_panel="Ship")(export_cmd.export)
+app.command("serve", rich_help_panel="Ship")(serve_cmd.serve)
 app.command("plugins", rich_help_panel="Plugins")(plugins_cmd.plugins)
 
 _commands_registered = False

@@ -52,12 +52,17 @@ class PlanSession:
         self.history = [*self.history[-(self.context_frames - 1):], rgb] if self.context_frames > 1 else [rgb]
         self.depths = [*self.depths[-(self.context_frames - 1):], depth] if self.context_frames > 1 else [depth]
 
-    def plan(self, rgb: np.ndarray | None, depth: np.ndarray | None, pose: np.ndarray) -> PlanResult:
-        """Plan from the current frame (None: the last one added) at odometry ``pose`` (x, y, yaw)."""
+    def plan(self, rgb: np.ndarray | None, depth: np.ndarray | None, pose: np.ndarray,
+             warm_start: np.ndarray | None = None) -> PlanResult:
+        """Plan from the current frame (None: the last one added) at odometry ``pose`` (x, y, yaw).
+
+        ``warm_start`` (L, 2) commands replace the previous plan's tail as the CEM's seed."""
         if rgb is not None:
             self.add_frame(rgb, depth)
         current, current_depth = self.history[-1], self.depths[-1]
-        warm = self.plans[-1].shifted(self.execute_steps) if self.warm_start and self.plans else None
+        warm = warm_start
+        if warm is None and self.warm_start and self.plans:
+            warm = self.plans[-1].shifted(self.execute_steps)
         if self.scorer is not None:
             observe_scorer(self.scorer, current, current_depth, pose, self.robot)
         goal_state = self.goal_state

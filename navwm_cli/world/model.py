@@ -46,6 +46,20 @@ def _to_tensor(x: Any, device: torch.device) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x), dtype=torch.float32, device=device)
 
 
+#: The noise of a batch: one generator for all of it, or ``[(generator, n), ...]``, each request's
+#: own generator for its ``n`` rows (a micro-batch of several robots' candidates draws exactly the
+#: noise each would have drawn alone).
+Noise = torch.Generator | list[tuple[torch.Generator, int]] | None
+
+
+def _noise(shape: tuple[int, ...], generator: Noise, device: torch.device) -> torch.Tensor:
+    if isinstance(generator, list):
+        if sum(n for _, n in generator) != shape[0]:
+            raise WorldModelError(f"noise segments cover {sum(n for _, n in generator)} rows, the batch has {shape[0]}")
+        return torch.cat([torch.randn((n, *shape[1:]), generator=g, device=device) for g, n in generator])
+    return torch.randn(shape, generator=generator, device=device)
+
+
 class WorldModel:
     """A trained world model: ``imagine(context frames, actions) -> future frames``."""
 
@@ -118,18 +132,18 @@ class WorldModel:
         return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg)
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
-                generator: torch.Generator | None, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
+                generator: Noise, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
         param = self.cfg.objective.parameterization
         if not 0.0 <= temperature <= 1.0:
             raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
         if mean:
             if param != "data":
                 raise ConfigError("the 'mean' sampler needs a model trained with objective.parameterization=data")
-            x0 = torch.randn(shape, generator=generator, device=self.device)
+            x0 = _noise(shape, generator, self.device)
             t = torch.zeros(shape[0], device=self.device)
             d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
             return self.model(x0, t, d, **cond)
-        x0 = torch.randn(shape, generator=generator, device=self.device) * temperature
+        x0 = _noise(shape, generator, self.device) * temperature
         model = self.model
         # Steps finer than d_min were never trained; they get the flow-matching conditioning d_min.
         if flow or 1.0 / steps < self.cfg.objective.d_min - 1e-12:  # plain flow-matching integration: told d = d_min
@@ -142,7 +156,7 @@ class WorldModel:
 
     @torch.no_grad()
     def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
-                        steps: int = 1, generator: torch.Generator | None = None, mean: bool = False,
+                        steps: int = 1, generator: Noise = None, mean: bool = False,
                         temperature: float = 1.0, flow: bool = False,
                         prior: GeometricPrior | None = None) -> torch.Tensor:
         """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
@@ -183,7 +197,7 @@ class WorldModel:
         return torch.cat(frames, dim=2)
 
     def imagine(self, context_images: np.ndarray, actions: np.ndarray, offsets: np.ndarray | None = None,
-                steps: int = 1, context_depth: np.ndarray | None = None, seed: int = 0,
+                steps: int = 1, context_depth: np.ndarray | None = None, seed: int | list[tuple[int, int]] = 0,
                 mean: bool = False, temperature: float = 1.0, flow: bool = False) -> dict[str, Any]:
         """context_images (N, Tc, H, W, 3) uint8, actions (N, L, 4), context_depth (N, Tc, H, W) metres
         -> rgb (N, L, H, W, 3) uint8 [+ depth (N, L, H, W)] and latents (N, C, L, h, w).
@@ -200,7 +214,10 @@ class WorldModel:
         prior = None
         if self.geometric_prior:
             prior = self.prior(context_images[:, -1], None if context_depth is None else context_depth[:, -1], acts)
-        gen = torch.Generator(device=self.device).manual_seed(seed)
+        if isinstance(seed, int | np.integer):
+            gen: Noise = torch.Generator(device=self.device).manual_seed(int(seed))
+        else:  # [(seed, rows), ...]: each segment of the batch its own noise (navwm_cli/serve/batching.py)
+            gen = [(torch.Generator(device=self.device).manual_seed(int(s)), int(n)) for s, n in seed]
         fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior)  # (N, C, L, h, w)
         L = fut.shape[2]
         rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))

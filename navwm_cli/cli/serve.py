@@ -1,0 +1,59 @@
+"""``navwm serve``: the planner as a server for robots (HTTP + WebSocket, bearer-token auth)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from navwm_cli.cli.render import out
+
+
+def serve(
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A checkpoint, run or exported directory, "
+                                            "'shipped', 'warp', or 'oracle' (with --scene).")] = "shipped",
+    scene: Annotated[Optional[str], typer.Option("--scene", help="The embedded scene the oracle renders.")] = None,
+    host: Annotated[str, typer.Option("--host", help="Bind address (loopback unless told otherwise).")] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port")] = 8000,
+    token_file: Annotated[Optional[Path], typer.Option("--token-file", help="File holding the bearer token "
+                                                       "(else the NAVWM_TOKEN environment variable).")] = None,
+    no_auth: Annotated[bool, typer.Option("--no-auth", help="No token (allowed on a loopback --host only).")] = False,
+    workers: Annotated[int, typer.Option("--workers", help="Plans running at once.")] = 1,
+    queue: Annotated[int, typer.Option("--queue", help="Plans waiting beyond those before 429.")] = 8,
+    timeout: Annotated[float, typer.Option("--timeout", help="Seconds before a plan answers 503.")] = 30.0,
+    max_body: Annotated[int, typer.Option("--max-body", help="Request / message size limit, bytes.")] = 4 << 20,
+    micro_batch: Annotated[bool, typer.Option("--micro-batch", help="Merge concurrent plans' world-model calls "
+                                              "into one batch (with --workers > 1).")] = False,
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 3,
+    execute_steps: Annotated[int, typer.Option("--execute-steps", help="Commands a robot drives per plan "
+                                               "(the warm start shifts by this).")] = 4,
+    scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
+                                                        "(default: the weight-free recipe).")] = None,
+    scorer_text: Annotated[str, typer.Option("--scorer-text", help="Text-goal scorer spec.")] = "siglip",
+    scorer_point: Annotated[str, typer.Option("--scorer-point", help="Point-goal scorer spec.")] = "point",
+) -> None:
+    """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info."""
+    from navwm_cli.serve.app import ServeConfig, ServeError
+    from navwm_cli.serve.app import serve as run
+
+    token = None
+    if token_file is not None:
+        try:
+            token = token_file.read_text().strip()
+        except OSError as e:
+            raise ServeError(f"--token-file {token_file}: cannot be read ({e.strerror})") from None
+        if not token:
+            raise ServeError(f"--token-file {token_file}: is empty")
+    elif os.environ.get("NAVWM_TOKEN"):
+        token = os.environ["NAVWM_TOKEN"].strip()
+    config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
+                         workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
+                         micro_batch=micro_batch, samples=samples, iterations=iterations, execute_steps=execute_steps,
+                         scorers={"image": scorer_image, "text": scorer_text, "point": scorer_point})
+    config.check()
+    out.print(f"navwm serve: loading {checkpoint}; then listening on http://{host}:{port} "
+              f"({'no auth' if no_auth else 'bearer token'}; Ctrl-C stops)")
+    run(config)
