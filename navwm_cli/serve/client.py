@@ -14,6 +14,7 @@ JPEG (``image_format="JPEG"``, a third of the bytes); depth goes as exact float3
 from __future__ import annotations
 
 import json
+import time
 from typing import Any
 
 import numpy as np
@@ -58,8 +59,12 @@ class NavwmClient:
     """``NavwmClient(url, token)``: ``health()``, ``info()``, ``plan(...)``, ``session(goal)``."""
 
     def __init__(self, url: str = "http://127.0.0.1:8000", token: str | None = None, timeout_s: float = 60.0,
-                 image_format: str = "PNG") -> None:
+                 image_format: str = "PNG", busy_retries: int = 0, busy_wait_s: float = 0.25) -> None:
+        """``busy_retries``: times a plan refused with 429 (server busy) is resent, ``busy_wait_s`` apart;
+        ``rejected`` counts the refusals."""
         import httpx
+
+        self.busy_retries, self.busy_wait_s, self.rejected = int(busy_retries), float(busy_wait_s), 0
 
         self.url = url.rstrip("/")
         self.headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -115,11 +120,19 @@ class RobotSession:
         self._send(start)
 
     def _send(self, message: dict[str, Any]) -> dict[str, Any]:
-        self.ws.send(json.dumps(message))
-        reply = json.loads(self.ws.recv(timeout=self.client.timeout_s))
-        if "error" in reply:
-            raise ServerError(int(reply.get("status", 422)), reply)
-        return reply
+        text = json.dumps(message)
+        for attempt in range(self.client.busy_retries + 1):
+            self.ws.send(text)
+            reply = json.loads(self.ws.recv(timeout=self.client.timeout_s))
+            if reply.get("status") == 429:
+                self.client.rejected += 1
+                if attempt < self.client.busy_retries:
+                    time.sleep(self.client.busy_wait_s)
+                    continue
+            if "error" in reply:
+                raise ServerError(int(reply.get("status", 422)), reply)
+            return reply
+        raise AssertionError("unreachable")
 
     def step(self, rgb: np.ndarray, pose: Any, depth: np.ndarray | None = None, world_pose: Any = None) -> dict[str, Any]:
         """Send the current frame and odometry pose; the plan comes back."""
