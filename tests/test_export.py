@@ -100,3 +100,39 @@ def test_parity_catches_a_graph_that_is_not_the_model(prior_run, tmp_path):
     shape = tuple(wm.codec.latent_shape(wm.image_size))
     assert parity(wm.model, graph, shape) < 1e-5
     assert parity(other, graph, shape) > 1e-3
+
+
+def test_micro_batched_calls_get_what_each_would_get_alone(prior_run, sim_dataset):
+    """Three robots' calls merged into one batch: each gets its own noise and its own rows."""
+    import threading
+
+    from navwm_cli.planning.models import WorldModelAdapter
+    from navwm_cli.serve.batching import MicroBatcher
+
+    adapter = WorldModelAdapter(WorldModel.from_checkpoint(prior_run))
+    rng = np.random.default_rng(0)
+    frames = np.stack([np.asarray(Image.open(sim_dataset / "traj_00000" / f"{k}.jpg")) for k in range(3)])
+    depth = np.load(sim_dataset / "traj_00000" / "depth.npz")["depth"][:3].astype(np.float32)
+    calls = []
+    for k, n in enumerate((2, 3, 1)):
+        actions = np.zeros((n, 11, 4), np.float32)
+        actions[..., 0] = np.cumsum(rng.uniform(0, 0.1, (n, 11)), axis=1)
+        actions[..., 2] = 1.0
+        calls.append((np.repeat(frames[k:k + 1, None], n, 0), actions, 17 + k, np.repeat(depth[k:k + 1, None], n, 0)))
+    alone = [adapter.imagine(c, a, None, seed=s, context_depth=d) for c, a, s, d in calls]
+    batcher = MicroBatcher(adapter, wait_s=0.2)
+    got: dict[int, dict] = {}
+
+    def robot(k: int) -> None:
+        c, a, s, d = calls[k]
+        got[k] = batcher.bind().imagine(c, a, None, seed=s, context_depth=d)
+
+    threads = [threading.Thread(target=robot, args=(k,)) for k in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert batcher.batches == [3]  # one world-model call for the three
+    for k in range(3):
+        assert float((got[k]["latents"] - alone[k]["latents"]).abs().max()) < 1e-4
+        assert got[k]["rgb"].shape == alone[k]["rgb"].shape
