@@ -37,6 +37,7 @@ def test_a_graph_matches_eager_at_another_batch_size_and_imagines_the_same(prior
     assert info["parity_max_abs_diff"] <= 1e-4
     config = json.loads((tmp_path / fmt / "config.json").read_text())
     assert config["graph"]["format"] == fmt and "prior" in config["graph"]["inputs"]
+    assert config["graph"]["parameters"] == sum(p.numel() for p in WorldModel.from_checkpoint(prior_run).model.parameters())
     assert "graph of the denoiser network" in (tmp_path / fmt / "MODEL_CARD.md").read_text()
     eager, graph = WorldModel.from_checkpoint(prior_run), WorldModel.from_checkpoint(tmp_path / fmt)
     assert isinstance(graph.model, GraphNetwork) and graph.geometric_prior

@@ -148,7 +148,7 @@ def world_model_method(checkpoint: str | Path, name: str | None = None, device: 
     def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
         return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean, context_depth=depth)["rgb"]
 
-    params = sum(p.numel() for p in wm.model.parameters())
+    params = getattr(wm.model, "parameter_count", None) or sum(p.numel() for p in wm.model.parameters())
     return Method(name or checkpoint_name(checkpoint), predict, params, codec_params, str(checkpoint)), wm
 
 

@@ -84,6 +84,7 @@ class GraphNetwork(nn.Module):
         self.inputs = _input_names(config)
         self._session: Any = None
         self._script: Any = None
+        self.parameter_count = 0
         if fmt == "onnx":
             try:
                 import onnxruntime as ort
@@ -145,7 +146,9 @@ def load_graph(path: Path, config: dict[str, Any]) -> GraphNetwork:
     file = path / GRAPH_FILES[fmt]
     if not file.is_file():
         raise GraphError(f"{file}: missing (config.json says this directory holds a {fmt} graph)")
-    return GraphNetwork(file, fmt, ModelConfig.from_dict(config["model"]), str(graph.get("kind", "one-step-video")))
+    net = GraphNetwork(file, fmt, ModelConfig.from_dict(config["model"]), str(graph.get("kind", "one-step-video")))
+    net.parameter_count = int(graph.get("parameters", 0))  # the weights inside the graph (reports, evaluate generation)
+    return net
 
 
 def _eager_network(ck: Any) -> nn.Module:
@@ -225,6 +228,7 @@ def export_graph(checkpoint: str | Path, out: str | Path, fmt: str, force: bool 
             raise GraphError(f"{fmt} export of {ck.path}: the graph differs from eager PyTorch by {diff:.3g} "
                              f"(tolerance {tolerance:g}); nothing was written to {out}")
         graph = {"format": fmt, "file": names[0], "kind": kind, "inputs": _input_names(model.config),
+                 "parameters": sum(p.numel() for p in model.parameters()),
                  "dtype": "float32", "dynamic_axes": "batch", "parity_max_abs_diff": diff,
                  "parity_tolerance": tolerance, "includes": "the denoiser network only (codec, geometric "
                  "prior and sampler run in navwm)", **({"opset": ONNX_OPSET} if fmt == "onnx" else {})}
