@@ -64,7 +64,7 @@ def main() -> None:
         for spec in args.checkpoint:
             specs.append(spec)
             name, _, path = spec.partition("=")
-            if path or name not in ("oracle", *GEOMETRIC_MODELS):
+            if (path or name) not in ("oracle", *GEOMETRIC_MODELS):
                 for fmt, label in (("torchscript", "torchscript"), ("onnx", "onnxruntime")):
                     out = export_graph(path or name, f"{tmp}/{name}-{fmt}", fmt)["out"]
                     specs.append(f"{name} ({label})={out}")

@@ -95,6 +95,10 @@ class GraphNetwork(nn.Module):
             options.intra_op_num_threads = torch.get_num_threads()  # honours OMP_NUM_THREADS like torch
             options.inter_op_num_threads = 1
             options.log_severity_level = 3
+            # No busy-waiting between runs: the planner's own torch work (reprojection, scorers)
+            # runs between the network calls on the same cores (ONNX Runtime's advice when the
+            # cores are shared).
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
             try:
                 self._session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             except Exception as e:  # onnxruntime raises its own Fail / InvalidGraph / NoSuchFile types
