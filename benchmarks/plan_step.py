@@ -44,7 +44,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", action="append", required=True, help="oracle, warp, copy, PATH or NAME=PATH")
     ap.add_argument("--scene", default="apartment-7")
-    ap.add_argument("--scorer", default=WEIGHT_FREE_IMAGE_SCORER)
+    ap.add_argument("--scorer", default=str(WEIGHT_FREE_IMAGE_SCORER))
     ap.add_argument("--samples", type=int, default=32)
     ap.add_argument("--iterations", type=int, default=3)
     ap.add_argument("--repeats", type=int, default=3)

@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, load_world_model, run_episode
 from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
 from navwm_cli.scoring.base import GoalScorer, Imagination
-from navwm_cli.scoring.point import nearest_obstacle_penalty
+from navwm_cli.scoring.terms import nearest_obstacle_penalty
 from navwm_cli.sim import make_env
 from navwm_cli.sim.expert import line_of_sight, plan_path, planning_grid
 from navwm_cli.sim.tasks import Episode, align_to_path, make_episodes
@@ -96,7 +96,7 @@ class EndpointDepth(GoalScorer):
 #: The registered scorers the trials use by default (weight-free: no LPIPS weights on a bare machine).
 #: In latent-l2's units (pixels in [-1, 1]), 0.4 x the obstacle term and 0.05 per revisit are
 #: ``pooled-l2+depth``'s 0.1 and 0.0125 in its [0, 1] units: the same costs, times 4.
-IMAGE_SCORER = WEIGHT_FREE_IMAGE_SCORER
+IMAGE_SCORER = str(WEIGHT_FREE_IMAGE_SCORER)
 POINT_SCORER = "point"
 #: This file's own scorers, as the earlier tables of docs/results.md used them.
 LEGACY: dict[str, type[GoalScorer]] = {}

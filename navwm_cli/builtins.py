@@ -29,7 +29,7 @@ def register_codecs(register: Callable[[type], None]) -> None:
 
 @hookimpl
 def register_scorers(register: Callable[[type], None]) -> None:
-    from navwm_cli.scoring.builtin import SCORERS  # classes only: no weights load until one is built
+    from navwm_cli.scoring.builtin import SCORERS, TERMS  # classes only: no weights load until one is built
 
-    for scorer in SCORERS:
+    for scorer in [*SCORERS, *TERMS]:
         register(scorer)

@@ -65,8 +65,10 @@ def test_latent_l2_uses_imagination_latents_only_with_a_codec():
 
 
 def test_latent_l2_errors_name_the_problem():
-    with pytest.raises(ScorerError, match="factor must be a positive integer, got 0"):
+    with pytest.raises(ScorerError, match=r"scorer 'latent-l2': option factor=0 is not valid: expected an integer >= 1"):
         LatentL2Scorer(factor=0)
+    with pytest.raises(ScorerError, match=r"scorer 'latent-l2': unknown option pol=8; its options are: pool, frames"):
+        LatentL2Scorer(pol=8)
     with pytest.raises(ScorerError, match="built with depth"):
         LatentL2Scorer(codec=PixelCodec(with_depth=True))
     with pytest.raises(ScorerError, match="codec must be a navwm Codec instance, got str"):
@@ -152,11 +154,11 @@ def test_point_without_any_depth_says_so():
 
 
 def test_point_option_and_goal_errors():
-    with pytest.raises(ScorerError, match="obstacle_weight must be a finite number >= 0, got -1"):
+    with pytest.raises(ScorerError, match="option obstacle_weight=-1 is not valid: expected a number >= 0"):
         PointScorer(obstacle_weight=-1)
-    with pytest.raises(ScorerError, match=r"center must be a fraction in \(0, 1\], got 0"):
+    with pytest.raises(ScorerError, match=r"option center=0 is not valid: expected a number in \(0, 1\]"):
         PointScorer(center=0)
-    with pytest.raises(ScorerError, match="depth_source must be one of"):
+    with pytest.raises(ScorerError, match="option depth_source=lidar is not valid: expected one of auto, imagination, provider"):
         PointScorer(depth_source="lidar")
     with pytest.raises(ScorerError, match=r"wants a point goal, got ndarray\(3,\)"):
         PointScorer().encode_goal(np.zeros(3))
@@ -165,12 +167,12 @@ def test_point_option_and_goal_errors():
 
 
 def test_latent_l2_pool_forgives_a_small_shift_and_scorer_options_parse():
-    from navwm_cli.planning.command import parse_scorer_spec, resolve_scorer
+    from navwm_cli.planning.command import resolve_scorer
     from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 
-    assert parse_scorer_spec("latent-l2:pool=8,frames=mean") == ("latent-l2", {"pool": 8, "frames": "mean"})
-    scorer = resolve_scorer("latent-l2:pool=8", "image")
-    assert isinstance(scorer, LatentL2Scorer) and scorer.pool == 8
+    scorer = resolve_scorer("latent-l2:pool=8,frames=mean", "image")
+    assert isinstance(scorer, LatentL2Scorer) and scorer.options == LatentL2Scorer.Options(pool=8, frames="mean")
+    assert scorer.pool == 8 and scorer.frames == "mean"
     rng = np.random.default_rng(0)
     goal = np.kron(rng.integers(0, 255, (8, 8, 3)), np.ones((8, 8, 1))).astype(np.uint8)  # (64, 64, 3) blocks
     shifted = np.roll(goal, 1, axis=1)
@@ -187,14 +189,14 @@ def test_latent_l2_pool_forgives_a_small_shift_and_scorer_options_parse():
         LatentL2Scorer(pool=7).score(imagination, LatentL2Scorer(pool=7).encode_goal(goal))
 
 
-def test_latent_l2_obstacle_term_penalises_looking_into_a_wall():
-    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+def test_the_clearance_term_penalises_looking_into_a_wall():
+    from navwm_cli.planning.command import resolve_scorer
 
     goal = np.full((16, 16, 3), 100, np.uint8)
     rgb = np.broadcast_to(goal, (2, 2, 16, 16, 3)).copy()  # both candidates see the goal exactly
     depth = np.stack([np.full((2, 16, 16), 0.1), np.full((2, 16, 16), 3.0)])  # (2, L, H, W): a wall 0.1 m ahead / open
     imagination = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3), depth=depth)
-    scorer = LatentL2Scorer(obstacle_weight=2.0)
+    scorer = resolve_scorer("latent-l2 + 2*clearance", "image")
     # A wall 0.1 m ahead is 0.4 m inside the 0.5 m clearance: 0.8 of it.
     np.testing.assert_allclose(scorer.score(imagination, scorer.encode_goal(goal)), [2.0 * 0.8, 0.0], atol=1e-9)
     no_depth = Imagination(rgb=rgb, waypoints=np.zeros((2, 2, 3)), pose=np.zeros(3))  # e.g. topological localisation
@@ -202,7 +204,7 @@ def test_latent_l2_obstacle_term_penalises_looking_into_a_wall():
 
 
 def test_nearest_obstacle_penalty_sees_walls_not_the_floor_in_real_depth():
-    from navwm_cli.scoring.point import nearest_obstacle_penalty
+    from navwm_cli.scoring.terms import nearest_obstacle_penalty
     from navwm_cli.sim.env import NavEnv
     from navwm_cli.sim.scene import empty_room
 

@@ -62,8 +62,8 @@ def test_bad_terms_are_named():
         WeightedScorer([(img, float("nan"), None)])
     with pytest.raises(ScorerError, match="normalize must be one of"):
         WeightedScorer([(img, 1.0, None)], normalize="softmax")
-    with pytest.raises(ScorerError, match=r"term 1 must be \(scorer, weight, goal_state\[, normalize\]\)"):
-        WeightedScorer([(img, 1.0, None), (img, 1.0)])
+    with pytest.raises(ScorerError, match=r"term 1 must be \(scorer, weight\[, goal_state\[, normalize\]\]\)"):
+        WeightedScorer([(img, 1.0, None), (img,)])
 
     class Broken:
         scorer_id = "broken"

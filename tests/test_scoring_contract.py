@@ -25,6 +25,9 @@ waypoints, pose, metric depth of 2-5 m and the current frame):
 - scoring the candidates in chunks gives the same costs as all at once (relative 1e-5), unless
   the scorer's ``batch_relative`` is True (a class attribute, or set per instance);
 - ``score`` leaves the imagination's arrays unchanged, and gives the same costs when called again.
+
+Episode terms (``goal_kind = "any"``: ``clearance``, ``revisit``, ``avoid-seen``) are registered the
+same way and pass the same checks, with no goal (so not the goal-reaching one).
 """
 
 from __future__ import annotations
@@ -94,6 +97,8 @@ def case(cls: type, seed: int = 0) -> tuple[Imagination, object]:
         else:
             goal, frame = cls.contract_example(rng, H, W)
             rgb[0] = frame
+    elif kind == "any":
+        goal = None  # an episode term ignores the goal
     else:
         raise AssertionError(f"{cls.__name__}.goal_kind {kind!r} is not one of {GOAL_KINDS}")
     return Imagination(rgb, waypoints, POSE.copy(), depth, None, rgb[0, 0].copy()), goal
@@ -121,7 +126,7 @@ pytestmark = pytest.mark.parametrize("cls", CLASSES, ids=[ids(c) for c in CLASSE
 
 def test_declares_id_and_goal_kind(cls):
     assert isinstance(cls.scorer_id, str) and cls.scorer_id
-    assert cls.goal_kind in GOAL_KINDS
+    assert cls.goal_kind in (*GOAL_KINDS, "any")
 
 
 def test_costs_are_finite_with_shape_n(cls, built):
@@ -133,6 +138,8 @@ def test_costs_are_finite_with_shape_n(cls, built):
 
 
 def test_reaching_the_goal_costs_less_than_random(cls, built):
+    if cls.goal_kind == "any":
+        pytest.skip(f"{cls.__name__} is an episode term: it has no goal")
     if cls.goal_kind == "text" and not hasattr(cls, "contract_example"):
         pytest.skip(f"{cls.__name__} defines no contract_example(rng, height, width) for its text goal")
     scorer = built(cls)

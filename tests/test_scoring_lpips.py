@@ -136,9 +136,9 @@ def test_scorer_last_and_mean_frames(tmp_path, net):
 
 
 def test_scorer_options_and_goal_checks(tmp_path):
-    with pytest.raises(ScorerError, match=r"frames must be one of \('last', 'mean'\), got 'all'"):
+    with pytest.raises(ScorerError, match=r"scorer 'lpips': option frames=all is not valid: expected one of last, mean"):
         LPIPSScorer.for_tests(tmp_path, frames="all")
-    with pytest.raises(ScorerError, match=r"size must be an integer >= 31"):
+    with pytest.raises(ScorerError, match=r"option size=8 is not valid: expected an integer >= 31, or none"):
         LPIPSScorer.for_tests(tmp_path, size=8)
     s = LPIPSScorer.for_tests(tmp_path)
     with pytest.raises(ScorerError, match=r"wants a image goal, got str"):

@@ -7,6 +7,7 @@ import pytest
 
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, run_episode
 from navwm_cli.scoring.base import Imagination, ScorerError
+from navwm_cli.scoring.combine import WeightedScorer
 from navwm_cli.scoring.memory import DepthMap
 from navwm_cli.scoring.point import PointScorer
 from navwm_cli.sim import make_env
@@ -104,7 +105,7 @@ def test_point_memory_prefers_the_way_round_a_seen_wall():
     np.testing.assert_allclose(mapped.stopping_points(along)[0], [0.85, 0.6], atol=1e-9)
     mapped.reset()
     assert not mapped.map.occupied.any()
-    with pytest.raises(ScorerError, match="memory must be true or false"):
+    with pytest.raises(ScorerError, match="option memory=yes is not valid: expected true or false"):
         PointScorer(memory="yes")
     with pytest.raises(ScorerError, match="no depth"):
         PointScorer(memory=True).observe(np.zeros((8, 8, 3), np.uint8), None, np.zeros(3), RobotConfig())
@@ -140,11 +141,12 @@ def test_run_episode_resets_the_scorer_and_shows_it_every_real_frame():
         assert scorer.map.occupied.any()  # the far wall was seen
 
 
-def test_visit_memory_and_the_revisit_option_push_the_robot_on():
+def test_visit_memory_and_the_revisit_term_push_the_robot_on():
     from navwm_cli.planning.command import resolve_scorer
+    from navwm_cli.scoring.combine import WeightedScorer
     from navwm_cli.scoring.latent_l2 import LatentL2Scorer
     from navwm_cli.scoring.memory import VisitMemory
-    from navwm_cli.scoring.revisit import Revisit
+    from navwm_cli.scoring.terms import Revisit
 
     visits = VisitMemory(radius=0.3)
     assert visits.density([[0.0, 0.0]])[0] == 0.0
@@ -153,57 +155,63 @@ def test_visit_memory_and_the_revisit_option_push_the_robot_on():
     np.testing.assert_allclose(visits.density([[0.0, 0.0], [0.3, 0.0], [3.0, 0.0]]),
                                [2.0, 2 * np.exp(-0.5), 0.0], atol=1e-12)
 
-    scorer = resolve_scorer("latent-l2:pool=8,revisit=0.5,revisit_radius=0.3", "image")
-    assert isinstance(scorer, Revisit) and isinstance(scorer.inner, LatentL2Scorer)
-    assert scorer.scorer_id == "latent-l2" and scorer.goal_kind == "image" and scorer.inner.pool == 8
+    scorer = resolve_scorer("latent-l2:pool=8 + 0.5*revisit:radius=0.3", "image")
+    assert isinstance(scorer, WeightedScorer) and scorer.goal_kind == "image"
+    (inner, w0, *_), (term, w1, *_) = scorer.terms
+    assert isinstance(inner, LatentL2Scorer) and inner.pool == 8 and w0 == 1.0
+    assert isinstance(term, Revisit) and term.options == Revisit.Options(radius=0.3) and w1 == 0.5
+    legacy = resolve_scorer("latent-l2:pool=8,revisit=0.5,revisit_radius=0.3", "image")  # the older form
+    assert legacy.scorer_id == scorer.scorer_id == "latent-l2:pool=8 + 0.5*revisit:radius=0.3"
     rng = np.random.default_rng(0)
     goal = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     ends = np.array([[0.0, 0.0], [2.0, 0.0]])  # stay where it planned from / move on
     im = imagination_ending_at(ends)
     im.rgb = rng.integers(0, 256, (*im.rgb.shape[:2], 64, 64, 3), dtype=np.uint8)
     state = scorer.encode_goal(goal)
-    plain = scorer.inner.score(im, state)
+    plain = inner.score(im, state[0])
     np.testing.assert_array_equal(scorer.score(im, state), plain)  # nothing visited yet
     scorer.observe(goal, None, np.zeros(3), RobotConfig())
     np.testing.assert_allclose(scorer.score(im, state) - plain, [0.5, 0.5 * np.exp(-2.0**2 / 0.18)], atol=1e-12)
     scorer.reset()
     np.testing.assert_array_equal(scorer.score(im, state), plain)
-    with pytest.raises(ScorerError, match="revisit must be"):
+    with pytest.raises(ScorerError, match=r"a term weight on latent-l2 must be a finite number >= 0, got '-1'"):
         resolve_scorer("latent-l2:revisit=-1", "image")
+    with pytest.raises(ScorerError, match=r"term 'revisit': option radius=0 is not valid: expected a number > 0"):
+        resolve_scorer("latent-l2 + revisit:radius=0", "image")
 
 
-def test_localisation_ignores_the_revisit_penalty():
+def test_localisation_ignores_the_episode_terms():
     from navwm_cli.planning.command import resolve_scorer
     from navwm_cli.planning.topomap import scorer_distance
 
     rng = np.random.default_rng(1)
     frame, nodes = rng.integers(0, 256, (64, 64, 3), np.uint8), rng.integers(0, 256, (3, 64, 64, 3), np.uint8)
-    wrapped = resolve_scorer("latent-l2:pool=8,revisit=1.0", "image")
-    wrapped.observe(frame, None, np.zeros(3), RobotConfig())  # a visit at the origin, where localisation "ends"
-    np.testing.assert_array_equal(scorer_distance(wrapped)(frame, nodes), scorer_distance(wrapped.inner)(frame, nodes))
+    combined = resolve_scorer("latent-l2:pool=8 + revisit + 0.4*clearance", "image")
+    combined.observe(frame, None, np.zeros(3), RobotConfig())  # a visit at the origin, where localisation "ends"
+    plain = resolve_scorer("latent-l2:pool=8", "image")
+    np.testing.assert_array_equal(scorer_distance(combined)(frame, nodes), scorer_distance(plain)(frame, nodes))
+    assert combined.goal_part() is combined.terms[0][0]
 
 
 def test_avoid_seen_penalises_driving_into_what_the_depth_camera_showed():
-    from navwm_cli.planning.command import resolve_scorer
-    from navwm_cli.scoring.revisit import AvoidSeen, Revisit
+    from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+    from navwm_cli.scoring.terms import AvoidSeen
 
-    scorer = resolve_scorer("latent-l2:pool=8,revisit=0.05,avoid_seen=1", "image")
-    assert isinstance(scorer, AvoidSeen) and isinstance(scorer.inner, Revisit) and scorer.scorer_id == "latent-l2"
-    rng = np.random.default_rng(2)
-    goal = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    term = AvoidSeen()
     im = imagination_ending_at(np.array([[2.0, 0.0], [0.0, 2.0]]))  # into the wall at x = 1 / along it
     im.pose = np.array([0.0, 0.0, 0.0])
-    im.rgb = np.broadcast_to(goal, (2, 3, 64, 64, 3)).copy()  # both look like the goal
-    state = scorer.encode_goal(goal)
-    np.testing.assert_array_equal(scorer.score(im, state), scorer.inner.score(im, state))  # nothing seen yet
-    scorer.map = wall_map(1.0, 0.5)
-    extra = scorer.score(im, state) - scorer.inner.score(im, state)
+    np.testing.assert_array_equal(term.score(im), [0.0, 0.0])  # nothing seen yet
+    term.map = wall_map(1.0, 0.5)
     # waypoints at x = 0, 1, 2: the one at x = 1 drives in, and so does everything after it
-    np.testing.assert_allclose(extra, [2 / 3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(term.score(im), [2 / 3, 0.0], atol=1e-12)
+    scorer = WeightedScorer([(LatentL2Scorer(), 1.0), (term, 1.0)])
+    goal = np.zeros((16, 16, 3), np.uint8)
+    im.rgb = np.broadcast_to(goal, (2, 3, 16, 16, 3)).copy()  # both look like the goal: only the term differs
+    np.testing.assert_allclose(scorer.score(im, scorer.encode_goal(goal)), [2 / 3, 0.0], atol=1e-12)
     with NavEnv(empty_room(4.0, 4.0)) as env:
         env.set_pose([2.0, 2.0, 0.0])
         obs = env.render()
         scorer.reset()
-        assert not scorer.map.occupied.any()
+        assert not term.map.occupied.any()
         scorer.observe(obs.rgb, obs.depth, np.zeros(3), env.robot)  # the far wall, 2 m ahead
-        assert scorer.map.occupied.any()
+        assert term.map.occupied.any()

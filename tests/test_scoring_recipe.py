@@ -53,5 +53,7 @@ def test_the_weight_free_recipe_gives_the_pinned_costs_bit_for_bit():
 
     pinned = json.loads(FIXTURE.read_text())["costs"]
     assert _hex(recipe_costs(resolve_scorer(LEGACY_SPEC, "image"))) == pinned
+    assert _hex(recipe_costs(resolve_scorer(WEIGHT_FREE_IMAGE_SCORER, "image"))) == pinned
+    assert str(WEIGHT_FREE_IMAGE_SCORER) == "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"
     assert _hex(recipe_costs(resolve_scorer(str(WEIGHT_FREE_IMAGE_SCORER), "image"))) == pinned
     assert len({v for row in pinned for v in row}) == 48  # the scenario exercises every term (no ties)

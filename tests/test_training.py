@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
+from navwm_cli import checkpoint as ckpt
+from navwm_cli.checkpoint import CheckpointError
 from navwm_cli.config import load_config
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.imagine import load_waypoints, parse_velocities
-from navwm_cli import checkpoint as ckpt
-from navwm_cli.checkpoint import CheckpointError
 from navwm_cli.training.loop import lr_at, train
 from navwm_cli.training.world import WorldModelTask, finetune_setup
 from navwm_cli.world.model import WorldModel

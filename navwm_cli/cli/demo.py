@@ -79,7 +79,7 @@ def demo(
                parse_method("oracle"), parse_method("policy=shipped:gnm-tiny-apartments"), parse_method("baseline")]
     nav = NavigationEval(
         methods=methods, tasks=["image", "point"], scenes=[scene], episodes=size["episodes"], seed=1000,
-        scorers={"image": WEIGHT_FREE_IMAGE_SCORER, "point": "point"}, wm_mean=True, gifs=size["gifs"],
+        scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point"}, wm_mean=True, gifs=size["gifs"],
         cem=CEMConfig(samples=size["samples"], elites=min(5, size["samples"]), iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=cfg.robot.image_size)

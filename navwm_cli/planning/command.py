@@ -14,61 +14,27 @@ from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.plot import plan_picture
 from navwm_cli.scoring.base import GoalScorer
+from navwm_cli.scoring.spec import ScorerSpec, TermSpec, build_scorer
 
 DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
-#: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the plan trials):
-#: 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit + 1 x the
-#: share of waypoints driven into obstacles the real depth has shown.
-WEIGHT_FREE_IMAGE_SCORER = "latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1"
+#: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the benchmarks): 8 x 8-pooled
+#: pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit + 1 x the share of waypoints
+#: driven into obstacles the real depth has shown. ``str()`` of it is the command line's form:
+#: ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``.
+WEIGHT_FREE_IMAGE_SCORER = ScorerSpec((TermSpec("latent-l2", options={"pool": 8}), TermSpec("clearance", 0.4),
+                                       TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
 
 
-def parse_scorer_spec(spec: str) -> tuple[str, dict[str, Any]]:
-    """``"ID"`` or ``"ID:key=value,key=value"`` -> (id, options); values are JSON (numbers, true) or strings."""
-    scorer_id, _, rest = spec.partition(":")
-    options: dict[str, Any] = {}
-    for item in (p for p in rest.split(",") if p.strip()):
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise PlanningError(f"--scorer {spec!r}: option {item!r} is not key=value")
-        try:
-            options[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            options[key.strip()] = value
-    return scorer_id.strip(), options
+def resolve_scorer(spec: str | ScorerSpec | None, goal_kind: str) -> GoalScorer:
+    """The scorer a spec names (default: the goal kind's), built; the one entry point for spec strings.
 
-
-def resolve_scorer(scorer_id: str | None, goal_kind: str) -> GoalScorer:
-    """The registered scorer ``scorer_id`` (default: the goal kind's), instantiated.
-
-    ``scorer_id`` may carry constructor options: ``latent-l2:pool=8``. The options ``revisit`` and
-    ``revisit_radius`` belong to no scorer: they wrap it in :class:`~navwm_cli.scoring.revisit.Revisit`;
-    ``avoid_seen`` wraps it (outermost) in :class:`~navwm_cli.scoring.revisit.AvoidSeen`.
+    ``spec``: ``"lpips"``, ``"latent-l2:pool=8"``, or a weighted sum of scorers and episode terms,
+    ``"latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"`` (:mod:`navwm_cli.scoring.spec`).
+    Any bad part is a :class:`~navwm_cli.scoring.base.ScorerError` naming it.
     """
     from navwm_cli.plugins import get_registry
 
-    scorers = get_registry().scorers
-    scorer_id, options = parse_scorer_spec(scorer_id or DEFAULT_SCORERS[goal_kind])
-    if scorer_id not in scorers:
-        known = ", ".join(f"{k} ({v.goal_kind})" for k, v in sorted(scorers.items())) or "none"
-        raise PlanningError(f"--scorer {scorer_id!r} is not registered; registered scorers: {known}")
-    cls = scorers[scorer_id]
-    if cls.goal_kind != goal_kind:
-        raise PlanningError(f"--scorer {scorer_id!r} scores {cls.goal_kind} goals, but a {goal_kind} goal was given")
-    revisit = {k: options.pop(k) for k in ("revisit", "revisit_radius") if k in options}
-    avoid_seen = options.pop("avoid_seen", None)
-    try:
-        scorer = cls(**options)
-    except TypeError as exc:
-        raise PlanningError(f"--scorer {scorer_id!r}: bad options {options}: {exc}") from None
-    if revisit:
-        from navwm_cli.scoring.revisit import Revisit
-
-        scorer = Revisit(scorer, revisit.get("revisit", 0.0), revisit.get("revisit_radius", 0.3))
-    if avoid_seen is not None:
-        from navwm_cli.scoring.revisit import AvoidSeen
-
-        scorer = AvoidSeen(scorer, avoid_seen)
-    return scorer
+    return build_scorer(spec or DEFAULT_SCORERS[goal_kind], goal_kind, get_registry().scorers)
 
 
 def parse_numbers(text: str, count: int, option: str) -> np.ndarray:

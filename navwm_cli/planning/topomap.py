@@ -30,13 +30,13 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 def scorer_distance(scorer: GoalScorer) -> Distance:
-    """An image scorer's cost as a frame-to-nodes distance (a ``revisit`` wrapper's penalty left out)."""
-    from navwm_cli.scoring.revisit import EpisodeWrapper
+    """An image scorer's cost as a frame-to-nodes distance (episode terms such as ``revisit`` left out)."""
+    from navwm_cli.scoring.combine import WeightedScorer
 
     if scorer.goal_kind != "image":
         raise PlanningError(f"localisation needs an image scorer, but {scorer.scorer_id!r} scores {scorer.goal_kind} goals")
-    while isinstance(scorer, EpisodeWrapper):  # where the robot was says nothing about which node a frame shows
-        scorer = scorer.inner
+    if isinstance(scorer, WeightedScorer):  # where the robot was says nothing about which node a frame shows
+        scorer = scorer.goal_part()
 
     def distance(frame: np.ndarray, images: np.ndarray) -> np.ndarray:
         state = scorer.encode_goal(frame)

@@ -7,7 +7,10 @@ A scorer is a class with
   or ``"point"`` (a goal position (2,) in metres in the *odometry frame*: the robot's pose at the
   start of the episode, x forward, y left);
 - ``__init__(**options)``: options from the config / command line; heavy weights load here or
-  lazily, from local paths only;
+  lazily, from local paths only. A scorer may declare them as a nested ``Options`` dataclass
+  (:mod:`navwm_cli.scoring.options`: typed, validated, with help that ``navwm plugins`` prints);
+  the command line's ``ID:key=value`` is then parsed into that type. A scorer without one gets
+  its options as keyword arguments, the values read as JSON (numbers, true/false) or strings;
 - ``encode_goal(goal) -> goal_state``: run once per goal (embed the goal image or sentence);
 - ``score(imagination, goal_state) -> costs``: (N,) float costs, lower is better, one per candidate.
 
@@ -26,11 +29,14 @@ chunked scoring equals unchunked), except scorers whose cost is defined relative
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from navwm_cli.errors import NavwmError
+
+if TYPE_CHECKING:
+    from navwm_cli.scoring.options import ScorerOptions
 
 GOAL_KINDS = ("image", "text", "point")
 
@@ -81,10 +87,27 @@ class GoalScorer:
     scorer_id: ClassVar[str]
     goal_kind: ClassVar[str]
     batch_relative: ClassVar[bool] = False
+    Options: ClassVar[type[ScorerOptions] | None] = None  # typed options (module docstring), or none declared
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "Options" in cls.__dict__ and cls.Options is not None:  # errors from the options name their owner
+            cls.Options.owner = f"{'term' if cls.goal_kind == 'any' else 'scorer'} {cls.scorer_id!r}"
 
     def __init__(self, **options: Any) -> None:
         if options:
             raise ScorerError(f"scorer {self.scorer_id!r}: unknown option(s) {sorted(options)}")
+
+    @classmethod
+    def make_options(cls, options: ScorerOptions | None, values: dict[str, Any]) -> ScorerOptions:
+        """The scorer's ``Options`` from an instance, keyword values, or both (values override)."""
+        assert cls.Options is not None, f"{cls.__name__} declares no Options"
+        if options is None:
+            return cls.Options.make(**values)
+        if not isinstance(options, cls.Options):
+            raise ScorerError(f"scorer {cls.scorer_id!r}: options must be {cls.__name__}.Options, "
+                              f"got {type(options).__name__}")
+        return cls.Options.make(**{**options.values(), **values}) if values else options
 
     def encode_goal(self, goal: Any) -> Any:
         raise NotImplementedError

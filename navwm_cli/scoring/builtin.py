@@ -1,4 +1,4 @@
-"""The scorers navwm ships: ``SCORERS`` is what the built-in plugin registers (``register_scorers``).
+"""The scorers and episode terms navwm ships: what the built-in plugin registers (``register_scorers``).
 
 Registering a class loads nothing: LPIPS weights load when an ``lpips`` scorer is built,
 the goal network when a ``distance`` scorer is.
@@ -8,7 +8,9 @@ from navwm_cli.scoring.distance import DistanceScorer
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 from navwm_cli.scoring.lpips import LPIPSScorer
 from navwm_cli.scoring.point import PointScorer
+from navwm_cli.scoring.terms import TERMS, AvoidSeen, Clearance, Revisit
 
-SCORERS = [LPIPSScorer, LatentL2Scorer, DistanceScorer, PointScorer]
+SCORERS = [LPIPSScorer, LatentL2Scorer, DistanceScorer, PointScorer]  # goal scorers
 
-__all__ = ["SCORERS", "DistanceScorer", "LPIPSScorer", "LatentL2Scorer", "PointScorer"]
+__all__ = ["SCORERS", "TERMS", "AvoidSeen", "Clearance", "DistanceScorer", "LPIPSScorer", "LatentL2Scorer",
+           "PointScorer", "Revisit"]

@@ -1,9 +1,12 @@
-"""Weighted combination of scorers, so goals of different kinds can be mixed.
+"""The one way scorers combine: a weighted sum, ``sum_k weight_k * normalise_k(costs_k)``.
 
-``WeightedScorer([(scorer, weight, goal_state), ...])`` scores a batch with every term and returns
-``sum_k weight_k * normalise_k(costs_k)``. Each term carries its own, already encoded, goal state
-(``scorer.encode_goal(goal)``; ``WeightedScorer.from_goals`` does the encoding), so a language
-goal and a point goal can sit side by side; ``score`` ignores its own ``goal_state`` argument.
+``WeightedScorer([(scorer, weight), ...])`` sums scorers that judge the planner's goal with
+goal-free episode terms (:mod:`navwm_cli.scoring.terms`); it is what a command-line spec with
+``+`` builds (``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``,
+:mod:`navwm_cli.scoring.spec`). Its ``encode_goal(goal)`` encodes the goal once for every such
+term. A term may instead carry its own, already encoded, goal state,
+``(scorer, weight, goal_state)`` (``WeightedScorer.from_goals`` does the encoding), so a language
+goal and a point goal can sit side by side; the planner's goal then goes to no term.
 
 Normalisation, per term (a fourth tuple element) or for all terms (``normalize=``), makes costs
 of different units comparable before weighting. All of them except ``none`` are computed across
@@ -56,22 +59,31 @@ def normalise(costs: np.ndarray, how: str) -> np.ndarray:
     return (costs - costs.mean()) / std if std > 1e-12 * max(1.0, float(np.abs(costs).max())) else np.zeros_like(costs)
 
 
+class _PlannerGoal:
+    def __repr__(self) -> str:
+        return "PLANNER_GOAL"
+
+
+#: A term's goal state meaning "the goal the planner gives ``encode_goal``".
+PLANNER_GOAL: Any = _PlannerGoal()
+
+
 class WeightedScorer(GoalScorer):
-    """Weighted sum of several scorers' costs, each with its own goal state and normalisation."""
+    """Weighted sum of several scorers' costs (module docstring), each with its goal state and normalisation."""
 
     scorer_id: ClassVar[str] = "weighted"
-    goal_kind: ClassVar[str] = "mixed"  # each term has its own goal kind
+    goal_kind: ClassVar[str] = "mixed"  # set per instance where every goal-taking term has one kind
 
-    def __init__(self, terms: Sequence[tuple[Any, ...]], normalize: str = "none") -> None:
+    def __init__(self, terms: Sequence[tuple[Any, ...]], normalize: str = "none", name: str | None = None) -> None:
         default = _check_norm(normalize)
         if not terms:
-            raise ScorerError("weighted scorer: needs at least one (scorer, weight, goal_state) term")
+            raise ScorerError("weighted scorer: needs at least one (scorer, weight[, goal_state]) term")
         self.terms: list[tuple[Any, float, Any, str]] = []
         for k, term in enumerate(terms):
-            if not isinstance(term, tuple | list) or len(term) not in (3, 4):
-                raise ScorerError(f"weighted scorer: term {k} must be (scorer, weight, goal_state[, normalize]), "
+            if not isinstance(term, tuple | list) or len(term) not in (2, 3, 4):
+                raise ScorerError(f"weighted scorer: term {k} must be (scorer, weight[, goal_state[, normalize]]), "
                                   f"got {term!r}")
-            scorer, weight, goal_state = term[:3]
+            scorer, weight, goal_state = (*term[:3], PLANNER_GOAL)[:3]
             if not hasattr(scorer, "score"):
                 raise ScorerError(f"weighted scorer: term {k} has no scorer (got {type(scorer).__name__})")
             if isinstance(weight, bool) or not isinstance(weight, int | float) or not np.isfinite(weight):
@@ -80,6 +92,14 @@ class WeightedScorer(GoalScorer):
             norm = _check_norm(term[3]) if len(term) == 4 else default
             self.terms.append((scorer, float(weight), goal_state, norm))
         self.batch_relative = any(n != "none" or getattr(s, "batch_relative", False) for s, _, _, n in self.terms)
+        kinds = {s.goal_kind for s, _, g, _ in self.terms if g is PLANNER_GOAL and s.goal_kind != "any"}
+        if len(kinds) > 1:
+            raise ScorerError(f"weighted scorer: the terms that take the planner's goal score different kinds of "
+                              f"goal ({', '.join(sorted(kinds))}); give each its own goal_state")
+        if kinds:
+            self.goal_kind = kinds.pop()  # type: ignore[misc]
+        if name is not None:
+            self.scorer_id = name  # type: ignore[misc]
 
     @classmethod
     def from_goals(cls, terms: Sequence[tuple[Any, ...]], normalize: str = "none") -> WeightedScorer:
@@ -91,9 +111,17 @@ class WeightedScorer(GoalScorer):
             encoded.append((term[0], term[1], term[0].encode_goal(term[2]), *term[3:]))
         return cls(encoded, normalize=normalize)
 
-    def encode_goal(self, goal: Any = None) -> None:
-        """Nothing to encode: every term holds its own goal state."""
-        return None
+    def encode_goal(self, goal: Any = None) -> list[Any]:
+        """Each term's goal state: its own, or ``goal`` encoded by its scorer."""
+        return [scorer.encode_goal(goal) if state is PLANNER_GOAL else state for scorer, _, state, _ in self.terms]
+
+    def goal_part(self) -> Any:
+        """The combination without its goal-free terms (localisation against images wants only the
+        image cost): the scorer itself when one term with weight 1 is left."""
+        kept = [t for t in self.terms if t[0].goal_kind != "any"]
+        if len(kept) == 1 and kept[0][1] == 1.0 and kept[0][3] == "none":
+            return kept[0][0]
+        return WeightedScorer(kept) if kept else self
 
     def reset(self) -> None:
         """Reset every term (see ``GoalScorer.reset``)."""
@@ -105,12 +133,17 @@ class WeightedScorer(GoalScorer):
         for scorer, *_ in self.terms:
             observe_scorer(scorer, rgb, depth, pose, robot)
 
-    def parts(self, imagination: Imagination) -> np.ndarray:
-        """(K, N) raw costs of the K terms, before normalisation and weights (for logs and plots)."""
+    def parts(self, imagination: Imagination, goal_state: Any = None) -> np.ndarray:
+        """(K, N) raw costs of the K terms, before normalisation and weights (for logs and plots);
+        ``goal_state`` is what ``encode_goal`` returned (None: the terms' own goal states)."""
         n = len(imagination)
+        states = goal_state if goal_state is not None else [t[2] for t in self.terms]
         rows = []
-        for scorer, _, goal_state, _ in self.terms:
-            c = np.asarray(scorer.score(imagination, goal_state), dtype=np.float64)
+        for (scorer, _, _, _), state in zip(self.terms, states, strict=True):
+            if state is PLANNER_GOAL:
+                raise ScorerError(f"weighted scorer: {_sid(scorer)} scores the planner's goal: pass what "
+                                  "encode_goal(goal) returned")
+            c = np.asarray(scorer.score(imagination, state), dtype=np.float64)
             if c.shape != (n,):
                 raise ScorerError(f"weighted scorer: {_sid(scorer)} returned costs of shape {c.shape} for {n} candidates")
             if not np.isfinite(c).all():
@@ -120,7 +153,7 @@ class WeightedScorer(GoalScorer):
 
     def score(self, imagination: Imagination, goal_state: Any = None) -> np.ndarray:
         total = np.zeros(len(imagination))
-        for (_, weight, _, norm), costs in zip(self.terms, self.parts(imagination), strict=True):
+        for (_, weight, _, norm), costs in zip(self.terms, self.parts(imagination, goal_state), strict=True):
             total += weight * normalise(costs, norm)
         return total
 

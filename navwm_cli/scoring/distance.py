@@ -5,22 +5,21 @@ how many waypoint steps separate an observation from a goal image, having learne
 robot's own trajectories. Cost per candidate::
 
     predicted steps / max_distance   (of the last imagined frame, or the mean or min over all L)
-    + obstacle_weight * nearest_obstacle_penalty(imagined depth)
 
 so a candidate whose future looks closer to the goal, in the network's learned sense, costs less;
 dividing by the trained ``max_distance`` (the label of unrelated goals) keeps the cost near [0, 1],
-on the scale of the ``revisit`` and ``avoid_seen`` wrappers' penalties. The obstacle term is
-``latent-l2``'s (0 by default). ``frames="last"`` (the default) scores only each candidate's final
+on the scale of the ``revisit`` and ``avoid-seen`` terms' penalties (keeping off walls is the
+``clearance`` term's job: ``distance + 0.4*clearance``). ``frames="last"`` (the default) scores only each candidate's final
 frame: one network call per candidate. The network's context frames for an imagined frame are the
 frames before it in the imagined sequence (the current frame before the first).
 
 Options: ``checkpoint`` (default the shipped ``shipped:gnm-tiny-apartments``; a checkpoint or
-run directory of ``navwm policy train``), ``frames``, ``obstacle_weight``, ``min_clearance``,
-``batch_size``. It also serves the topological memory's localisation (``planning/topomap.py``).
+run directory of ``navwm policy train``), ``frames``, ``batch_size``. It also serves the topological memory's localisation (``planning/topomap.py``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -28,8 +27,7 @@ import numpy as np
 
 from navwm_cli.errors import NavwmError
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.point import nearest_obstacle_penalty
-from navwm_cli.sim.robot import RobotConfig
+from navwm_cli.scoring.options import ScorerOptions, option
 
 FRAMES = ("last", "mean", "min")
 
@@ -40,26 +38,25 @@ class DistanceScorer(GoalScorer):
     scorer_id: ClassVar[str] = "distance"
     goal_kind: ClassVar[str] = "image"
 
-    def __init__(self, checkpoint: str | None = None, frames: str = "last", obstacle_weight: float = 0.0,
-                 min_clearance: float = 0.5, batch_size: int = 256, network: Any = None) -> None:
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        checkpoint: str | None = option(None, "goal network: a checkpoint or run directory of navwm policy train "
+                                              "(none: the shipped shipped:gnm-tiny-apartments)")
+        frames: str = option("last", "which imagined frames: the last, the mean over all, or the closest",
+                             choices=FRAMES)
+        batch_size: int = option(256, "frames per network call", min=1)
+
+    def __init__(self, options: ScorerOptions | None = None, *, network: Any = None, **values: Any) -> None:
         from navwm_cli.world.policy import SHIPPED_POLICY, GoalNetwork
 
-        if frames not in FRAMES:
-            raise ScorerError(f"scorer 'distance': frames must be one of {FRAMES}, got {frames!r}")
-        for name, value in [("obstacle_weight", obstacle_weight), ("min_clearance", min_clearance)]:
-            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
-                raise ScorerError(f"scorer 'distance': {name} must be a finite number >= 0, got {value!r}")
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ScorerError(f"scorer 'distance': batch_size must be a positive integer, got {batch_size!r}")
+        o = self.options = self.make_options(options, values)
         if network is None:
             try:
-                network = GoalNetwork.from_checkpoint(checkpoint or SHIPPED_POLICY)
+                network = GoalNetwork.from_checkpoint(o.checkpoint or SHIPPED_POLICY)
             except NavwmError as exc:
                 raise ScorerError(f"scorer 'distance': {exc}") from None
         self.network = network
-        self.frames, self.batch_size = frames, batch_size
-        self.obstacle_weight, self.min_clearance = float(obstacle_weight), float(min_clearance)
-        self.robot: Any = RobotConfig()  # camera geometry for the obstacle term; updated by observe
+        self.frames, self.batch_size = o.frames, o.batch_size
 
     @classmethod
     def for_tests(cls, tmp_path: str | Path, **options: Any) -> DistanceScorer:
@@ -68,9 +65,6 @@ class DistanceScorer(GoalScorer):
         from navwm_cli.scoring.distance_testdata import save_tiny_goal_network
 
         return cls(checkpoint=str(save_tiny_goal_network(Path(tmp_path) / "goal-network")), **options)
-
-    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
-        self.robot = robot
 
     def encode_goal(self, goal: np.ndarray) -> Any:
         self.check_goal(goal)
@@ -102,9 +96,4 @@ class DistanceScorer(GoalScorer):
         except NavwmError as exc:  # frames or goal that do not fit the network
             raise ScorerError(f"scorer 'distance': {exc}") from None
         d = steps.reshape(len(imagination), picked) / self.network.max_distance  # (N, L')
-        cost = d.min(axis=1) if self.frames == "min" else d.mean(axis=1)
-        if self.obstacle_weight > 0 and imagination.depth is not None:
-            cost = cost + self.obstacle_weight * nearest_obstacle_penalty(
-                np.asarray(imagination.depth), self.min_clearance, float(self.robot.camera_height),
-                float(self.robot.fov_deg))
-        return cost
+        return d.min(axis=1) if self.frames == "min" else d.mean(axis=1)

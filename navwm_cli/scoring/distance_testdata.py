@@ -12,9 +12,9 @@ from pathlib import Path
 
 import torch
 
+from navwm_cli.checkpoint import find_checkpoint, save_checkpoint
 from navwm_cli.config import Config, config_to_dict
 from navwm_cli.models.gnm import GNMConfig, build_gnm
-from navwm_cli.checkpoint import find_checkpoint, save_checkpoint
 
 SIZE = 32
 

@@ -13,20 +13,16 @@ Which latents are compared:
 
 The codec must not expect depth (a goal image has none). Cost per candidate: the mean over
 (C, h, w) of the squared difference (after ``pool`` x ``pool`` average pooling of the latent maps
-when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), plus
-``obstacle_weight`` times :func:`~navwm_cli.scoring.point.nearest_obstacle_penalty` of
-``Imagination.depth`` (how far the nearest non-floor point straight ahead falls inside
-``min_clearance``, 0 to 1, averaged over the imagined frames; the camera's height and field of
-view come from the last ``observe``d robot, else the default robot), which keeps the robot off
-walls while it matches the view. It is 0 by default, and applies where the imagination carries
-depth (the oracle, or a world model with a depth channel), not to topological localisation.
-The image part is of the last imagined frame (``frames="last"``), averaged
-over all L frames (``frames="mean"``), or the closest of the L frames (``frames="min"``: a
-trajectory that passes the goal view on its way counts as reaching it). No weights of its own.
+when ``pool`` > 1: a coarse layout match that forgives small shifts, and blurry predictions), of
+the last imagined frame (``frames="last"``), averaged over all L frames (``frames="mean"``), or the
+closest of the L frames (``frames="min"``: a trajectory that passes the goal view on its way counts
+as reaching it). No weights of its own. Keeping off walls is the ``clearance`` term's job
+(:mod:`navwm_cli.scoring.terms`): ``latent-l2:pool=8 + 0.4*clearance``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -34,8 +30,7 @@ import torch
 
 from navwm_cli.codecs import Codec, CodecError, PixelCodec, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_cli.scoring.point import nearest_obstacle_penalty
-from navwm_cli.sim.robot import RobotConfig
+from navwm_cli.scoring.options import ScorerOptions, option
 
 FRAMES = ("last", "mean", "min")
 
@@ -46,20 +41,22 @@ class LatentL2Scorer(GoalScorer):
     scorer_id: ClassVar[str] = "latent-l2"
     goal_kind: ClassVar[str] = "image"
 
-    def __init__(self, factor: int = 1, codec: Codec | None = None, frames: str = "last",
-                 use_latents: bool = True, batch_size: int = 256, pool: int = 1, obstacle_weight: float = 0.0,
-                 min_clearance: float = 0.5) -> None:
-        if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
-            raise ScorerError(f"scorer 'latent-l2': pool must be a positive integer, got {pool!r}")
-        for name, value in [("obstacle_weight", obstacle_weight), ("min_clearance", min_clearance)]:
-            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
-                raise ScorerError(f"scorer 'latent-l2': {name} must be a finite number >= 0, got {value!r}")
-        self.pool, self.obstacle_weight, self.min_clearance = pool, float(obstacle_weight), float(min_clearance)
-        if frames not in FRAMES:
-            raise ScorerError(f"scorer 'latent-l2': frames must be one of {FRAMES}, got {frames!r}")
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        pool: int = option(1, "average-pool the latent maps pool x pool before comparing (a coarse layout match)",
+                           min=1)
+        frames: str = option("last", "which imagined frames: the last, the mean over all, or the closest",
+                             choices=FRAMES)
+        factor: int = option(1, "space-to-depth factor of the default pixel codec (the value does not change)",
+                             min=1)
+        use_latents: bool = option(True, "compare the world model's own latents when it supplies them")
+        batch_size: int = option(256, "frames per codec call", min=1)
+
+    def __init__(self, options: ScorerOptions | None = None, *, codec: Codec | None = None, **values: Any) -> None:
+        o = self.options = self.make_options(options, values)
         if codec is None:
             try:
-                codec = PixelCodec(factor=factor)
+                codec = PixelCodec(factor=o.factor)
             except CodecError as exc:
                 raise ScorerError(f"scorer 'latent-l2': {exc}") from None
             self.own_codec = True
@@ -70,13 +67,8 @@ class LatentL2Scorer(GoalScorer):
         if codec.with_depth:
             raise ScorerError(f"scorer 'latent-l2': codec {codec.codec_id!r} was built with depth, but a goal image "
                               "has none; pass a codec built with with_depth=False")
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ScorerError(f"scorer 'latent-l2': batch_size must be a positive integer, got {batch_size!r}")
-        self.codec, self.frames, self.use_latents, self.batch_size = codec, frames, use_latents, batch_size
-        self.robot: Any = RobotConfig()  # camera geometry for the obstacle term; updated by observe
-
-    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
-        self.robot = robot
+        self.codec = codec
+        self.pool, self.frames, self.use_latents, self.batch_size = o.pool, o.frames, o.use_latents, o.batch_size
 
     @classmethod
     def for_tests(cls, tmp_path: Any = None, **options: Any) -> LatentL2Scorer:
@@ -129,9 +121,4 @@ class LatentL2Scorer(GoalScorer):
                 z = torch.nn.functional.avg_pool2d(z.flatten(0, 1), self.pool).unflatten(0, (n, length))
                 goal = torch.nn.functional.avg_pool2d(goal, self.pool)
             d = ((z - goal[:, None]) ** 2).mean(dim=(2, 3, 4))  # (N, L')
-            cost = (d.amin(dim=1) if self.frames == "min" else d.mean(dim=1)).double().cpu().numpy()  # (N,)
-        if self.obstacle_weight > 0 and imagination.depth is not None:
-            cost = cost + self.obstacle_weight * nearest_obstacle_penalty(
-                np.asarray(imagination.depth), self.min_clearance, float(self.robot.camera_height),
-                float(self.robot.fov_deg))
-        return cost
+            return (d.amin(dim=1) if self.frames == "min" else d.mean(dim=1)).double().cpu().numpy()  # (N,)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -30,6 +31,7 @@ from torch import nn
 from navwm_cli.codecs.base import CodecError, images_from_uint8
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.lpips_testdata import ALEXNET_FILE, HEADS_FILE, TAP_CHANNELS
+from navwm_cli.scoring.options import ScorerOptions, option
 
 SHIFT = (-0.030, -0.088, -0.188)  # the lpips ScalingLayer constants (ImageNet statistics in [-1, 1] units)
 SCALE = (0.458, 0.448, 0.450)
@@ -249,29 +251,26 @@ def lpips_distance(a: torch.Tensor, b: torch.Tensor, net: LPIPSAlex | None = Non
 
 
 class LPIPSScorer(GoalScorer):
-    """Image goal: LPIPS between imagined frame(s) and the goal image.
-
-    Options: ``alexnet`` / ``heads`` (weight file paths; default: the torch hub checkpoints dir),
-    ``frames`` (``"last"``: the final imagined frame; ``"mean"``: LPIPS averaged over all L frames),
-    ``size`` (resize frames and goal to size x size before LPIPS; needed below 31 px),
-    ``batch_size`` (frames per network pass), ``device``.
-    """
+    """Image goal: LPIPS between imagined frame(s) and the goal image (options: ``LPIPSScorer.Options``)."""
 
     scorer_id: ClassVar[str] = "lpips"
     goal_kind: ClassVar[str] = "image"
 
-    def __init__(self, alexnet: str | os.PathLike | None = None, heads: str | os.PathLike | None = None,
-                 frames: str = "last", size: int | None = None, batch_size: int = 256,
-                 device: str = "cpu") -> None:
-        if frames not in FRAMES:
-            raise ScorerError(f"scorer 'lpips': frames must be one of {FRAMES}, got {frames!r}")
-        if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < MIN_SIDE):
-            raise ScorerError(f"scorer 'lpips': size must be an integer >= {MIN_SIDE} or None, got {size!r}")
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ScorerError(f"scorer 'lpips': batch_size must be a positive integer, got {batch_size!r}")
-        self.frames, self.size, self.batch_size = frames, size, batch_size
-        self.device = torch.device(device)
-        self.net = load_lpips(alexnet, heads, self.device)
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        alexnet: str | None = option(None, "torchvision AlexNet checkpoint (none: the torch hub checkpoints dir)")
+        heads: str | None = option(None, "LPIPS v0.1 heads alex.pth (none: the hub dir or an installed lpips)")
+        frames: str = option("last", "the final imagined frame, or LPIPS averaged over all frames", choices=FRAMES)
+        size: int | None = option(None, "resize frames and goal to size x size first (needed below 31 px)",
+                                  min=MIN_SIDE)
+        batch_size: int = option(256, "frames per network pass", min=1)
+        device: str = option("cpu", "torch device")
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        o = self.options = self.make_options(options, values)
+        self.frames, self.size, self.batch_size = o.frames, o.size, o.batch_size
+        self.device = torch.device(o.device)
+        self.net = load_lpips(o.alexnet, o.heads, self.device)
 
     @classmethod
     def for_tests(cls, tmp_path: str | os.PathLike, **options: Any) -> LPIPSScorer:

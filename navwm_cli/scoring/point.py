@@ -33,12 +33,14 @@ A depth provider is any object with ``predict(rgb (B, H, W, 3) uint8) -> depth (
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.memory import DepthMap
+from navwm_cli.scoring.options import ScorerOptions, option
 
 DEPTH_SOURCES = ("auto", "imagination", "provider")
 
@@ -57,57 +59,37 @@ def clearance_penalty(depth: np.ndarray, min_clearance: float = 0.5, center: flo
     return np.maximum(min_clearance - central.mean(axis=(2, 3)), 0.0).mean(axis=1)
 
 
-def nearest_obstacle_penalty(depth: np.ndarray, clearance: float = 0.5, camera_height: float = 0.5,
-                             fov_deg: float = 90.0) -> np.ndarray:
-    """(N, L, H, W) z-depth metres -> (N,): mean over frames of how far the nearest obstacle
-    straight ahead falls inside ``clearance`` m (0 in the open, 1 at 0 m).
-
-    "Straight ahead" is the central half of the columns (about the robot's width at 0.5 m). A
-    pixel is an obstacle unless it is floor: below the horizon, the floor seen by a level camera
-    ``camera_height`` m up lies at z-depth camera_height * focal / (row - H / 2 + 0.5), and pixels
-    nearer than 85 % of that are obstacles (walls, and low furniture that the image centre would
-    miss). Unlike :func:`clearance_penalty`, the open floor in front of a wall does not dilute it.
-    NaN counts as 0 m (blocked).
-    """
-    H, W = depth.shape[-2:]
-    focal = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
-    rows = np.arange(H) - H / 2 + 0.5  # (H,) pixel rows from the horizon, + is down
-    floor = np.where(rows > 0, camera_height * focal / np.maximum(rows, 1e-6), np.inf)  # (H,)
-    ahead = np.nan_to_num(np.asarray(depth, dtype=np.float64)[..., W // 4: 3 * W // 4], nan=0.0)  # (N, L, H, w)
-    obstacle = ahead < 0.85 * floor[:, None]
-    nearest = np.where(obstacle, ahead, np.inf).reshape(*ahead.shape[:2], -1).min(axis=-1)  # (N, L)
-    return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
-
-
 class PointScorer(GoalScorer):
     """Point goal: end-point distance plus ``obstacle_weight`` times the central-depth clearance term."""
 
     scorer_id: ClassVar[str] = "point"
     goal_kind: ClassVar[str] = "point"
 
-    def __init__(self, distance_weight: float = 1.0, obstacle_weight: float = 1.0, min_clearance: float = 0.5,
-                 center: float = 0.5, depth_source: str = "auto", depth_provider: Any = None,
-                 memory: bool = True, map_resolution: float = 0.1, map_collision_weight: float = 1.0) -> None:
-        if not isinstance(memory, bool):
-            raise ScorerError(f"scorer 'point': memory must be true or false, got {memory!r}")
-        for name, value in [("distance_weight", distance_weight), ("obstacle_weight", obstacle_weight),
-                            ("min_clearance", min_clearance), ("map_collision_weight", map_collision_weight)]:
-            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
-                raise ScorerError(f"scorer 'point': {name} must be a finite number >= 0, got {value!r}")
-        if isinstance(center, bool) or not isinstance(center, int | float) or not 0 < center <= 1:
-            raise ScorerError(f"scorer 'point': center must be a fraction in (0, 1], got {center!r}")
-        if depth_source not in DEPTH_SOURCES:
-            raise ScorerError(f"scorer 'point': depth_source must be one of {DEPTH_SOURCES}, got {depth_source!r}")
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        distance_weight: float = option(1.0, "weight of the distance to the goal (metres)", min=0)
+        obstacle_weight: float = option(1.0, "weight of the central-depth obstacle term", min=0)
+        min_clearance: float = option(0.5, "metres: central depth nearer than this costs", min=0)
+        center: float = option(0.5, "the central fraction (height and width) of a frame the obstacle term averages",
+                               above=0, max=1)
+        depth_source: str = option("auto", "where the obstacle term's depth comes from", choices=DEPTH_SOURCES)
+        memory: bool = option(True, "measure the distance on the map of what the robot's depth frames have shown "
+                                    "(false: the paper's straight line)")
+        map_resolution: float = option(0.1, "metres per map cell", above=0)
+        map_collision_weight: float = option(1.0, "weight of the share of waypoints inside mapped obstacles", min=0)
+
+    def __init__(self, options: ScorerOptions | None = None, *, depth_provider: Any = None, **values: Any) -> None:
+        o = self.options = self.make_options(options, values)
         if depth_provider is not None and not (hasattr(depth_provider, "predict") or callable(depth_provider)):
             raise ScorerError("scorer 'point': depth_provider must have predict(rgb (B, H, W, 3) uint8) -> "
                               f"(B, H, W) metres, or be such a callable; got {type(depth_provider).__name__}")
-        if depth_source == "provider" and depth_provider is None and obstacle_weight > 0:
+        if o.depth_source == "provider" and depth_provider is None and o.obstacle_weight > 0:
             raise ScorerError("scorer 'point': depth_source='provider' but no depth_provider was given")
-        self.distance_weight, self.obstacle_weight = float(distance_weight), float(obstacle_weight)
-        self.min_clearance, self.center = float(min_clearance), float(center)
-        self.depth_source, self.depth_provider = depth_source, depth_provider
-        self.map_collision_weight = float(map_collision_weight)
-        self.map = DepthMap(resolution=map_resolution) if memory else None
+        self.distance_weight, self.obstacle_weight = o.distance_weight, o.obstacle_weight
+        self.min_clearance, self.center = o.min_clearance, o.center
+        self.depth_source, self.depth_provider = o.depth_source, depth_provider
+        self.map_collision_weight = o.map_collision_weight
+        self.map = DepthMap(resolution=o.map_resolution) if o.memory else None
 
     def reset(self) -> None:
         if self.map is not None:

@@ -27,10 +27,10 @@ from typing import Any, Protocol
 
 import torch
 
+from navwm_cli import checkpoint as ckpt
 from navwm_cli.config import TrainSection
 from navwm_cli.data.format import append_json_line
 from navwm_cli.errors import NavwmError
-from navwm_cli import checkpoint as ckpt
 
 log = logging.getLogger(__name__)
 

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
 from navwm_cli.config import Config, ModelSection, ObjectiveSection
 from navwm_cli.data import format as fmt
@@ -36,7 +37,6 @@ from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.models import build_model
 from navwm_cli.models.prior import GeometricPrior, geometric_prior, prior_channels
 from navwm_cli.objectives import OBJECTIVES, ShortcutConfig, ShortcutObjective, sample
-from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 
 
 def build_codec(section: ModelSection) -> Codec:

@@ -1,0 +1,190 @@
+"""Scorer specs: the command line's short form, parsed in this one place into typed options.
+
+A spec is a weighted sum of registered scorers and episode terms, each ``ID`` or
+``ID:key=value,key=value`` with an optional ``WEIGHT*`` in front, joined by ``+``::
+
+    lpips
+    latent-l2:pool=8 + 0.4*clearance + 0.05*revisit:radius=0.3 + avoid-seen
+
+:meth:`ScorerSpec.parse` splits the text; :func:`build_scorer` turns each part into an instance:
+a class with an ``Options`` dataclass gets its values parsed as those types (a bad one is an
+error naming the scorer, the option, the value and what is allowed); a third-party class without
+one gets keyword arguments read as JSON (numbers, true/false) or strings, as before typed options.
+One part of weight 1 is that scorer itself; anything more is a
+:class:`~navwm_cli.scoring.combine.WeightedScorer` (the one way scorers combine).
+
+The older form that put episode terms among a scorer's options is still read, and means the same
+costs, bit for bit: ``revisit=W`` and ``revisit_radius=R`` become ``+ W*revisit:radius=R``,
+``avoid_seen=W`` becomes ``+ W*avoid-seen``, and on a scorer that has no such options of its own
+(``latent-l2``, ``distance``) ``obstacle_weight=W`` and ``min_clearance=C`` become
+``+ W*clearance:min_clearance=C``; the terms follow the scorer in that order. So
+``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1`` is
+``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from navwm_cli.scoring.base import ScorerError
+from navwm_cli.scoring.options import format_value
+
+# older option -> (term id, the term's option or "weight")
+LEGACY_TERM_OPTIONS = {
+    "obstacle_weight": ("clearance", "weight"), "min_clearance": ("clearance", "min_clearance"),
+    "revisit": ("revisit", "weight"), "revisit_radius": ("revisit", "radius"),
+    "avoid_seen": ("avoid-seen", "weight"),
+}
+_TERM_ORDER = ("clearance", "revisit", "avoid-seen")  # the nesting order the older form implied
+_ALWAYS_TERMS = ("revisit", "revisit_radius", "avoid_seen")  # read as terms even for a scorer without Options
+# a '+' that starts a new part: the next part begins with an id, or a weight and '*'
+_SPLIT = re.compile(r"\+(?=\s*(?:[0-9.]+(?:[eE][-+]?[0-9]+)?\s*\*\s*)?[A-Za-z])")
+_PART = re.compile(r"^\s*(?:(?P<weight>[^*:]+?)\s*\*\s*)?(?P<id>[A-Za-z][\w.-]*)\s*(?::(?P<options>.*))?$", re.S)
+
+
+@dataclass(frozen=True)
+class TermSpec:
+    """One part of a spec: ``weight * scorer_id:options``; option values are strings as typed, or Python values."""
+
+    scorer_id: str
+    weight: float = 1.0
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        short = f"{self.weight:g}"
+        head = "" if self.weight == 1.0 else f"{short if float(short) == self.weight else repr(self.weight)}*"
+        opts = ",".join(f"{k}={format_value(v)}" for k, v in self.options.items())
+        return f"{head}{self.scorer_id}" + (f":{opts}" if opts else "")
+
+
+@dataclass(frozen=True)
+class ScorerSpec:
+    """A weighted sum of scorers and terms (module docstring); ``str()`` gives the short form back."""
+
+    terms: tuple[TermSpec, ...]
+
+    def __str__(self) -> str:
+        return " + ".join(str(t) for t in self.terms)
+
+    @classmethod
+    def parse(cls, text: str) -> ScorerSpec:
+        """``"ID"``, ``"ID:key=value,..."``, or several ``[WEIGHT*]ID[:...]`` joined by ``+``."""
+        if not isinstance(text, str) or not text.strip():
+            raise ScorerError(f"--scorer {text!r}: give a scorer id such as lpips or latent-l2:pool=8")
+        return cls(tuple(_parse_part(text, part) for part in _SPLIT.split(text)))
+
+
+def _parse_part(spec: str, part: str) -> TermSpec:
+    m = _PART.match(part)
+    if m is None:
+        raise ScorerError(f"--scorer {spec!r}: {part.strip()!r} is not [WEIGHT*]ID[:key=value,...]")
+    weight = 1.0
+    if m["weight"] is not None:
+        try:
+            weight = float(m["weight"])
+        except ValueError:
+            weight = math.nan
+        if not math.isfinite(weight):
+            raise ScorerError(f"--scorer {spec!r}: the weight {m['weight'].strip()!r} of {m['id']} is not a number")
+    options: dict[str, str] = {}
+    for item in (p for p in (m["options"] or "").split(",") if p.strip()):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ScorerError(f"--scorer {spec!r}: option {item.strip()!r} of {m['id']} is not key=value")
+        options[key.strip()] = value.strip()
+    return TermSpec(m["id"], weight, options)
+
+
+def expand_legacy(spec: ScorerSpec, scorers: Mapping[str, type]) -> ScorerSpec:
+    """The spec with the older form's term options (module docstring) moved into terms of their own."""
+    out: list[TermSpec] = []
+    for term in spec.terms:
+        cls = scorers.get(term.scorer_id)
+        own = _option_names(cls) if cls is not None else None
+        moved: dict[str, dict[str, Any]] = {}
+        kept = {}
+        for key, value in term.options.items():
+            legacy = key in LEGACY_TERM_OPTIONS and (key in _ALWAYS_TERMS if own is None else key not in own)
+            if legacy and getattr(cls, "goal_kind", "any") != "any":
+                target, name = LEGACY_TERM_OPTIONS[key]
+                moved.setdefault(target, {})[name] = value
+            else:
+                kept[key] = value
+        out.append(TermSpec(term.scorer_id, term.weight, kept))
+        for target in _TERM_ORDER:
+            if target in moved:
+                opts = dict(moved[target])
+                weight = _legacy_weight(spec, term.scorer_id, opts.pop("weight", 0.0))
+                out.append(TermSpec(target, weight * term.weight, opts))
+    return ScorerSpec(tuple(out))
+
+
+def _legacy_weight(spec: ScorerSpec, owner: str, value: Any) -> float:
+    try:
+        weight = float(value)
+    except (TypeError, ValueError):
+        weight = math.nan
+    if isinstance(value, bool) or not math.isfinite(weight) or weight < 0:
+        raise ScorerError(f"--scorer {str(spec)!r}: a term weight on {owner} must be a finite number >= 0, "
+                          f"got {value!r}")
+    return weight
+
+
+def _option_names(cls: type) -> set[str] | None:
+    options = getattr(cls, "Options", None)
+    if options is None:
+        return None
+    import dataclasses
+
+    return {f.name for f in dataclasses.fields(options)}
+
+
+def instantiate(cls: type, options: Mapping[str, Any]) -> Any:
+    """``cls`` built from a part's options: parsed into ``cls.Options`` where it has one, else as JSON kwargs."""
+    if getattr(cls, "Options", None) is not None:
+        return cls(**cls.Options.parse(dict(options)).values())
+    values = {k: _json_or_text(v) for k, v in options.items()}
+    try:
+        return cls(**values)
+    except TypeError as exc:  # a plugin without Options: its constructor is the only list of options
+        raise ScorerError(f"scorer {getattr(cls, 'scorer_id', cls.__name__)!r}: bad options {values}: {exc}") from None
+
+
+def _json_or_text(value: Any) -> Any:
+    if not isinstance(value, str):
+        return value
+    try:
+        return json.loads(value)
+    except json.JSONDecodeError:
+        return value
+
+
+def build_scorer(spec: str | ScorerSpec, goal_kind: str, scorers: Mapping[str, type]) -> Any:
+    """The scorer a spec names, for goals of ``goal_kind``; ``scorers`` is the plugin registry's table."""
+    parsed = ScorerSpec.parse(spec) if isinstance(spec, str) else spec
+    for term in parsed.terms:
+        if term.scorer_id not in scorers:
+            known = ", ".join(f"{k} ({v.goal_kind})" for k, v in sorted(scorers.items())) or "none"
+            raise ScorerError(f"--scorer {term.scorer_id!r} is not registered; registered scorers and terms: {known}")
+        kind = scorers[term.scorer_id].goal_kind
+        if kind not in (goal_kind, "any"):
+            raise ScorerError(f"--scorer {term.scorer_id!r} scores {kind} goals, but a {goal_kind} goal was given")
+    if all(scorers[t.scorer_id].goal_kind == "any" for t in parsed.terms):
+        raise ScorerError(f"--scorer {str(parsed)!r} has only episode terms: add a scorer of {goal_kind} goals "
+                          f"(e.g. {_example(goal_kind)} + {parsed})")
+    expanded = expand_legacy(parsed, scorers)
+    parts = [(instantiate(scorers[t.scorer_id], t.options), t.weight) for t in expanded.terms]
+    if len(parts) == 1 and parts[0][1] == 1.0:
+        return parts[0][0]
+    from navwm_cli.scoring.combine import WeightedScorer
+
+    return WeightedScorer(parts, name=str(expanded))
+
+
+def _example(goal_kind: str) -> str:
+    return {"image": "latent-l2", "point": "point", "text": "siglip"}.get(goal_kind, "a scorer")

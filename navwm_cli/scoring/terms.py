@@ -1,0 +1,165 @@
+"""Episode-level terms: goal-free costs that any scorer can be summed with.
+
+A term scores the N imagined candidates without looking at the goal, from what the episode has
+shown so far (the robot's real frames, passed to ``observe``) or from the imagined depth. It is
+registered like a scorer (``register_scorers``) with ``goal_kind = "any"``, has typed ``Options``
+like one, and is combined with a scorer in the one way scorers combine, a weighted sum
+(:class:`~navwm_cli.scoring.combine.WeightedScorer`; on the command line
+``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``). Built in:
+
+- ``clearance``: how far the nearest non-floor point straight ahead in each imagined depth frame
+  falls inside ``min_clearance`` m, 0 to 1, averaged over the frames
+  (:func:`nearest_obstacle_penalty`); 0 where the imagination has no depth. Keeps the robot off
+  walls while an image cost matches the view (the camera's height and field of view are the last
+  ``observe``d robot's, else the default robot's).
+- ``revisit``: the :class:`~navwm_cli.scoring.memory.VisitMemory` density at each candidate's end,
+  one Gaussian bump of ``radius`` m for every plan made at a place this episode. A cost with a
+  false minimum (an image goal matched by a look-alike view) otherwise holds the robot there for
+  the rest of its budget; with it the robot moves on after a few plans and keeps searching.
+- ``avoid-seen``: the fraction of a candidate's waypoints, from the first one that drives into an
+  obstacle the robot's real depth frames have shown (the ``point`` scorer's
+  :class:`~navwm_cli.scoring.memory.DepthMap`), to its end. A world model's imagined depth may not
+  stop it at a wall; the map of what was really seen does.
+
+The ``point`` scorer keeps its own obstacle term (the paper's central-depth clearance, with depth
+from a depth provider where the world model imagines none); it is part of that scorer's cost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from navwm_cli.scoring.base import GoalScorer, Imagination
+from navwm_cli.scoring.memory import DepthMap, VisitMemory
+from navwm_cli.scoring.options import ScorerOptions, option
+from navwm_cli.sim.robot import RobotConfig
+
+
+def nearest_obstacle_penalty(depth: np.ndarray, clearance: float = 0.5, camera_height: float = 0.5,
+                             fov_deg: float = 90.0) -> np.ndarray:
+    """(N, L, H, W) z-depth metres -> (N,): mean over frames of how far the nearest obstacle
+    straight ahead falls inside ``clearance`` m (0 in the open, 1 at 0 m).
+
+    "Straight ahead" is the central half of the columns (about the robot's width at 0.5 m). A
+    pixel is an obstacle unless it is floor: below the horizon, the floor seen by a level camera
+    ``camera_height`` m up lies at z-depth camera_height * focal / (row - H / 2 + 0.5), and pixels
+    nearer than 85 % of that are obstacles (walls, and low furniture that the image centre would
+    miss). Unlike the ``point`` scorer's central-depth term, the open floor in front of a wall does
+    not dilute it. NaN counts as 0 m (blocked).
+    """
+    H, W = depth.shape[-2:]
+    focal = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
+    rows = np.arange(H) - H / 2 + 0.5  # (H,) pixel rows from the horizon, + is down
+    floor = np.where(rows > 0, camera_height * focal / np.maximum(rows, 1e-6), np.inf)  # (H,)
+    ahead = np.nan_to_num(np.asarray(depth, dtype=np.float64)[..., W // 4: 3 * W // 4], nan=0.0)  # (N, L, H, w)
+    obstacle = ahead < 0.85 * floor[:, None]
+    nearest = np.where(obstacle, ahead, np.inf).reshape(*ahead.shape[:2], -1).min(axis=-1)  # (N, L)
+    return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
+
+
+class EpisodeTerm(GoalScorer):
+    """Base of the goal-free terms: ``score`` ignores the goal, ``encode_goal`` returns None.
+
+    Subclasses set ``scorer_id`` and ``Options`` and implement ``penalty``; those with a memory
+    override ``forget`` and ``remember``.
+    """
+
+    goal_kind: ClassVar[str] = "any"
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        self.options = self.make_options(options, values)
+        self.robot: Any = RobotConfig()  # camera geometry; updated by observe
+
+    def encode_goal(self, goal: Any = None) -> None:
+        return None
+
+    def reset(self) -> None:
+        self.forget()
+
+    def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        self.robot = robot
+        self.remember(depth, pose, robot)
+
+    def score(self, imagination: Imagination, goal_state: Any = None) -> np.ndarray:
+        return self.penalty(imagination)
+
+    def forget(self) -> None:
+        """A new episode: drop the memory (nothing by default)."""
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """A real frame before a plan step (nothing by default)."""
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Clearance(EpisodeTerm):
+    """:func:`nearest_obstacle_penalty` of the imagined depth (0 where there is none)."""
+
+    scorer_id: ClassVar[str] = "clearance"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        min_clearance: float = option(0.5, "metres: an obstacle nearer than this straight ahead costs", above=0)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        if imagination.depth is None:
+            return np.zeros(len(imagination))
+        return nearest_obstacle_penalty(np.asarray(imagination.depth), self.options.min_clearance,
+                                        float(self.robot.camera_height), float(self.robot.fov_deg))
+
+
+class Revisit(EpisodeTerm):
+    """The visit density at each candidate's end point."""
+
+    scorer_id: ClassVar[str] = "revisit"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        radius: float = option(0.3, "metres: the width of the bump each plan leaves where it was made", above=0)
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        super().__init__(options, **values)
+        self.visits = VisitMemory(self.options.radius)
+
+    def forget(self) -> None:
+        self.visits.reset()
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        self.visits.add(pose)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        return self.visits.density(imagination.endpoints_odom())
+
+
+class AvoidSeen(EpisodeTerm):
+    """The share of each candidate's waypoints, from its first drive into a seen obstacle on."""
+
+    scorer_id: ClassVar[str] = "avoid-seen"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        pass
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        super().__init__(options, **values)
+        self.map = DepthMap()
+
+    def forget(self) -> None:
+        self.map.reset()
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        if depth is not None:
+            self.map.integrate(depth, pose, robot)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        if not self.map.occupied.any():
+            return np.zeros(len(imagination))
+        hit = np.maximum.accumulate(self.map.entering(imagination.path_odom()), axis=1)  # (N, L) from the first hit on
+        return hit.mean(axis=1)
+
+
+TERMS = [Clearance, Revisit, AvoidSeen]
