@@ -1,11 +1,15 @@
 """Plugin discovery and the registries built from it.
 
-Built-in parts (the apartment simulator, later the codecs and scorers) use the
-same hooks as third-party plugins. Third-party plugins are the ``navwm``
-entry points of installed distributions, loaded on first use.
-``NAVWM_LOAD_PLUGINS`` restricts which: a comma-separated list of entry-point
-or distribution names; the empty string loads none (the escape hatch for a
-broken plugin). Built-ins always load.
+Built-in parts (the apartment simulator, the codecs, the scorers and terms) use
+the same hooks and the same mechanism as third-party plugins: navwm's own
+``navwm`` entry point ``navwm_builtins = "navwm_cli.builtins"`` (pyproject.toml)
+is loaded like any other. Only where navwm's package metadata is missing (the
+package imported from a source tree that was never installed) is
+``navwm_cli.builtins`` imported directly instead, so that navwm still works.
+Third-party plugins are the other ``navwm`` entry points of installed
+distributions, loaded on first use. ``NAVWM_LOAD_PLUGINS`` restricts which: a
+comma-separated list of entry-point or distribution names; the empty string
+loads none (the escape hatch for a broken plugin). Built-ins always load.
 """
 
 from __future__ import annotations
@@ -72,34 +76,44 @@ def _dist_of(ep: md.EntryPoint) -> tuple[str, str]:
 
 def _load_into(pm: pluggy.PluginManager) -> list[PluginInfo]:
     infos: list[PluginInfo] = []
+    entry_points = list(md.entry_points(group=GROUP))
     own_version = md.version("navwm") if _installed() else "dev"
     for name, mod_name in BUILTIN_MODULES.items():
-        pm.register(importlib.import_module(mod_name), name=name)
+        ep = next((e for e in entry_points if e.name == name), None)
+        if ep is not None:
+            module = _load_entry_point(ep, *_dist_of(ep))
+        else:  # no package metadata (a source tree that was never installed): the module itself
+            log.debug("no %r entry point in group %r; importing %s directly", name, GROUP, mod_name)
+            module = importlib.import_module(mod_name)
+        pm.register(module, name=name)
         infos.append(PluginInfo(name, "navwm", own_version, True))
     allowed = _allowed()
-    for ep in md.entry_points(group=GROUP):
+    for ep in entry_points:
         dist_name, version = _dist_of(ep)
-        if ep.value in BUILTIN_MODULES.values():
-            continue  # our own entry point: already registered above
+        if ep.name in BUILTIN_MODULES:
+            continue  # ours: registered above
         if allowed is not None and ep.name not in allowed and dist_name not in allowed:
             log.debug("skipping plugin %s (NAVWM_LOAD_PLUGINS)", ep.name)
             continue
         if pm.get_plugin(ep.name) is not None:
             raise PluginError(f"two plugins are named {ep.name!r} (one from distribution {dist_name!r})")
-        try:
-            module = ep.load()
-        except Exception as exc:  # a plugin's import can fail in any way
-            raise PluginError(
-                f"plugin {ep.name!r} (distribution {dist_name} {version}) failed to import: "
-                f"{exc.__class__.__name__}: {exc}. Set NAVWM_LOAD_PLUGINS='' to start without it."
-            ) from exc
-        pm.register(module, name=ep.name)
+        pm.register(_load_entry_point(ep, dist_name, version), name=ep.name)
         infos.append(PluginInfo(ep.name, dist_name, version, False))
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as exc:
         raise PluginError(f"plugin {exc.plugin!r} implements a hook navwm does not have: {exc}") from None
     return infos
+
+
+def _load_entry_point(ep: md.EntryPoint, dist_name: str, version: str) -> Any:
+    try:
+        return ep.load()
+    except Exception as exc:  # a plugin's import can fail in any way
+        raise PluginError(
+            f"plugin {ep.name!r} (distribution {dist_name} {version}) failed to import: "
+            f"{exc.__class__.__name__}: {exc}. Set NAVWM_LOAD_PLUGINS='' to start without it."
+        ) from exc
 
 
 def _installed() -> bool:

@@ -57,6 +57,30 @@ def test_builtins_register_the_apartment_env():
     assert builtin.hooks == ["register_codecs", "register_envs", "register_scorers"]
 
 
+def test_builtins_load_through_their_entry_point(monkeypatch):
+    """navwm's own plugin is the ``navwm_builtins`` entry point, loaded like a third party's."""
+    import importlib.metadata as md
+    import types
+
+    from navwm_cli import hookimpl
+
+    fake = types.ModuleType("fake_navwm_builtins")
+    fake.register_envs = hookimpl(lambda register: register("fakehouse", lambda name, **kw: None))
+    monkeypatch.setitem(sys.modules, "fake_navwm_builtins", fake)
+    monkeypatch.setattr(plugins.md, "entry_points", lambda group: [
+        md.EntryPoint("navwm_builtins", "fake_navwm_builtins", group)])
+    reg = plugins.get_registry()
+    assert "fakehouse" in reg.envs and "apartment" not in reg.envs  # what the entry point named, nothing else
+    assert [p.name for p in reg.plugins if p.builtin] == ["navwm_builtins"]
+
+
+def test_builtins_load_without_package_metadata(monkeypatch):
+    """A source tree that was never installed has no entry points: the built-ins are imported directly."""
+    monkeypatch.setattr(plugins.md, "entry_points", lambda group: [])
+    reg = plugins.get_registry()
+    assert "apartment" in reg.envs and "latent-l2" in reg.scorers
+
+
 def test_entry_point_plugin_is_loaded(site):
     install_fake(site, "navwm-fake", "navwm_fake", SCORER.format(sid="fake"))
     reg = plugins.get_registry()
