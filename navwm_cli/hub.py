@@ -1,8 +1,13 @@
-"""Offline Hugging Face model resolution, shared by every part that loads transformers weights.
+"""Where local weights live, shared by every part that loads them (scorers, metrics, plugins).
 
-Nothing here downloads: a model is a local ``save_pretrained`` directory or a model id that is
-already in the Hugging Face cache, and ``from_pretrained`` always runs with
-``local_files_only=True``. Errors name the directory, or the model id and the cache looked in.
+Nothing here downloads. Two kinds of weights:
+
+- Hugging Face models: a local ``save_pretrained`` directory or a model id that is already in
+  the Hugging Face cache; ``from_pretrained`` always runs with ``local_files_only=True``. Errors
+  name the directory, or the model id and the cache looked in.
+- single checkpoint files (LPIPS' AlexNet, Inception, I3D): ``hub_checkpoints_dir()`` (torch's
+  own rule), read by ``read_state_dict`` and checked key by key against the network that wants
+  them by ``take_entries``; errors are of the caller's class and name the file.
 """
 
 from __future__ import annotations
@@ -15,6 +20,46 @@ from pathlib import Path
 from typing import Any
 
 from navwm_cli.errors import NavwmError
+
+
+def hub_checkpoints_dir() -> Path:
+    """``$TORCH_HOME/hub/checkpoints`` (torch's own rule, default ``~/.cache/torch/hub/checkpoints``)."""
+    import torch
+
+    return Path(torch.hub.get_dir()) / "checkpoints"
+
+
+def read_state_dict(path: Path, what: str, error: type[Exception] = NavwmError) -> dict[str, Any]:
+    """The tensors in a ``.safetensors`` or torch checkpoint file (a ``{"state_dict": ...}`` unwrapped);
+    ``error`` (naming ``what`` and the file) when it cannot be read or holds no state dict."""
+    import torch
+
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+
+            sd = load_file(str(path))
+        else:
+            sd = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a corrupt or foreign file can fail in many ways
+        raise error(f"cannot read {what} from {path}: {exc.__class__.__name__}: {exc}") from exc
+    if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
+        sd = sd["state_dict"]
+    if not isinstance(sd, dict):
+        raise error(f"{path} does not hold a state dict ({what}); got {type(sd).__name__}")
+    return sd
+
+
+def take_entries(sd: dict[str, Any], want: dict[str, Any], path: Path, what: str,
+                 error: type[Exception] = NavwmError) -> dict[str, Any]:
+    """The entries of ``sd`` that ``want`` names, checked for presence and shape (``error`` otherwise)."""
+    missing = sorted(k for k in want if k not in sd)
+    if missing:
+        raise error(f"{path} is not {what}: it lacks {missing[:4]}{' ...' if len(missing) > 4 else ''}")
+    for k, ref in want.items():
+        if tuple(sd[k].shape) != tuple(ref.shape):
+            raise error(f"{path}: {k} has shape {tuple(sd[k].shape)}, expected {tuple(ref.shape)} ({what})")
+    return {k: sd[k] for k in want}
 
 
 class ModelNotFoundError(NavwmError):

@@ -96,7 +96,7 @@ def test_a_line_that_does_not_fit_leaves_the_file_as_it_was(tmp_path):
     probe = (
         "import json, sys\n"
         "from pathlib import Path\n"
-        "from navwm_cli.data.format import append_json_line\n"
+        "from navwm_cli.jsonl import append_json_line\n"
         "from navwm_cli.errors import OutputError\n"
         f"path = Path({str(full / 'records.jsonl')!r})\n"
         "append_json_line(path, {'step': 1}, sync=True)\n"

@@ -11,8 +11,8 @@ import torch
 from navwm_cli.config import load_config
 from navwm_cli.data import format as fmt
 from navwm_cli.data.windows import relative_actions
-from navwm_cli.evaluation.distance import distance_quality, rank_correlation
 from navwm_cli.evaluation.navigation import Method, parse_method
+from navwm_cli.metrics.distance import distance_quality, rank_correlation
 from navwm_cli.training.policy import GoalSampler, PolicyTask
 from tests.test_cli import navwm
 

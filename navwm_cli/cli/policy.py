@@ -72,7 +72,7 @@ def distance(
     from navwm_cli.config import load_config_dict
     from navwm_cli.data.collect import expand_datasets
     from navwm_cli.errors import ConfigError
-    from navwm_cli.evaluation.distance import distance_quality, pixel_distance
+    from navwm_cli.metrics.distance import distance_quality, pixel_distance
     from navwm_cli.training.policy import GoalSampler
     from navwm_cli.world.policy import GoalNetwork
 

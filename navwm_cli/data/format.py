@@ -19,7 +19,7 @@ import json
 import os
 import pickle
 import shutil
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from PIL import Image
 
 from navwm_cli.data.safepickle import safe_load
 from navwm_cli.errors import DataError, OutputError
+from navwm_cli.jsonl import append_json_line, json_lines  # noqa: F401 (re-exported: their home before jsonl.py)
 
 TRAJ_DATA = "traj_data.pkl"
 DEPTH_FILE = "depth.npz"
@@ -121,27 +122,6 @@ def write_trajectory(
         shutil.rmtree(final)
     os.replace(tmp, final)
     return final
-
-
-def append_json_line(path: str | Path, value: Any, sync: bool = False) -> None:
-    """Append ``value`` as one JSON line (``sync``: fsync it); a write that fails (a full disk) leaves
-    the file as it was, without a half-written line, and raises :class:`OutputError` naming it."""
-    path = Path(path)
-    line = (json.dumps(value) + "\n").encode("utf-8")
-    with path.open("ab") as f:
-        size = f.tell()
-        try:
-            f.write(line)
-            f.flush()
-            if sync:
-                os.fsync(f.fileno())
-        except OSError as exc:
-            try:
-                f.truncate(size)
-            except OSError:
-                pass  # a torn line is repaired on the next read
-            raise OutputError(f"{path}: could not append a line ({exc.strerror or exc}); is the disk full? "
-                              "Every line before it is intact") from None
 
 
 def read_traj_data(traj_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -321,19 +301,3 @@ def clean_partial(root: str | Path) -> list[str]:
                 shutil.rmtree(p) if p.is_dir() else p.unlink()
                 removed.append(p.name)
     return removed
-
-
-def json_lines(path: str | Path, text: str | None = None) -> Iterator[tuple[int, Any]]:
-    """(line number, decoded value) of each non-blank line of a JSON-lines file (or its ``text``).
-
-    A line that is not JSON is a ``DataError`` naming the file and line.
-    """
-    path = Path(path)
-    text = path.read_text(encoding="utf-8") if text is None else text
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            yield number, json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise DataError(f"{path}:{number}: not valid JSON ({exc.msg})") from None

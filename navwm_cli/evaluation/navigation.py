@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.data.format import append_json_line, json_lines
 from navwm_cli.errors import ConfigError, DataError
+from navwm_cli.jsonl import append_json_line, json_lines
 from navwm_cli.metrics.navigation import summarize
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode

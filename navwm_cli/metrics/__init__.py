@@ -35,7 +35,7 @@ def find_weight_file(what: str, filename: str, explicit: str | os.PathLike | Non
 
     Raises MetricError naming the file, every place looked in, where to get it and how to pass it.
     """
-    from navwm_cli.scoring.lpips import hub_checkpoints_dir
+    from navwm_cli.hub import hub_checkpoints_dir
 
     hub = hub_checkpoints_dir()
     places = [Path(explicit).expanduser()] if explicit is not None else [d / filename for d in (hub, *extra_dirs)]
@@ -54,15 +54,11 @@ def load_state_dict_into(net: Any, path: Path, what: str, layout: str) -> None:
     Extra entries in the file (a classifier the metric does not use) are ignored; a missing entry
     or a wrong shape is a MetricError naming the file and the key.
     """
-    from navwm_cli.scoring.base import ScorerError
-    from navwm_cli.scoring.lpips import _read_state_dict, _take
+    from navwm_cli.hub import read_state_dict, take_entries
 
     want = {k: v for k, v in net.state_dict().items() if not k.endswith("num_batches_tracked")}
-    try:
-        sd = _take(_read_state_dict(path, what), want, path, layout)
-    except ScorerError as exc:
-        raise MetricError(str(exc)) from None
-    net.load_state_dict(sd, strict=False)
+    net.load_state_dict(take_entries(read_state_dict(path, what, MetricError), want, path, layout, MetricError),
+                        strict=False)
 
 
 __all__ = ["GENERATION_METRICS", "HIGHER_IS_BETTER", "MetricError", "find_weight_file", "load_state_dict_into"]

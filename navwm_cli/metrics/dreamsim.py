@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 
 
 def default_dreamsim_dir() -> Path:
-    from navwm_cli.scoring.lpips import hub_checkpoints_dir
+    from navwm_cli.hub import hub_checkpoints_dir
 
     return hub_checkpoints_dir().parent / "dreamsim"
 

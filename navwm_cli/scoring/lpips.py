@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from navwm_cli.codecs.base import CodecError, images_from_uint8
+from navwm_cli.hub import hub_checkpoints_dir, read_state_dict, take_entries
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
 from navwm_cli.scoring.lpips_testdata import ALEXNET_FILE, HEADS_FILE, TAP_CHANNELS
 from navwm_cli.scoring.options import ScorerOptions, option
@@ -142,11 +143,6 @@ def lpips_input(images: np.ndarray) -> torch.Tensor:
 # weights
 
 
-def hub_checkpoints_dir() -> Path:
-    """``$TORCH_HOME/hub/checkpoints`` (torch's own rule, default ``~/.cache/torch/hub/checkpoints``)."""
-    return Path(torch.hub.get_dir()) / "checkpoints"
-
-
 def _lpips_package_weights() -> Path | None:
     """``<site-packages>/lpips/weights/v0.1`` of an installed lpips package, found without importing it."""
     try:
@@ -184,46 +180,18 @@ def find_lpips_weights(alexnet: str | os.PathLike | None = None,
     return wanted[0][3], wanted[1][3]  # type: ignore[return-value]
 
 
-def _read_state_dict(path: Path, what: str) -> dict[str, torch.Tensor]:
-    try:
-        if path.suffix == ".safetensors":
-            from safetensors.torch import load_file
-
-            sd = load_file(str(path))
-        else:
-            sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a corrupt or foreign file can fail in many ways
-        raise ScorerError(f"cannot read {what} from {path}: {exc.__class__.__name__}: {exc}") from exc
-    if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
-        sd = sd["state_dict"]
-    if not isinstance(sd, dict):
-        raise ScorerError(f"{path} does not hold a state dict ({what}); got {type(sd).__name__}")
-    return sd
-
-
-def _take(sd: dict[str, torch.Tensor], want: dict[str, torch.Tensor], path: Path, what: str) -> dict[str, torch.Tensor]:
-    """The entries of ``sd`` that ``want`` names, checked for presence and shape."""
-    missing = sorted(k for k in want if k not in sd)
-    if missing:
-        raise ScorerError(f"{path} is not {what}: it lacks {missing[:4]}{' ...' if len(missing) > 4 else ''}")
-    for k, ref in want.items():
-        if tuple(sd[k].shape) != tuple(ref.shape):
-            raise ScorerError(f"{path}: {k} has shape {tuple(sd[k].shape)}, expected {tuple(ref.shape)} ({what})")
-    return {k: sd[k] for k in want}
-
-
 def load_lpips(alexnet: str | os.PathLike | None = None, heads: str | os.PathLike | None = None,
                device: str | torch.device = "cpu") -> LPIPSAlex:
     """Build LPIPSAlex from the torchvision AlexNet checkpoint (``features.*``) and the LPIPS heads."""
     alex_path, heads_path = find_lpips_weights(alexnet, heads)
     net = LPIPSAlex()
     own = net.state_dict()
-    feats = _take(_read_state_dict(alex_path, "AlexNet features"),
-                  {k: v for k, v in own.items() if k.startswith("features.")}, alex_path,
-                  "a torchvision AlexNet checkpoint (features.*)")
-    lins = _take(_read_state_dict(heads_path, "LPIPS heads"),
-                 {k: v for k, v in own.items() if k.startswith("lin")}, heads_path,
-                 "an LPIPS v0.1 AlexNet heads file (lin0.model.1.weight ...)")
+    feats = take_entries(read_state_dict(alex_path, "AlexNet features", ScorerError),
+                         {k: v for k, v in own.items() if k.startswith("features.")}, alex_path,
+                         "a torchvision AlexNet checkpoint (features.*)", ScorerError)
+    lins = take_entries(read_state_dict(heads_path, "LPIPS heads", ScorerError),
+                        {k: v for k, v in own.items() if k.startswith("lin")}, heads_path,
+                        "an LPIPS v0.1 AlexNet heads file (lin0.model.1.weight ...)", ScorerError)
     net.load_state_dict({**feats, **lins}, strict=True)
     return net.to(device)
 

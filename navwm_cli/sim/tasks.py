@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.data.format import json_lines
 from navwm_cli.errors import DataError, SimError
+from navwm_cli.jsonl import json_lines
 from navwm_cli.sim.env import NavEnv, RobotConfig, disk_hits_boxes
 from navwm_cli.sim.expert import geodesic_distance, planning_grid
 from navwm_cli.sim.scene import ApartmentSpec, SceneObject

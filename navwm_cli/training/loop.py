@@ -29,8 +29,8 @@ import torch
 
 from navwm_cli import checkpoint as ckpt
 from navwm_cli.config import TrainSection
-from navwm_cli.data.format import append_json_line
 from navwm_cli.errors import NavwmError
+from navwm_cli.jsonl import append_json_line
 
 log = logging.getLogger(__name__)
 

@@ -197,7 +197,7 @@ class PolicyTask:
         """Distance quality of the EMA model on the test split (a fixed set of pairs)."""
         if self._probe_sampler is None:
             return {}
-        from navwm_cli.evaluation.distance import distance_quality
+        from navwm_cli.metrics.distance import distance_quality
 
         q = distance_quality(ema, self._probe_sampler, pairs=self.cfg.train.probe_windows * 4, seed=1234)
         return {f"probe_{k}": v for k, v in q.items() if k in ("spearman", "pair_accuracy", "mae")}
