@@ -33,8 +33,6 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 SETS = {"a": (4, 64), "b": (4, 96)}  # name: (images, side); both are resized to 299 by the network
-HEAD = 8  # leading feature values stored per image
-PROJECTIONS = 8  # random projections of each 2048-d feature stored per image
 
 
 def load_testdata():
@@ -43,19 +41,6 @@ def load_testdata():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def projection_matrix(seed: int) -> np.ndarray:
-    """(2048, PROJECTIONS) float64 in [-1, 1], the same in navwm's test."""
-    return 2.0 * np.random.default_rng(seed + 1000).random((2048, PROJECTIONS)) - 1.0
-
-
-def gaussian_case(seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Two (400, 16) sample sets with full-rank, different covariances and a mean shift."""
-    rng = np.random.default_rng(seed + 2000)
-    x = (rng.random((400, 16)) - 0.5) @ (rng.random((16, 16)) + np.eye(16))
-    y = (rng.random((400, 16)) - 0.5) @ (rng.random((16, 16)) + 2 * np.eye(16)) + 0.3
-    return x, y
 
 
 def reference_model(weights: Path):
@@ -79,7 +64,7 @@ def main() -> None:
     from pytorch_fid.fid_score import calculate_frechet_distance
 
     td = load_testdata()
-    proj = projection_matrix(args.seed)
+    proj = td.fid_projection_matrix(args.seed)
     rows, feats = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         model = reference_model(td.save_inception_weights(tmp, seed=args.seed))
@@ -89,11 +74,11 @@ def main() -> None:
             with torch.no_grad():
                 f = model(x)[0].squeeze(3).squeeze(2).numpy()  # (n, 2048), as get_activations
             feats[name] = f
-            rows.append({"set": name, "images": n, "side": side, "head": f[:, :HEAD].tolist(),
+            rows.append({"set": name, "images": n, "side": side, "head": f[:, :td.FID_HEAD].tolist(),
                          "projections": (f.astype(np.float64) @ proj).tolist()})
     stats = {name: (np.mean(f, axis=0), np.cov(f, rowvar=False)) for name, f in feats.items()}
     fid = float(calculate_frechet_distance(*stats["a"], *stats["b"]))
-    x, y = gaussian_case(args.seed)
+    x, y = td.fid_gaussian_case(args.seed)
     gauss = float(calculate_frechet_distance(x.mean(0), np.cov(x, rowvar=False), y.mean(0), np.cov(y, rowvar=False)))
     result = {
         "about": "pytorch-fid InceptionV3([3]) features and calculate_frechet_distance on stand-in weights; "

@@ -24,12 +24,10 @@ import json
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parent.parent
 CLIPS = {"224x12": (12, 224), "224x24": (24, 224), "200x10": (10, 200)}  # name: (frames, side)
-HEAD = 8
 
 
 def load_module(path: Path, name: str):
@@ -37,17 +35,6 @@ def load_module(path: Path, name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def projections(seed: int, dim: int) -> np.ndarray:
-    """(dim, 8) float64 in [-1, 1], the same in navwm's test."""
-    return 2.0 * np.random.default_rng(seed + 3000 + dim).random((dim, 8)) - 1.0
-
-
-def clip_tensor(td, seed: int, k: int, frames: int, side: int) -> torch.Tensor:
-    """Clip k: (1, 3, T, side, side) in [-1, 1] (uint8 / 127.5 - 1)."""
-    clip = td.clips(seed=seed + k, n=1, frames=frames, size=side)[0]  # (T, side, side, 3)
-    return torch.from_numpy(clip).permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0
 
 
 def main() -> None:
@@ -67,12 +54,12 @@ def main() -> None:
     rows = []
     with torch.no_grad():
         for k, (name, (frames, side)) in enumerate(CLIPS.items()):
-            x = clip_tensor(td, args.seed, k, frames, side)
+            x = td.i3d_clip_tensor(args.seed, k, frames, side)
             logits = model(x)[0].double().numpy()  # (400, t)
             pooled = model.extract_features(x)[0].flatten(1).double().numpy()  # (1024, t)
             rows.append({"name": name, "frames": frames, "side": side, "time_positions": logits.shape[1],
-                         "logits_head": logits[:HEAD].T.tolist(), "logits_projections": (logits.T @ projections(args.seed, 400)).tolist(),
-                         "pool_projections": (pooled.T @ projections(args.seed, 1024)).tolist()})
+                         "logits_head": logits[:td.I3D_HEAD].T.tolist(), "logits_projections": (logits.T @ td.i3d_projections(args.seed, 400)).tolist(),
+                         "pool_projections": (pooled.T @ td.i3d_projections(args.seed, 1024)).tolist()})
     result = {
         "about": "piergiaj/pytorch-i3d InceptionI3d(400) forward and extract_features on stand-in weights; "
                  "see benchmarks/i3d_reference.py",

@@ -17,16 +17,9 @@ from navwm_cli.data import format as fmt
 from navwm_cli.data.collect import parse_scenes
 from navwm_cli.errors import DataError
 
+from .helpers import navwm
+
 SMALL = ["--set", "robot.image_size=32", "--set", "collect.max_steps=30"]
-
-
-def navwm(*args: str, check: bool = True, env: dict[str, str] | None = None, **kw) -> subprocess.CompletedProcess:
-    """Run the CLI in a subprocess; ``env`` adds to (or overrides) this process's environment."""
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})}
-    r = subprocess.run([sys.executable, "-m", "navwm_cli", *args], capture_output=True, text=True, env=env, **kw)
-    if check:
-        assert r.returncode == 0, f"navwm {' '.join(args)} failed:\n{r.stdout}\n{r.stderr}"
-    return r
 
 
 def test_version_and_help():

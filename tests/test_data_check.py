@@ -118,7 +118,7 @@ def test_training_refuses_what_data_check_refuses(tiny_dataset, tmp_path, case):
 
 
 def test_pretrain_stops_on_a_bad_dataset_before_the_first_step(tiny_dataset, tmp_path):
-    from .test_cli import navwm
+    from .helpers import navwm
 
     bad = tmp_path / "bad"
     shutil.copytree(tiny_dataset, bad)

@@ -25,25 +25,16 @@ from navwm_cli.metrics.dreamsim import dreamsim_installed
 from navwm_cli.metrics.fid import frechet_distance_features
 from navwm_cli.metrics.testdata import INCEPTION_FILE
 from navwm_cli.scoring.lpips_testdata import save_lpips_weights
-from navwm_cli.training.loop import train
-from navwm_cli.training.world import WorldModelTask
 
-from .test_cli import navwm
-from .test_training import TINY
+from .helpers import TINY, navwm, train_tiny
 
 NO_DEPTH = "model.codec_options={factor: 4, with_depth: false}"  # the conftest dataset's depth is 16 px
-
-
-def _train(data, run, *overrides: str):
-    cfg = load_config(None, [*TINY, NO_DEPTH, "train.steps=1", *overrides])
-    train(WorldModelTask(cfg, [data]), run, cfg.train)
-    return run
 
 
 @pytest.fixture
 def tiny_run(tiny_dataset, tmp_path):
     """A 32-px unet3d trained for one step on the 3-trajectory conftest dataset (16-px frames, upscaled)."""
-    return _train(tiny_dataset, tmp_path / "run")
+    return train_tiny(tiny_dataset, tmp_path / "run", NO_DEPTH)
 
 
 def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
@@ -110,7 +101,7 @@ def test_bad_options_are_one_line(tiny_dataset, extra, message):
 
 
 def test_checkpoints_must_share_their_windows(tiny_run, tiny_dataset, tmp_path):
-    other = _train(tiny_dataset, tmp_path / "run64", "robot.image_size=64")
+    other = train_tiny(tiny_dataset, tmp_path / "run64", NO_DEPTH, "robot.image_size=64")
     with pytest.raises(ConfigError, match=r"--checkpoint .*run64 has \{'image_size': 64.*but --checkpoint .*run has"):
         evaluate_generation([tiny_run, other], [tiny_dataset], tmp_path / "o", ["psnr"])
     with pytest.raises(ConfigError, match="--limit must be a positive number of windows, got 0"):

@@ -232,7 +232,7 @@ def test_the_controls_drive_the_same_episodes(tmp_path):
 def test_missing_weights_fail_before_the_first_episode(tmp_path):
     """A scorer without its weights, or a policy checkpoint that is not there, stops the evaluation
     before any episode runs (here the baseline's would otherwise come first)."""
-    from tests.test_cli import navwm
+    from tests.helpers import navwm
 
     env = {"TORCH_HOME": str(tmp_path / "torch"), "HF_HOME": str(tmp_path / "hf")}
     out = tmp_path / "nav"

@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from navwm_cli.metrics import MetricError
+from navwm_cli.metrics import MetricError, testdata
 from navwm_cli.metrics.fid import frechet_distance, frechet_distance_features, inception_features, statistics
 from navwm_cli.metrics.inception import find_inception_weights, load_inception
 from navwm_cli.metrics.testdata import INCEPTION_FILE, image_sets, random_inception_state_dict, save_inception_weights
 
 FIXTURE = Path(__file__).parent / "fixtures" / "fid_reference.json"
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-import fid_reference  # noqa: E402  (the script that wrote the fixture: same image sets and projections)
 
 
 @pytest.fixture(scope="module")
@@ -39,11 +36,11 @@ def features(ref, net):
 
 
 def test_features_equal_pytorch_fid(ref, features):
-    proj = fid_reference.projection_matrix(ref["seed"])
+    proj = testdata.fid_projection_matrix(ref["seed"])
     for row in ref["sets"]:
         f = features[row["set"]]
         assert f.shape == (row["images"], 2048)
-        np.testing.assert_allclose(f[:, : fid_reference.HEAD], row["head"], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(f[:, : testdata.FID_HEAD], row["head"], rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(f @ proj, row["projections"], rtol=1e-4, atol=1e-4)
     assert not np.allclose(features["a"][0], features["a"][1])  # the images differ, so do their features
 
@@ -52,7 +49,7 @@ def test_fid_equals_pytorch_fid(ref, features):
     a, b = features["a"], features["b"]
     assert frechet_distance_features(a, b) == pytest.approx(ref["fid_a_b"], rel=1e-5)
     assert frechet_distance_features(a, a) == pytest.approx(0.0, abs=1e-8)
-    x, y = fid_reference.gaussian_case(ref["seed"])
+    x, y = testdata.fid_gaussian_case(ref["seed"])
     want = ref["frechet_gaussian_16d"]  # full-rank covariances: scipy's sqrtm is accurate here
     assert frechet_distance(*statistics(x), *statistics(y)) == pytest.approx(want, rel=1e-9)
     assert frechet_distance_features(x, y) == pytest.approx(want, rel=1e-9)

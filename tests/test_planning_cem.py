@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navwm_cli.planning import CEM, CEMConfig, PlanningError
-from navwm_cli.scoring.base import GoalScorer, Imagination
+from tests.helpers import EndpointScorer
 
 
 class SpyModel:
@@ -22,23 +22,6 @@ class SpyModel:
         self.batches.append(len(actions))
         rgb = np.broadcast_to(np.arange(11, dtype=np.uint8)[None, :, None, None, None], (len(actions), 11, 4, 4, 3))
         return {"rgb": rgb.copy(), "depth": None, "latents": None}
-
-
-class EndpointScorer(GoalScorer):
-    """Point goal: distance from the trajectory's end to the goal (odometry frame)."""
-
-    scorer_id, goal_kind = "test-endpoint", "point"
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.calls: list[int] = []
-
-    def encode_goal(self, goal):
-        return np.asarray(goal, dtype=float)
-
-    def score(self, imagination: Imagination, goal_state):
-        self.calls.append(len(imagination))
-        return np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)
 
 
 FRAME = np.zeros((4, 4, 3), np.uint8)

@@ -10,6 +10,8 @@ from PIL import Image
 
 from navwm_cli.scoring.base import GoalScorer, Imagination
 
+from .helpers import EndpointScorer, train_tiny
+
 
 class LastFrameL2(GoalScorer):
     """Image goal: pixel MSE of the last imagined frame (registered for these tests only)."""
@@ -24,23 +26,13 @@ class LastFrameL2(GoalScorer):
         return ((imagination.rgb[:, -1].astype(np.float32) - goal_state) ** 2).mean(axis=(1, 2, 3))
 
 
-class Endpoint(GoalScorer):
-    scorer_id, goal_kind = "test-endpoint", "point"
-
-    def encode_goal(self, goal):
-        return np.asarray(goal, float)
-
-    def score(self, imagination: Imagination, goal_state):
-        return np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)
-
-
 def navwm_plan(args: list[str], capsys) -> tuple[int, str, str]:
     """Run `navwm plan ...` through navwm_cli.cli.app.main with the test scorers registered."""
     from navwm_cli import plugins
     from navwm_cli.cli import app as app_module
     scorers = plugins.get_registry().scorers
     scorers.setdefault("test-l2", LastFrameL2)
-    scorers.setdefault("test-endpoint", Endpoint)
+    scorers.setdefault("test-endpoint", EndpointScorer)
     code = 0
     try:
         app_module.main(["plan", *args])
@@ -80,12 +72,7 @@ def test_plan_errors_are_one_line(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
     """A random-weights unet3d trained for one step on a 32 px synthetic dataset."""
-    from navwm_cli.config import load_config
     from navwm_cli.data import format as fmt
-    from navwm_cli.training.loop import train
-    from navwm_cli.training.world import WorldModelTask
-
-    from .test_training import TINY
 
     root = tmp_path_factory.mktemp("plan-ckpt")
     rng = np.random.default_rng(0)
@@ -95,8 +82,7 @@ def tiny_checkpoint(tmp_path_factory):
                          rng.uniform(0.5, 3, (T, 32, 32)).astype(np.float32))
     fmt.DatasetInfo(fps=4.0, metric_waypoint_spacing=0.1, image_size=[32, 32], source="test").write(root / "ds")
     fmt.write_splits(root / "ds", {"train": ["traj_0"], "test": []})
-    cfg = load_config(None, [*TINY, "train.steps=1", "train.ckpt_every=1"])
-    train(WorldModelTask(cfg, [root / "ds"]), root / "run", cfg.train)
+    train_tiny(root / "ds", root / "run", "train.ckpt_every=1")
     return root
 
 

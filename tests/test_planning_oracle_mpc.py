@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, PlanningError, odometry_pose, run_episode
-from navwm_cli.scoring.base import GoalScorer, Imagination
 from navwm_cli.sim.env import NavEnv
 from navwm_cli.sim.scene import empty_room
 from navwm_cli.sim.tasks import Episode
+from tests.helpers import EndpointScorer
 
 
 @pytest.fixture(scope="module")
@@ -54,16 +54,6 @@ def test_oracle_stops_at_walls(room):
     with pytest.raises(PlanningError, match="velocities"):
         oracle.imagine(np.zeros((1, 1, 64, 64, 3), np.uint8), np.zeros((1, 11, 4)))
     room.set_pose([1.0, 2.0, 0.0])
-
-
-class EndpointScorer(GoalScorer):
-    scorer_id, goal_kind = "test-endpoint", "point"
-
-    def encode_goal(self, goal):
-        return np.asarray(goal, dtype=float)
-
-    def score(self, imagination: Imagination, goal_state):
-        return np.linalg.norm(imagination.endpoints_odom() - goal_state, axis=1)
 
 
 def test_odometry_pose_is_the_world_pose_in_the_start_frame():

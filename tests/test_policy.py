@@ -14,7 +14,7 @@ from navwm_cli.data.windows import relative_actions
 from navwm_cli.evaluation.navigation import Method, parse_method
 from navwm_cli.metrics.distance import distance_quality, rank_correlation
 from navwm_cli.training.policy import GoalSampler, PolicyTask
-from tests.test_cli import navwm
+from tests.helpers import navwm
 
 TINY = ["policy.overrides={channels: [8, 16], embed: 16, hidden: 32, norm_groups: 4}"]
 

@@ -11,12 +11,7 @@ from navwm_cli.scoring import Imagination, ScorerError
 from navwm_cli.scoring.builtin import SCORERS
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 from navwm_cli.scoring.point import PointScorer
-
-
-def imagination(rgb, waypoints=None, pose=(0.0, 0.0, 0.0), depth=None, latents=None) -> Imagination:
-    n, length = rgb.shape[:2]
-    wp = np.zeros((n, length, 3)) if waypoints is None else np.asarray(waypoints, float)
-    return Imagination(rgb, wp, np.asarray(pose, float), depth, latents)
+from tests.helpers import imagination
 
 
 def test_scorers_export():

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from navwm_cli.scoring import Imagination, ScorerError
+from navwm_cli.scoring import ScorerError
 from navwm_cli.scoring.lpips import (
     LPIPSScorer,
     check_lpips_images,
@@ -20,6 +20,7 @@ from navwm_cli.scoring.lpips import (
     lpips_input,
 )
 from navwm_cli.scoring.lpips_testdata import ALEXNET_FILE, HEADS_FILE, image_pairs, save_lpips_weights
+from tests.helpers import imagination
 
 FIXTURE = Path(__file__).parent / "fixtures" / "lpips_reference.json"
 
@@ -115,24 +116,19 @@ def test_input_checks():
         lpips_input(np.zeros((8, 8, 3)))
 
 
-def _imagination(frames: np.ndarray) -> Imagination:
-    n, length = frames.shape[:2]
-    return Imagination(frames, np.zeros((n, length, 3)), np.zeros(3))
-
-
 def test_scorer_last_and_mean_frames(tmp_path, net):
     rng = np.random.default_rng(0)
     goal = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
     frames = rng.integers(0, 256, (3, 2, 32, 32, 3), dtype=np.uint8)
     frames[0, -1] = goal
     last = LPIPSScorer.for_tests(tmp_path)
-    costs = last.score(_imagination(frames), last.encode_goal(goal))
+    costs = last.score(imagination(frames), last.encode_goal(goal))
     assert costs.shape == (3,) and costs.dtype == np.float64 and costs[0] < 1e-9 and (costs[1:] > 0.01).all()
     expect = lpips_distance(lpips_input(frames[:, -1]), lpips_input(goal), last.net).numpy()
     np.testing.assert_allclose(costs, expect, rtol=1e-6)
     mean = LPIPSScorer.for_tests(tmp_path, frames="mean", batch_size=2)
     per_frame = [lpips_distance(lpips_input(frames[:, t]), lpips_input(goal), mean.net).numpy() for t in range(2)]
-    np.testing.assert_allclose(mean.score(_imagination(frames), mean.encode_goal(goal)), np.mean(per_frame, 0), rtol=1e-5)
+    np.testing.assert_allclose(mean.score(imagination(frames), mean.encode_goal(goal)), np.mean(per_frame, 0), rtol=1e-5)
 
 
 def test_scorer_options_and_goal_checks(tmp_path):
@@ -145,7 +141,7 @@ def test_scorer_options_and_goal_checks(tmp_path):
         s.encode_goal("a red sofa")
     goal = s.encode_goal(np.zeros((32, 32, 3), np.uint8))
     with pytest.raises(ScorerError, match=r"frames are 48x48 but the goal is 32x32; set `size`"):
-        s.score(_imagination(np.zeros((1, 1, 48, 48, 3), np.uint8)), goal)
+        s.score(imagination(np.zeros((1, 1, 48, 48, 3), np.uint8)), goal)
     small = LPIPSScorer.for_tests(tmp_path, size=32)  # 16 px frames resized up to 32
-    costs = small.score(_imagination(np.zeros((2, 1, 16, 16, 3), np.uint8)), small.encode_goal(np.zeros((24, 24, 3), np.uint8)))
+    costs = small.score(imagination(np.zeros((2, 1, 16, 16, 3), np.uint8)), small.encode_goal(np.zeros((24, 24, 3), np.uint8)))
     assert costs.shape == (2,) and np.allclose(costs, 0.0)

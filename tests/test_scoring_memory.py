@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, run_episode
-from navwm_cli.scoring.base import Imagination, ScorerError
+from navwm_cli.scoring.base import ScorerError
 from navwm_cli.scoring.combine import WeightedScorer
 from navwm_cli.scoring.memory import DepthMap
 from navwm_cli.scoring.point import PointScorer
@@ -15,6 +15,7 @@ from navwm_cli.sim.env import NavEnv
 from navwm_cli.sim.robot import RobotConfig
 from navwm_cli.sim.scene import empty_room
 from navwm_cli.sim.tasks import Episode
+from tests.helpers import imagination_ending_at
 
 
 def wall_map(x: float = 1.0, half_length: float = 1.0) -> DepthMap:
@@ -73,14 +74,6 @@ def test_a_wall_ahead_is_mapped_where_it_stands():
         assert len(xy) > 20
         assert np.all(np.abs(xy[:, 0] - 2.0) <= 0.1)  # the wall's face, seen
         assert np.all(np.abs(xy[:, 1]) <= 2.0 + 0.1)  # within the 90 degree field of view
-
-
-def imagination_ending_at(ends: np.ndarray) -> Imagination:
-    n = len(ends)
-    waypoints = np.zeros((n, 3, 3))
-    waypoints[:, :, :2] = np.linspace(0, 1, 3)[None, :, None] * ends[:, None, :]
-    return Imagination(rgb=np.zeros((n, 3, 8, 8, 3), np.uint8), waypoints=waypoints, pose=np.zeros(3),
-                       depth=np.full((n, 3, 8, 8), 5.0))
 
 
 def test_point_memory_prefers_the_way_round_a_seen_wall():

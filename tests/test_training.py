@@ -24,14 +24,7 @@ from navwm_cli.training.loop import lr_at, train
 from navwm_cli.training.world import WorldModelTask, finetune_setup
 from navwm_cli.world.model import WorldModel
 
-from .test_cli import navwm
-
-TINY = [
-    "robot.image_size=32",
-    "model.overrides={channels: [8, 16], attention_levels: [false, true], heads: 2, norm_groups: 4, cross_attention_dim: 16}",
-    "train.batch_size=2", "train.log_every=1", "train.ckpt_every=2", "train.warmup=2", "train.latent_cache=false",
-    "collect.max_steps=30",
-]
+from .helpers import TINY, navwm
 
 
 def sets(overrides: list[str]) -> list[str]:

@@ -18,7 +18,7 @@ from navwm_cli.training.world import WorldModelTask
 from navwm_cli.world.controls import BlindWorldModel, CopyWorldModel, WarpWorldModel
 from navwm_cli.world.model import WorldModel, WorldModelError
 
-from .test_training import TINY
+from .helpers import TINY
 
 SMALL_NET = {"channels": (8, 16), "attention_levels": (False, True), "heads": 2, "norm_groups": 4,
              "cross_attention_dim": 16}
@@ -128,7 +128,7 @@ def test_generate_and_plan_give_a_prior_model_its_depth(sim_dataset, tmp_path):
     """The command line: --trajectory brings its depth, --image needs --depth, and says so in one line."""
     from PIL import Image
 
-    from .test_cli import navwm
+    from .helpers import navwm
 
     cfg = load_config(None, [*TINY, "train.steps=1", "model.geometric_prior=true"])
     train(WorldModelTask(cfg, [sim_dataset]), tmp_path / "run", cfg.train)

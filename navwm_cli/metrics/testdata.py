@@ -191,3 +191,36 @@ def clips(seed: int = 0, n: int = 2, frames: int = 12, size: int = 64) -> np.nda
                                    * (xx + v[c, 1] * t)) + phase[c, :, None, None]
                 out[i, t, ..., c] = 0.5 + 0.5 * np.sin(arg).mean(0)
     return (out * 255.0).round().astype(np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------
+# what the reference scripts (benchmarks/fid_reference.py, i3d_reference.py) and the parity tests
+# share: the fixed projections and cases the fixtures store
+
+FID_HEAD = 8  # leading feature values stored per image
+FID_PROJECTIONS = 8  # random projections of each 2048-d feature stored per image
+I3D_HEAD = 8
+
+
+def fid_projection_matrix(seed: int) -> np.ndarray:
+    """(2048, FID_PROJECTIONS) float64 in [-1, 1]."""
+    return 2.0 * np.random.default_rng(seed + 1000).random((2048, FID_PROJECTIONS)) - 1.0
+
+
+def fid_gaussian_case(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two (400, 16) sample sets with full-rank, different covariances and a mean shift."""
+    rng = np.random.default_rng(seed + 2000)
+    x = (rng.random((400, 16)) - 0.5) @ (rng.random((16, 16)) + np.eye(16))
+    y = (rng.random((400, 16)) - 0.5) @ (rng.random((16, 16)) + 2 * np.eye(16)) + 0.3
+    return x, y
+
+
+def i3d_projections(seed: int, dim: int) -> np.ndarray:
+    """(dim, 8) float64 in [-1, 1]."""
+    return 2.0 * np.random.default_rng(seed + 3000 + dim).random((dim, 8)) - 1.0
+
+
+def i3d_clip_tensor(seed: int, k: int, frames: int, side: int) -> torch.Tensor:
+    """Clip k: (1, 3, T, side, side) in [-1, 1] (uint8 / 127.5 - 1)."""
+    clip = clips(seed=seed + k, n=1, frames=frames, size=side)[0]  # (T, side, side, 3)
+    return torch.from_numpy(clip).permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0
