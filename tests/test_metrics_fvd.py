@@ -3,23 +3,19 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from navwm_cli.metrics import MetricError
+from navwm_cli.metrics import MetricError, testdata
 from navwm_cli.metrics.fvd import fvd, i3d_features, i3d_input
 from navwm_cli.metrics.i3d import find_i3d_weights, load_i3d, same_padding
 from navwm_cli.metrics.testdata import I3D_FILE, clips, random_i3d_state_dict, save_i3d_weights, save_inception_weights
 
 FIXTURE = Path(__file__).parent / "fixtures" / "i3d_reference.json"
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-import i3d_reference  # noqa: E402  (the script that wrote the fixture: same clips and projections)
-
-from navwm_cli.metrics import testdata  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -44,16 +40,16 @@ def test_same_padding_hand_checked():
 def test_network_equals_pytorch_i3d(ref, net):
     """Logits per time step and pooled features of piergiaj's InceptionI3d on the same weights and clips."""
     for k, row in enumerate(ref["clips"]):
-        x = i3d_reference.clip_tensor(testdata, ref["seed"], k, row["frames"], row["side"])
+        x = testdata.i3d_clip_tensor(ref["seed"], k, row["frames"], row["side"])
         with torch.inference_mode():
             trunk = net.trunk(x)  # (1, 1024, t, 1, 1)
             logits = net.logits(trunk)[0].flatten(1).double().numpy()  # (400, t), as forward
         pooled = trunk[0].flatten(1).double().numpy()  # (1024, t)
         assert logits.shape == (400, row["time_positions"]), row["name"]
-        np.testing.assert_allclose(logits[: i3d_reference.HEAD].T, row["logits_head"], rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(logits.T @ i3d_reference.projections(ref["seed"], 400), row["logits_projections"],
+        np.testing.assert_allclose(logits[: testdata.I3D_HEAD].T, row["logits_head"], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(logits.T @ testdata.i3d_projections(ref["seed"], 400), row["logits_projections"],
                                    rtol=1e-4, atol=1e-4)
-        np.testing.assert_allclose(pooled.T @ i3d_reference.projections(ref["seed"], 1024), row["pool_projections"],
+        np.testing.assert_allclose(pooled.T @ testdata.i3d_projections(ref["seed"], 1024), row["pool_projections"],
                                    rtol=1e-4, atol=1e-4)
 
 
@@ -93,3 +89,50 @@ def test_missing_or_wrong_weights(tmp_path, monkeypatch):
     with pytest.raises(MetricError, match=r"logits.conv3d.weight has shape \(157, 1024, 1, 1, 1\)"):
         load_i3d(tmp_path / "charades.pt")
     assert find_i3d_weights(tmp_path / "charades.pt") == tmp_path / "charades.pt"
+
+
+def _tf1_by_hand(image: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    """TF1 resize_bilinear (align_corners=False, half_pixel_centers=False) written out pixel by pixel."""
+    in_h, in_w = image.shape
+    out = np.zeros((out_h, out_w), np.float32)
+    for i in range(out_h):
+        y = np.float32(i) * (np.float32(in_h) / np.float32(out_h))
+        y0, y1 = int(np.floor(y)), min(int(np.ceil(y)), in_h - 1)
+        for j in range(out_w):
+            x = np.float32(j) * (np.float32(in_w) / np.float32(out_w))
+            x0, x1 = int(np.floor(x)), min(int(np.ceil(x)), in_w - 1)
+            fx, fy = np.float32(x - np.floor(x)), np.float32(y - np.floor(y))
+            top = image[y0, x0] + (image[y0, x1] - image[y0, x0]) * fx
+            bottom = image[y1, x0] + (image[y1, x1] - image[y1, x0]) * fx
+            out[i, j] = top + (bottom - top) * fy
+    return out
+
+
+def test_tf1_resize_is_the_original_fvds_resize():
+    from navwm_cli.metrics.fvd import tf1_resize_bilinear
+
+    small = torch.tensor([[0.0, 10.0], [20.0, 30.0]])[None, None]
+    # output i samples input i * 2 / 4: rows and columns 0, 0.5, 1, 1.5 -> the last pixel repeats
+    expected = [[0, 5, 10, 10], [10, 15, 20, 20], [20, 25, 30, 30], [20, 25, 30, 30]]
+    assert tf1_resize_bilinear(small, (4, 4))[0, 0].tolist() == expected
+    assert tf1_resize_bilinear(torch.tensor([[[[1.0, 2.0, 4.0]]]]), (1, 2))[0, 0, 0].tolist() == [1.0, 3.0]  # 0, 1.5
+    image = np.random.default_rng(0).integers(0, 256, (5, 7)).astype(np.float32)
+    got = tf1_resize_bilinear(torch.from_numpy(image)[None, None], (224, 224))[0, 0].numpy()
+    np.testing.assert_array_equal(got, _tf1_by_hand(image, 224, 224))
+    torch_style = F.interpolate(torch.from_numpy(image)[None, None], size=(224, 224), mode="bilinear",
+                                align_corners=False)[0, 0].numpy()
+    assert np.abs(torch_style - got).max() > 10  # half-pixel centres: a different image
+
+
+def test_fvd_resizes_like_the_original_by_default(net):
+    a = clips(seed=5, n=1, frames=12, size=64)
+    x = i3d_input(a)
+    frame = torch.from_numpy(a[0, 3]).permute(2, 0, 1)[None].float()  # (1, 3, 64, 64)
+    from navwm_cli.metrics.fvd import tf1_resize_bilinear
+
+    torch.testing.assert_close(x[0, :, 3], (2.0 * tf1_resize_bilinear(frame, (224, 224)) / 255.0 - 1.0)[0],
+                               rtol=0, atol=0)
+    old = i3d_input(a, resize="torch")
+    assert old.shape == x.shape and float((old - x).abs().max()) > 0.01
+    with pytest.raises(MetricError, match="resize must be one of"):
+        i3d_input(a, resize="nearest")
