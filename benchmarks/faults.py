@@ -313,7 +313,7 @@ class Evaluate(Operation):
         return int(started and done < self.total() and not kill.exited_first), seen
 
     def compare(self, out: Path, reference: Path, output: str = "") -> list[str]:
-        from navwm_cli.evaluation.navigation import read_records
+        from navwm_cli.evaluation.records import read_records
 
         def by_pair(path: Path) -> tuple[dict[tuple[str, str], dict[str, Any]], list[tuple[str, str]]]:
             rows = read_records(path)

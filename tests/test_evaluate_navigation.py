@@ -12,16 +12,9 @@ import numpy as np
 import pytest
 
 from navwm_cli.errors import ConfigError, DataError
-from navwm_cli.evaluation.navigation import (
-    NavigationEval,
-    RecordLog,
-    build_report,
-    episode_list,
-    load_records,
-    parse_method,
-    parse_shard,
-    run_navigation,
-)
+from navwm_cli.evaluation.navigation import NavigationEval, episode_list, parse_method, run_navigation
+from navwm_cli.evaluation.records import RecordLog, load_records, parse_shard
+from navwm_cli.evaluation.report import build_report
 from navwm_cli.metrics.navigation import spl, summarize
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.baselines import RandomWalk, StraightToPoint

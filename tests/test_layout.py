@@ -3,7 +3,7 @@
 The pipeline runs left to right and each stage imports only stages to its left::
 
     sim -> data -> codecs -> models + objectives -> world (runtime) -> planning <- scoring
-                                  `-> training             evaluation, serve <-'   cli (on top)
+                                  `-> training             evaluation, serve <-'   cli, demo (on top)
 
 Training and the runtime world model are siblings: planning, world, evaluation and serving never
 import training. Neutral modules (``errors``, ``config``, ``checkpoint``, ``hub``, ``jsonl``,
@@ -90,6 +90,7 @@ def test_no_package_imports_another_packages_private_names():
     assert not bad, "\n".join(bad)
 
 
-def test_only_the_cli_imports_the_cli():
-    bad = [where for here, target, _, where in IMPORTS if target == "cli" and here not in ("cli", "__main__")]
+def test_only_the_cli_imports_the_cli_and_the_demo_pipeline():
+    bad = [where for here, target, _, where in IMPORTS
+           if target in ("cli", "demo") and here not in ("cli", "__main__", target)]
     assert not bad, "\n".join(bad)

@@ -9,7 +9,8 @@ import pytest
 
 from navwm_cli.errors import SimError
 from navwm_cli.sim.expert import planning_grid
-from navwm_cli.sim.scene import PALETTE, generate_apartment, parse_scene_name, to_mjcf
+from navwm_cli.sim.mjcf import to_mjcf
+from navwm_cli.sim.scene import PALETTE, generate_apartment, parse_scene_name
 
 SEEDS = range(10)
 

@@ -42,7 +42,9 @@ def navigation(
     A rerun skips finished episodes. Unsharded, the report (report.md, report.json, plots/) is
     written at the end; sharded, run [bold]navwm evaluate report OUT[/bold] once all shards finish.
     """
-    from navwm_cli.evaluation.navigation import NavigationEval, build_report, parse_method, parse_shard, run_navigation
+    from navwm_cli.evaluation.navigation import NavigationEval, parse_method, run_navigation
+    from navwm_cli.evaluation.records import parse_shard
+    from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.mpc import MPCConfig
 
@@ -109,7 +111,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output di
     """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene) and
     write report.md, report.json and plots/."""
     from navwm_cli.errors import ConfigError
-    from navwm_cli.evaluation.navigation import build_report
+    from navwm_cli.evaluation.report import build_report
 
     if out_dir is None:
         if len(dirs) > 1:

@@ -5,8 +5,9 @@ and appends one JSON line per finished episode to ``out_dir/records.jsonl`` (wit
 ``records-<i>of<n>.jsonl``, episodes ``i, i + n, ...``), flushed and fsynced as it ends. A rerun
 reads the file first and skips the pairs already there, so a killed run loses at most the episode
 in flight; a half-written last line (a kill mid-write) is cut off before appending.
-``build_report(out_dir)`` merges every records file in ``out_dir`` (the merge step of a sharded
-run) and writes ``report.md`` / ``report.json`` and a top-down plot per episode.
+``build_report(out_dir)`` (:mod:`~navwm_cli.evaluation.report`) merges every records file in
+``out_dir`` (the merge step of a sharded run) and writes ``report.md`` / ``report.json`` and a
+top-down plot per episode. The records files themselves are :mod:`~navwm_cli.evaluation.records`.
 
 Methods (``parse_method``): ``oracle`` (the simulator as the world model: the planner's upper
 bound; it renders only each candidate's final frame), ``baseline`` (the task's no-model
@@ -37,8 +38,7 @@ from typing import Any
 import numpy as np
 
 from navwm_cli.errors import ConfigError, DataError
-from navwm_cli.jsonl import append_json_line, json_lines
-from navwm_cli.metrics.navigation import summarize
+from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
@@ -46,7 +46,6 @@ from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy", "policy")
 RESERVED = ("oracle", "baseline", "warp", "copy", "blind", "policy")
 PREFIXED = ("blind", "policy")  # kinds given as KIND=PATH or NAME=KIND:PATH
-RECORDS_GLOB = "records*.jsonl"
 
 
 @dataclass(frozen=True)
@@ -150,72 +149,6 @@ def episode_list(cfg: NavigationEval) -> list[Episode]:
         finally:
             env.close()
     return episodes
-
-
-def parse_shard(text: str | None) -> tuple[int, int]:
-    """``"i/n"`` (0 <= i < n) -> (i, n); None -> this process's torchrun rank, else (0, 1)."""
-    if text is None:
-        return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-    try:
-        i, n = (int(v) for v in text.split("/"))
-    except ValueError:
-        raise ConfigError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
-    if not 0 <= i < n:
-        raise ConfigError(f"--shard {text!r}: need 0 <= i < n")
-    return i, n
-
-
-def records_path(out_dir: Path, shard: tuple[int, int]) -> Path:
-    i, n = shard
-    return out_dir / ("records.jsonl" if n == 1 else f"records-{i}of{n}.jsonl")
-
-
-class RecordLog:
-    """An append-only JSON-lines file of finished episodes, safe against kills."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.records = self._read_and_repair()
-
-    def _read_and_repair(self) -> list[dict[str, Any]]:
-        if not self.path.exists():
-            return []
-        data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):  # killed mid-write: drop the partial line
-            data = data[: data.rfind(b"\n") + 1]
-            with self.path.open("r+b") as f:
-                f.truncate(len(data))
-        return read_records(self.path, data.decode("utf-8"))
-
-    def done(self) -> set[tuple[str, str]]:
-        return {(r["method"], r["episode_id"]) for r in self.records}
-
-    def append(self, record: dict[str, Any]) -> None:
-        append_json_line(self.path, record, sync=True)
-        self.records.append(record)
-
-
-def read_records(path: Path, text: str | None = None) -> list[dict[str, Any]]:
-    """The records of one file; a line that is not a JSON object is a DataError naming it."""
-    records = []
-    for number, record in json_lines(path, text):
-        if not isinstance(record, dict) or not {"method", "episode_id", "task", "success"} <= set(record):
-            raise DataError(f"{path}:{number}: not an episode record (needs method, episode_id, task, success)")
-        records.append(record)
-    return records
-
-
-def load_records(out_dir: Path) -> list[dict[str, Any]]:
-    """Every record in ``out_dir``'s records files (all shards), one per (method, episode)."""
-    files = sorted(Path(out_dir).glob(RECORDS_GLOB))
-    if not files:
-        raise DataError(f"{out_dir}: no {RECORDS_GLOB} files to report on (run navwm evaluate navigation first)")
-    merged: dict[tuple[str, str], dict[str, Any]] = {}
-    for f in files:
-        for r in read_records(f):
-            merged.setdefault((r["method"], r["episode_id"]), r)
-    return list(merged.values())
 
 
 # ---------------------------------------------------------------------------------------- running
@@ -388,7 +321,7 @@ def _resume_description(out_dir: Path, cfg: NavigationEval) -> dict[str, Any]:
     scorer or episode settings may not (their records would sit in one table as if they matched)."""
     current = _describe(cfg)
     path = out_dir / "evaluation.json"
-    has_records = any(p.stat().st_size > 0 for p in out_dir.glob("records*.jsonl"))
+    has_records = any(p.stat().st_size > 0 for p in out_dir.glob(RECORDS_GLOB))
     if not (path.exists() and has_records):
         return current
     try:
@@ -425,95 +358,4 @@ def _write_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> Path:
     return path
 
 
-# ---------------------------------------------------------------------------------------- report
-
-
-def summary_table(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-    """{method: {task: summary}} and {method: {scene/task: summary}} merged under keys ``task`` and
-    ``scene/task`` (see :func:`~navwm_cli.metrics.navigation.summarize`)."""
-    groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for r in records:
-        by = groups.setdefault(r["method"], {})
-        by.setdefault(r["task"], []).append(r)
-        by.setdefault(f"{r['scene']}/{r['task']}", []).append(r)
-    return {m: {k: summarize(v) for k, v in sorted(by.items())} for m, by in groups.items()}
-
-
-def _method_order(records: list[dict[str, Any]]) -> list[str]:
-    return list(dict.fromkeys(r["method"] for r in records))
-
-
-def report_markdown(records: list[dict[str, Any]]) -> str:
-    """The paper's Table 2 shape (rows methods; per task SR, SPL, s / plan step), then per scene."""
-    table = summary_table(records)
-    methods = _method_order(records)
-    tasks = [t for t in TASKS if any(r["task"] == t for r in records)]
-    head = "| method | " + " | ".join(f"{t} SR | {t} SPL | {t} s/step" for t in tasks) + " |"
-    lines = ["# Closed-loop navigation", "", head, "|---|" + "---|" * (3 * len(tasks))]
-    for m in methods:
-        cells = []
-        for t in tasks:
-            s = table[m].get(t)
-            cells += ["-", "-", "-"] if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}",
-                                                        f"{s['seconds_per_plan']:.2f}"]
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    n = {t: len({r["episode_id"] for r in records if r["task"] == t}) for t in tasks}
-    lines += ["", "Episodes per task: " + ", ".join(f"{t} {n[t]}" for t in tasks)
-              + ". SR = success rate, SPL = success weighted by path length (Habitat), "
-              "s/step = mean wall time of one plan step.", "", "## Per scene", "",
-              "| scene | task | method | episodes | SR | SPL | collisions | path m | steps |", "|---|---|---|---|---|---|---|---|---|"]
-    keys = sorted({k for m in methods for k in table[m] if "/" in k})
-    for k in keys:
-        scene, task = k.split("/")
-        for m in methods:
-            s = table[m].get(k)
-            if s is not None:
-                lines.append(f"| {scene} | {task} | {m} | {int(s['episodes'])} | {s['success_rate']:.2f} | "
-                             f"{s['spl']:.2f} | {s['collisions']:.1f} | {s['path_length']:.2f} | {s['steps']:.1f} |")
-    return "\n".join(lines) + "\n"
-
-
-def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Path] | None = None) -> dict[str, Any]:
-    """Merge ``out_dir``'s records (or those of every directory in ``sources``, e.g. one evaluation
-    per scene) and write report.md, report.json and plots/<episode>.png into ``out_dir``."""
-    out_dir = Path(out_dir)
-    records: list[dict[str, Any]] = []
-    for source in sources or [out_dir]:
-        records += load_records(Path(source))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    report = {"methods": _method_order(records), "summary": summary_table(records), "episodes": len(records)}
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out_dir / "report.md").write_text(report_markdown(records))
-    if plots:
-        _plot_episodes(out_dir / "plots", records, report["methods"])
-    return report
-
-
-def _plot_episodes(plot_dir: Path, records: list[dict[str, Any]], methods: list[str]) -> None:
-    """One top-down picture per episode: every method's path in its own colour, start and goal."""
-    from PIL import Image, ImageDraw
-
-    from navwm_cli.errors import SimError
-    from navwm_cli.sim.scene import generate_apartment, parse_scene_name
-    from navwm_cli.sim.topdown import TRAJECTORY_COLOURS, render_topdown
-
-    plot_dir.mkdir(parents=True, exist_ok=True)
-    colour = {m: TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)] for i, m in enumerate(methods)}
-    by_episode: dict[str, list[dict[str, Any]]] = {}
-    for r in records:
-        by_episode.setdefault(r["episode_id"], []).append(r)
-    for episode_id, rs in by_episode.items():
-        try:
-            spec = generate_apartment(parse_scene_name(rs[0]["scene"]))
-        except SimError:  # a plugin's scene: no floor plan to draw on
-            continue
-        rs = sorted(rs, key=lambda r: methods.index(r["method"]))
-        trajectories = [np.asarray(r["trajectory"]) for r in rs]
-        img = render_topdown(spec, trajectories, poses=[trajectories[0][0]], goals=[rs[0]["goal_pose"]],
-                             colours=[colour[r["method"]] for r in rs], labels=False)
-        picture = Image.fromarray(img)
-        draw = ImageDraw.Draw(picture)
-        for k, r in enumerate(rs):
-            mark = "ok" if r["success"] else "x"
-            draw.text((4, 4 + 12 * k), f"{r['method']} {mark} SPL {r['spl']:.2f}", fill=colour[r["method"]])
-        picture.save(plot_dir / f"{episode_id}.png")
+__all__ = ["METHOD_KINDS", "Method", "NavigationEval", "episode_list", "parse_method", "run_navigation"]

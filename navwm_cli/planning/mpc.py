@@ -81,6 +81,81 @@ def episode_goal(env: Any, episode: Episode) -> Any:
     return episode.instruction
 
 
+def context_frames(env: Any, episode: Episode, model: WorldModelLike | None) -> int:
+    """How many observed frames the planner gets (the model's context; 1 without a model), once
+    ``env`` is checked to be ``episode``'s scene, rendering the model's frame size at its frame rate."""
+    if env.spec.name != episode.scene:
+        raise PlanningError(f"episode {episode.episode_id} is in {episode.scene}, but the env is {env.spec.name}")
+    if model is None:
+        return 1
+    if int(env.robot.image_size) != int(model.image_size):
+        raise PlanningError(f"the env renders {env.robot.image_size} px frames but the model wants "
+                            f"{model.image_size} px; make the env with image_size={model.image_size}")
+    if abs(float(model.dt) - float(env.robot.dt)) > 1e-9:
+        raise PlanningError(f"the model's frames are {model.dt} s apart but the env steps {env.robot.dt} s; "
+                            "one planned command must last one env step")
+    return int(model.context_frames)
+
+
+class Drive:
+    """The robot's side of an episode: its last ``tc`` observed frames (the planner's context), the
+    path it has driven and the control steps it has taken."""
+
+    def __init__(self, env: Any, episode: Episode, tc: int) -> None:
+        self.env, self.episode, self.tc = env, episode, tc
+        self.observation = env.render()
+        self.history = [self.observation.rgb]  # observed frames, newest last
+        self.depths = [self.observation.depth]  # their depth, metres
+        self.trajectory = [env.pose]  # world poses
+        self.path = 0.0  # metres driven
+        self.steps = 0
+
+    def context(self) -> tuple[np.ndarray, np.ndarray]:
+        """(<= Tc, H, W, 3) frames and (<= Tc, H, W) depths, newest last."""
+        return np.stack(self.history[-self.tc:]), np.stack(self.depths[-self.tc:])
+
+    def at_goal(self) -> bool:
+        return goal_distance(self.episode, self.env.pose[:2], self.env.spec) <= self.episode.success_radius
+
+    def observe(self) -> None:
+        """Render the current frame into the context window."""
+        self.observation = self.env.render()
+        keep = self.tc - 1
+        self.history = [*(self.history[-keep:] if keep else []), self.observation.rgb]
+        self.depths = [*(self.depths[-keep:] if keep else []), self.observation.depth]
+
+    def execute(self, velocities: np.ndarray, stop_on_collision: bool) -> tuple[bool, bool]:
+        """Drive the commands (v, w) one env step each, observing after each when the context is
+        several frames; returns (reached the goal, stopped by a collision), ending at either."""
+        for v, w in velocities:
+            before = self.env.collisions
+            self.env.step(float(v), float(w))
+            self.steps += 1
+            pose = self.env.pose
+            self.path += float(np.hypot(*(pose[:2] - self.trajectory[-1][:2])))
+            self.trajectory.append(pose)
+            if self.tc > 1:
+                self.observe()
+            if self.at_goal():
+                return True, False
+            if stop_on_collision and self.env.collisions > before:
+                return False, True
+        return False, False
+
+
+def episode_record(episode: Episode, env: Any, drive: Drive, plans: list[PlanResult], success: bool) -> EpisodeRecord:
+    """The outcome of a driven episode, SPL included (``metrics.navigation.spl``)."""
+    geodesic = float(episode.geodesic_distance)
+    return EpisodeRecord(
+        episode_id=episode.episode_id, task=episode.task, success=bool(success), steps=drive.steps,
+        plan_steps=len(plans), collisions=int(env.collisions), path_length=drive.path, geodesic_distance=geodesic,
+        spl=spl_of(success, geodesic, drive.path),
+        final_distance=goal_distance(episode, env.pose[:2], env.spec),
+        seconds_per_plan=float(np.mean([p.seconds for p in plans])) if plans else 0.0,
+        model_seconds_per_plan=float(np.mean([p.model_seconds for p in plans])) if plans else 0.0,
+    )
+
+
 def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer: GoalScorer | None, cem: Any,
                 config: MPCConfig | None = None, goal_state: Any = None, seed: int = 0,
                 progress: Callable[[int, int, float], None] | None = None, navigator: Any = None,
@@ -98,18 +173,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     ``on_plan(plan, frame)`` are called after each plan.
     """
     config = config or MPCConfig()
-    if env.spec.name != episode.scene:
-        raise PlanningError(f"episode {episode.episode_id} is in {episode.scene}, but the env is {env.spec.name}")
-    if model is None:
-        tc = 1
-    elif int(env.robot.image_size) != int(model.image_size):
-        raise PlanningError(f"the env renders {env.robot.image_size} px frames but the model wants "
-                            f"{model.image_size} px; make the env with image_size={model.image_size}")
-    elif abs(float(model.dt) - float(env.robot.dt)) > 1e-9:
-        raise PlanningError(f"the model's frames are {model.dt} s apart but the env steps {env.robot.dt} s; "
-                            "one planned command must last one env step")
-    else:
-        tc = int(model.context_frames)
+    tc = context_frames(env, episode, model)
     env.set_pose(episode.start_pose)
     env.reset_collisions()
     if scorer is not None:
@@ -118,59 +182,27 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         goal = episode_goal(env, episode)
         goal_state = goal if scorer is None else scorer.encode_goal(goal)
     start = np.asarray(episode.start_pose, dtype=np.float64)
-    observation = env.render()
-    history = [observation.rgb]  # observed frames, newest last
-    depths = [observation.depth]  # their depth, metres
-    trajectory = [env.pose]
-    path = 0.0
-    steps = 0
+    drive = Drive(env, episode, tc)
     plans: list[PlanResult] = []
-    success = goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius
-    stopped = False
-    while not success and not stopped and steps < config.max_steps:
+    success, stopped = drive.at_goal(), False
+    while not success and not stopped and drive.steps < config.max_steps:
         warm = plans[-1].shifted(config.execute_steps) if config.warm_start and plans else None
-        context = np.stack(history[-tc:])  # (<= Tc, H, W, 3)
-        context_depth = np.stack(depths[-tc:])  # (<= Tc, H, W)
+        context, context_depth = drive.context()
         odom = odometry_pose(start, env.pose)
         if scorer is not None:
-            observe_scorer(scorer, observation.rgb, observation.depth, odom, env.robot)
+            observe_scorer(scorer, drive.observation.rgb, drive.observation.depth, odom, env.robot)
         if navigator is not None:
-            goal_state = scorer.encode_goal(navigator.subgoal(history[-1]).image)
+            goal_state = scorer.encode_goal(navigator.subgoal(drive.history[-1]).image)
         plan = cem.plan(model, context, goal_state, scorer, pose=odom, warm_start=warm,
                         seed=seed * 100003 + len(plans), **({} if model is None else {"context_depth": context_depth}))
         plans.append(plan)
-        stopped = len(plan.velocities) == 0
-        for v, w in plan.velocities[: min(config.execute_steps, config.max_steps - steps)]:
-            before = env.collisions
-            env.step(float(v), float(w))
-            steps += 1
-            pose = env.pose
-            path += float(np.hypot(*(pose[:2] - trajectory[-1][:2])))
-            trajectory.append(pose)
-            if tc > 1:
-                observation = env.render()
-                history = [*history[-(tc - 1):], observation.rgb]
-                depths = [*depths[-(tc - 1):], observation.depth]
-            if goal_distance(episode, pose[:2], env.spec) <= episode.success_radius:
-                success = True
-                break
-            if config.stop_on_collision and env.collisions > before:
-                stopped = True
-                break
+        budget = min(config.execute_steps, config.max_steps - drive.steps)
+        success, hit = drive.execute(plan.velocities[:budget], config.stop_on_collision)
+        stopped = len(plan.velocities) == 0 or hit
         if tc == 1 and not success:
-            observation = env.render()
-            history, depths = [observation.rgb], [observation.depth]
+            drive.observe()
         if on_plan is not None:
-            on_plan(plan, history[-1])
+            on_plan(plan, drive.history[-1])
         if progress is not None:
-            progress(len(plans), steps, goal_distance(episode, env.pose[:2], env.spec))
-    geodesic = float(episode.geodesic_distance)
-    record = EpisodeRecord(
-        episode_id=episode.episode_id, task=episode.task, success=bool(success), steps=steps,
-        plan_steps=len(plans), collisions=int(env.collisions), path_length=path, geodesic_distance=geodesic,
-        spl=spl_of(success, geodesic, path),
-        final_distance=goal_distance(episode, env.pose[:2], env.spec),
-        seconds_per_plan=float(np.mean([p.seconds for p in plans])) if plans else 0.0,
-        model_seconds_per_plan=float(np.mean([p.model_seconds for p in plans])) if plans else 0.0,
-    )
-    return record, np.stack(trajectory)
+            progress(len(plans), drive.steps, goal_distance(episode, env.pose[:2], env.spec))
+    return episode_record(episode, env, drive, plans, success), np.stack(drive.trajectory)

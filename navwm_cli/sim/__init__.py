@@ -13,7 +13,7 @@ _EXPORTS = {
     "ensure_gl_backend": "gl",
     "ApartmentSpec": "scene", "Room": "scene", "Wall": "scene", "Door": "scene",
     "SceneObject": "scene", "PALETTE": "scene", "generate_apartment": "scene",
-    "parse_scene_name": "scene", "to_mjcf": "scene",
+    "parse_scene_name": "scene", "to_mjcf": "mjcf",
     "OccupancyGrid": "occupancy",
     "RobotConfig": "env", "NavEnv": "env", "Observation": "env", "make_env": "env",
     "astar": "expert", "smooth_path": "expert", "geodesic_distance": "expert",

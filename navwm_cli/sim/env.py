@@ -16,9 +16,10 @@ import numpy as np
 
 from navwm_cli.errors import SimError
 from navwm_cli.sim.gl import create_gl_context, ensure_gl_backend
+from navwm_cli.sim.mjcf import to_mjcf
 from navwm_cli.sim.occupancy import OccupancyGrid
 from navwm_cli.sim.robot import RobotConfig
-from navwm_cli.sim.scene import ApartmentSpec, generate_apartment, parse_scene_name, to_mjcf
+from navwm_cli.sim.scene import ApartmentSpec, generate_apartment, parse_scene_name
 
 logger = logging.getLogger(__name__)
 
