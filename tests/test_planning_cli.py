@@ -67,6 +67,11 @@ def test_plan_errors_are_one_line(tmp_path, capsys):
     code, _, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0",
                                "--goal-point", "1,0", "--scorer", "test-endpoint", "--out", str(tmp_path)], capsys)
     assert code == 1 and "--pose" in err and "3" in err
+    code, _, err = navwm_plan(["--checkpoint", "oracle", "--scene", "apartment-7", "--pose", "4.5,2.0,0.0",
+                               "--goal-point", "1,0", "--scorer", "point:center=2 + revisit", "--out", str(tmp_path)],
+                              capsys)
+    assert code == 1 and "scorer 'point': option center=2 is not valid: expected a number in (0, 1]" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.fixture(scope="module")

@@ -128,10 +128,9 @@ def test_generate_and_plan_give_a_prior_model_its_depth(sim_dataset, tmp_path):
     """The command line: --trajectory brings its depth, --image needs --depth, and says so in one line."""
     from PIL import Image
 
-    from .helpers import navwm
+    from .helpers import navwm, train_tiny
 
-    cfg = load_config(None, [*TINY, "train.steps=1", "model.geometric_prior=true"])
-    train(WorldModelTask(cfg, [sim_dataset]), tmp_path / "run", cfg.train)
+    train_tiny(sim_dataset, tmp_path / "run", "model.geometric_prior=true")
     run, traj = str(tmp_path / "run"), sim_dataset / "traj_00000"
     r = navwm("generate", "--checkpoint", run, "--trajectory", str(traj), "--mean", "--out", str(tmp_path / "g1"), "--json")
     assert json.loads(r.stdout)["frames"] == 11
