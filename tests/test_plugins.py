@@ -175,13 +175,14 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
         capture_output=True, text=True,
     )
     assert r.returncode == 0, r.stderr
-    env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"}
+    env = {"PYTHONPATH": os.pathsep.join([str(target), str(REPO)]), "PATH": "/usr/bin:/bin"}  # this checkout's navwm
     r = subprocess.run([sys.executable, "-m", "navwm_cli", "plugins", "--json"], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     rows = {row["name"]: row for row in json.loads(r.stdout)}
     ex = rows["example_scorer"]
     assert ex["distribution"] == "navwm-example-scorer" and ex["version"] == "0.1.0"
     assert ex["ids"] == {"scorers": ["colour-hist"]} and ex["hooks"] == ["register_scorers"]
+    assert ex["options"] == {} and "pool" in {o["name"] for o in rows["navwm_builtins"]["options"]["latent-l2"]}
     assert "pixel" in rows["navwm_builtins"]["ids"]["codecs"]
     assert rows["navwm_builtins"]["builtin"] is True
     # and the scorer itself does its job: the goal costs less than another image
@@ -207,13 +208,13 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
     Image.fromarray(np.full((64, 64, 3), 90, np.uint8)).save(tmp_path / "goal.png")
     env["MUJOCO_GL"] = os.environ.get("MUJOCO_GL", "egl")
     plan = subprocess.run([sys.executable, "-m", "navwm_cli", "plan", "--checkpoint", "oracle", "--scene", "apartment-7",
-                           "--pose", "4.5,2,0", "--goal-image", str(tmp_path / "goal.png"), "--scorer", "colour-hist",
+                           "--pose", "4.5,2,0", "--goal-image", str(tmp_path / "goal.png"), "--scorer", "colour-hist:bins=4",
                            "--samples", "8", "--iterations", "1", "--out", str(tmp_path / "plan"), "--json"],
                           capture_output=True, text=True, env=env)
     assert plan.returncode == 0, plan.stderr
     assert len(json.loads(plan.stdout)["velocities"]) == 11 and json.loads(plan.stdout)["scorer"] == "colour-hist"
     nav = subprocess.run([sys.executable, "-m", "navwm_cli", "evaluate", "navigation", "--method", "oracle", "--task", "image",
-                          "--image-scorer", "colour-hist:revisit=0.05", "--scenes", "apartment-7", "--episodes", "1",
+                          "--image-scorer", "colour-hist:bins=4 + 0.05*revisit", "--scenes", "apartment-7", "--episodes", "1",
                           "--samples", "8", "--iterations", "1", "--max-steps", "8", "--out", str(tmp_path / "nav")],
                          capture_output=True, text=True, env=env)
     assert nav.returncode == 0, nav.stderr
