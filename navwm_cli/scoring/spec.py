@@ -6,6 +6,8 @@ A spec is a weighted sum of registered scorers and episode terms, each ``ID`` or
     lpips
     latent-l2:pool=8 + 0.4*clearance + 0.05*revisit:radius=0.3 + avoid-seen
 
+A ``+`` followed by an id (or by ``WEIGHT*``) starts a new part, so an option value cannot hold
+one there (``1e+3`` is fine); values are everything up to the next ``,``.
 :meth:`ScorerSpec.parse` splits the text; :func:`build_scorer` turns each part into an instance:
 a class with an ``Options`` dataclass gets its values parsed as those types (a bad one is an
 error naming the scorer, the option, the value and what is allowed); a third-party class without
