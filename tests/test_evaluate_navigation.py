@@ -12,16 +12,9 @@ import numpy as np
 import pytest
 
 from navwm_cli.errors import ConfigError, DataError
-from navwm_cli.evaluation.navigation import (
-    NavigationEval,
-    RecordLog,
-    build_report,
-    episode_list,
-    load_records,
-    parse_method,
-    parse_shard,
-    run_navigation,
-)
+from navwm_cli.evaluation.navigation import NavigationEval, episode_list, parse_method, run_navigation
+from navwm_cli.evaluation.records import RecordLog, load_records, parse_shard
+from navwm_cli.evaluation.report import build_report
 from navwm_cli.metrics.navigation import spl, summarize
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.baselines import RandomWalk, StraightToPoint
@@ -232,7 +225,7 @@ def test_the_controls_drive_the_same_episodes(tmp_path):
 def test_missing_weights_fail_before_the_first_episode(tmp_path):
     """A scorer without its weights, or a policy checkpoint that is not there, stops the evaluation
     before any episode runs (here the baseline's would otherwise come first)."""
-    from tests.test_cli import navwm
+    from tests.helpers import navwm
 
     env = {"TORCH_HOME": str(tmp_path / "torch"), "HF_HOME": str(tmp_path / "hf")}
     out = tmp_path / "nav"

@@ -11,13 +11,10 @@ import torch
 from PIL import Image
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint
-from navwm_cli.config import load_config
-from navwm_cli.training.loop import train
-from navwm_cli.training.world import WorldModelTask
 from navwm_cli.world.graph import GraphError, GraphNetwork, export_graph, parity
 from navwm_cli.world.model import WorldModel
 
-from .test_training import TINY
+from .helpers import navwm, train_tiny
 
 pytest.importorskip("onnxruntime")
 
@@ -26,9 +23,7 @@ pytest.importorskip("onnxruntime")
 def prior_run(sim_dataset, tmp_path_factory):
     """A one-step tiny unet3d with the geometric prior (the shipped model's kind) on real sim frames."""
     root = tmp_path_factory.mktemp("export")
-    cfg = load_config(None, [*TINY, "train.steps=1", "model.geometric_prior=true", "model.overrides.frame_film=true"])
-    train(WorldModelTask(cfg, [sim_dataset]), root / "run", cfg.train)
-    return root / "run"
+    return train_tiny(sim_dataset, root / "run", "model.geometric_prior=true", "model.overrides.frame_film=true")
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
@@ -53,8 +48,6 @@ def test_a_graph_matches_eager_at_another_batch_size_and_imagines_the_same(prior
 
 
 def test_an_exported_graph_plans_through_navwm_plan(prior_run, sim_dataset, tmp_path):
-    from .test_cli import navwm
-
     out = navwm("export", "--checkpoint", str(prior_run), "--out", str(tmp_path / "onnx"), "--format", "onnx", "--json")
     assert json.loads(out.stdout)["format"] == "onnx"
     traj = sim_dataset / "traj_00000"

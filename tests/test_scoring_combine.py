@@ -10,6 +10,8 @@ from navwm_cli.scoring.combine import normalise
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 from navwm_cli.scoring.point import PointScorer
 
+from .helpers import imagination
+
 
 def _case(n: int = 5, seed: int = 0):
     rng = np.random.default_rng(seed)
@@ -62,8 +64,8 @@ def test_bad_terms_are_named():
         WeightedScorer([(img, float("nan"), None)])
     with pytest.raises(ScorerError, match="normalize must be one of"):
         WeightedScorer([(img, 1.0, None)], normalize="softmax")
-    with pytest.raises(ScorerError, match=r"term 1 must be \(scorer, weight, goal_state\[, normalize\]\)"):
-        WeightedScorer([(img, 1.0, None), (img, 1.0)])
+    with pytest.raises(ScorerError, match=r"term 1 must be \(scorer, weight\[, goal_state\[, normalize\]\]\)"):
+        WeightedScorer([(img, 1.0, None), (img,)])
 
     class Broken:
         scorer_id = "broken"
@@ -73,3 +75,20 @@ def test_bad_terms_are_named():
 
     with pytest.raises(ScorerError, match="'broken' returned non-finite costs"):
         WeightedScorer([(Broken(), 1.0, None)]).score(im)
+
+
+def test_a_copied_weighted_scorer_still_scores_the_planners_goal():
+    """navwm serve deep-copies a scorer per session: the planner-goal marker must survive copying."""
+    import copy
+    import pickle
+
+    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+    from navwm_cli.scoring.combine import PLANNER_GOAL
+
+    assert copy.deepcopy(PLANNER_GOAL) is PLANNER_GOAL and pickle.loads(pickle.dumps(PLANNER_GOAL)) is PLANNER_GOAL
+    scorer = resolve_scorer(WEIGHT_FREE_IMAGE_SCORER, "image")
+    twin = copy.deepcopy(scorer)
+    goal = np.full((32, 32, 3), 120, np.uint8)
+    rng = np.random.default_rng(0)
+    im = imagination(rng.integers(0, 255, (4, 11, 32, 32, 3), dtype=np.uint8), depth=rng.uniform(0.3, 3, (4, 11, 32, 32)))
+    np.testing.assert_array_equal(twin.score(im, twin.encode_goal(goal)), scorer.score(im, scorer.encode_goal(goal)))

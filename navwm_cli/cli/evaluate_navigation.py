@@ -20,9 +20,9 @@ def navigation(
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per scene and task.")] = 10,
     planner: Annotated[str, typer.Option("--planner", help="CEM initialisation: anchor or random.")] = "anchor",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
-    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer, ID or ID:key=value,...")] = "lpips",
-    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer.")] = "point",
-    language_scorer: Annotated[str, typer.Option("--language-scorer", help="Language-goal scorer.")] = "siglip",
+    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options).")] = "lpips",
+    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer).")] = "point",
+    language_scorer: Annotated[str, typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer).")] = "siglip",
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
     elites: Annotated[int, typer.Option("--elites", help="CEM elites.")] = 5,
     iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = 5,
@@ -42,7 +42,9 @@ def navigation(
     A rerun skips finished episodes. Unsharded, the report (report.md, report.json, plots/) is
     written at the end; sharded, run [bold]navwm evaluate report OUT[/bold] once all shards finish.
     """
-    from navwm_cli.evaluation.navigation import NavigationEval, build_report, parse_method, parse_shard, run_navigation
+    from navwm_cli.evaluation.navigation import NavigationEval, parse_method, run_navigation
+    from navwm_cli.evaluation.records import parse_shard
+    from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.mpc import MPCConfig
 
@@ -109,7 +111,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output di
     """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene) and
     write report.md, report.json and plots/."""
     from navwm_cli.errors import ConfigError
-    from navwm_cli.evaluation.navigation import build_report
+    from navwm_cli.evaluation.report import build_report
 
     if out_dir is None:
         if len(dirs) > 1:
