@@ -14,7 +14,7 @@ from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 from navwm_cli.world.graph import GraphError, GraphNetwork, export_graph, parity
 from navwm_cli.world.model import WorldModel
 
-from .helpers import navwm, train_tiny
+from .helpers import train_tiny
 
 pytest.importorskip("onnxruntime")
 
@@ -47,18 +47,24 @@ def test_a_graph_matches_eager_at_another_batch_size_and_imagines_the_same(prior
     assert float((a["latents"] - b["latents"]).abs().max()) < 1e-4
 
 
-def test_an_exported_graph_plans_through_navwm_plan(prior_run, sim_dataset, tmp_path):
-    out = navwm("export", "--checkpoint", str(prior_run), "--out", str(tmp_path / "onnx"), "--format", "onnx", "--json")
-    assert json.loads(out.stdout)["format"] == "onnx"
+def test_an_exported_graph_plans_through_navwm_plan(prior_run, sim_dataset, tmp_path, capsys):
+    from navwm_cli.cli.app import main
+
+    def run(*args: str) -> dict:
+        try:
+            main([*args, "--json"])
+        except SystemExit as exc:
+            assert not exc.code, capsys.readouterr().err
+        return json.loads(capsys.readouterr().out)
+
+    assert run("export", "--checkpoint", str(prior_run), "--out", str(tmp_path / "onnx"), "--format", "onnx")["format"] == "onnx"
     traj = sim_dataset / "traj_00000"
     Image.open(traj / "0.jpg").save(tmp_path / "now.png")
     np.save(tmp_path / "now.npy", np.load(traj / "depth.npz")["depth"][0].astype(np.float32))
-    plans = {}
-    for name, ck in (("eager", prior_run), ("onnx", tmp_path / "onnx")):
-        r = navwm("plan", "--checkpoint", str(ck), "--image", str(tmp_path / "now.png"), "--depth",
-                  str(tmp_path / "now.npy"), "--goal-point", "1.0,0.5", "--samples", "6", "--iterations", "2",
-                  "--out", str(tmp_path / f"p-{name}"), "--json")
-        plans[name] = json.loads(r.stdout)
+    plans = {name: run("plan", "--checkpoint", str(ck), "--image", str(tmp_path / "now.png"), "--depth",
+                       str(tmp_path / "now.npy"), "--goal-point", "1.0,0.5", "--samples", "6", "--iterations", "2",
+                       "--out", str(tmp_path / f"p-{name}"))
+             for name, ck in (("eager", prior_run), ("onnx", tmp_path / "onnx"))}
     np.testing.assert_allclose(plans["onnx"]["waypoints"], plans["eager"]["waypoints"], atol=1e-3)
 
 

@@ -222,3 +222,12 @@ def test_encode_image_round_trips():
     from navwm_cli.serve.protocol import decode_image
 
     np.testing.assert_array_equal(decode_image(encode_image(rgb), 64, "x"), rgb)
+
+
+def test_a_plan_slower_than_the_timeout_answers_503(env):
+    from starlette.testclient import TestClient
+
+    with TestClient(create_app(config(timeout_s=0.001))) as c:
+        r = c.post("/v1/plan", json=good_body(env), headers=auth())
+        assert r.status_code == 503 and r.json()["error"]["field"] == "timeout"
+        assert c.get("/v1/info", headers=auth()).json()["timeouts"] == 1

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from navwm_cli.cli.options import JsonOpt, OutOpt
-from navwm_cli.cli.render import out, print_json
+from navwm_cli.cli.render import err, out, print_json
 
 
 def plan(
@@ -31,9 +31,10 @@ def plan(
     """Plan one step: print the best (v, w) sequence and its waypoints; write plan.png (candidates by cost, imagined frames)."""
     from navwm_cli.planning.command import plan_from_files
 
-    result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
-                             goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
-                             samples=samples, iterations=iterations, depth_file=depth)
+    with err.status(f"navwm plan: loading {checkpoint} and planning (CEM {samples} x {iterations})..."):
+        result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
+                                 goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
+                                 samples=samples, iterations=iterations, depth_file=depth)
     if json_:
         print_json(result)
         return
