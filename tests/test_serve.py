@@ -231,3 +231,8 @@ def test_a_plan_slower_than_the_timeout_answers_503(env):
         r = c.post("/v1/plan", json=good_body(env), headers=auth())
         assert r.status_code == 503 and r.json()["error"]["field"] == "timeout"
         assert c.get("/v1/info", headers=auth()).json()["timeouts"] == 1
+
+
+def test_info_names_each_goal_kinds_scorer_spec(client):
+    scorers = client.get("/v1/info", headers=auth()).json()["scorers"]
+    assert scorers["point"] == "point" and "latent-l2" in scorers["image"] and "clearance" in scorers["image"]

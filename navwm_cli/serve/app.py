@@ -130,6 +130,7 @@ class Planner:
 
             self.batcher = MicroBatcher(self.model, wait_s=config.batch_wait_s)
         self.scorers: dict[str, Any] = {}
+        self.specs: dict[str, str] = {}  # the spec each goal kind's scorer was built from
         self.unavailable: dict[str, str] = {}
         for kind in GOAL_KINDS:
             self._build_scorer(kind, config.scorers.get(kind))
@@ -157,12 +158,13 @@ class Planner:
         return load_world_model(config.checkpoint)
 
     def _build_scorer(self, kind: str, spec: str | None) -> None:
-        from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+        from navwm_cli.planning.command import DEFAULT_SCORERS, WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 
         if kind == "image" and spec is None:
             spec = WEIGHT_FREE_IMAGE_SCORER
         try:
             self.scorers[kind] = resolve_scorer(spec, kind)
+            self.specs[kind] = str(spec or DEFAULT_SCORERS.get(kind, kind))
             if kind in ("image", "text"):  # load the weights now: encode a goal once
                 self.scorers[kind].encode_goal(np.zeros((self.image_size,) * 2 + (3,), np.uint8)
                                                if kind == "image" else "a door")
@@ -191,7 +193,7 @@ class Planner:
         return {"model": self.config.checkpoint, "scene": self.config.scene, "image_size": self.image_size,
                 "horizon": int(self.model.horizon), "dt": float(self.model.dt),
                 "runtime": getattr(getattr(getattr(self.model, "world_model", None), "model", None), "runtime", "torch"),
-                "scorers": {k: getattr(s, "scorer_id", type(s).__name__) for k, s in self.scorers.items()},
+                "scorers": dict(self.specs),
                 "unavailable": self.unavailable, "cem": asdict(self.cem_config),
                 "execute_steps": self.config.execute_steps, "micro_batch": self.batcher is not None,
                 "limits": {"workers": self.config.workers, "queue": self.config.queue,
