@@ -231,15 +231,14 @@ class _Runner:
         if (method.kind == "baseline" or episode.task != "image"
                 or episode.geodesic_distance <= self.cfg.topomap_distance):
             return None
-        from navwm_cli.planning.topomap import TopologicalMap, TopoNavigator, scorer_distance
+        from navwm_cli.planning.topomap import TopoNavigator
         from navwm_cli.sim.expert import rollout_expert
 
         rng = np.random.default_rng([self.cfg.seed, zlib.crc32(episode.episode_id.encode())])  # hash() is salted per process
         traversal = rollout_expert(env, episode.start_pose, episode.goal_pose[:2], rng)
         frames = [*traversal.rgb, episode_goal(env, episode)]
         poses = np.concatenate([traversal.poses, np.asarray(episode.goal_pose)[None]])
-        graph = TopologicalMap.from_frames(frames, self.cfg.topomap_every, poses)
-        return TopoNavigator(graph, distance=scorer_distance(scorer), window=2, lookahead=1)
+        return TopoNavigator.for_route(frames, scorer, self.cfg.topomap_every, poses)
 
 
 def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, int] = (0, 1),

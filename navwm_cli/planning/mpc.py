@@ -9,6 +9,7 @@ y left (odometry here is exact: the world pose expressed in the start frame).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -117,10 +118,12 @@ class Drive:
         self.observation = self.env.render()
         self.on_frame(self.observation.rgb, self.observation.depth)
 
-    def execute(self, velocities: np.ndarray, stop_on_collision: bool) -> tuple[bool, bool]:
+    def execute(self, velocities: Any, stop_on_collision: bool, pace_s: float = 0.0) -> tuple[bool, bool]:
         """Drive the commands (v, w) one env step each, observing after each when the context is
-        several frames; returns (reached the goal, stopped by a collision), ending at either."""
+        several frames; returns (reached the goal, stopped by a collision), ending at either.
+        ``pace_s`` > 0 holds each command that long in wall time, as a robot's control loop does."""
         for v, w in velocities:
+            tick = time.perf_counter()
             before = self.env.collisions
             self.env.step(float(v), float(w))
             self.steps += 1
@@ -133,6 +136,8 @@ class Drive:
                 return True, False
             if stop_on_collision and self.env.collisions > before:
                 return False, True
+            if pace_s > 0:
+                time.sleep(max(0.0, pace_s - (time.perf_counter() - tick)))
         return False, False
 
 

@@ -218,3 +218,11 @@ class TopoNavigator:
     def route(self) -> list[Any]:
         """Node ids from the current node to the goal ([] before the first fix)."""
         return [] if self.current is None else self.graph.shortest_path(self.current, self.goal)
+
+    @classmethod
+    def for_route(cls, frames: Sequence[np.ndarray], scorer: GoalScorer, every: int = 4,
+                  poses: np.ndarray | None = None) -> TopoNavigator:
+        """The navigator of a traversal ending at the goal frame, localising with ``scorer``'s image
+        distance: what closed-loop evaluation and ``navwm serve`` sessions give long image routes."""
+        graph = TopologicalMap.from_frames(frames, every, poses)
+        return cls(graph, distance=scorer_distance(scorer), window=2, lookahead=1)

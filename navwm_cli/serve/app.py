@@ -32,7 +32,6 @@ import copy
 import hmac
 import ipaddress
 import json
-import logging
 import threading
 import time
 from collections.abc import Iterator
@@ -53,8 +52,6 @@ from navwm_cli.serve.protocol import (
     decode_observation,
     plan_reply,
 )
-
-log = logging.getLogger("navwm.serve")
 
 #: The default scorer of each goal kind on the server: the weight-free recipe for images (no
 #: LPIPS weights needed), the point scorer, SigLIP for text (available where its weights are).
@@ -213,10 +210,9 @@ class Planner:
         if route:
             if goal.kind != "image":
                 raise RequestError("route", "a topological route is for image goals only")
-            from navwm_cli.planning.topomap import TopologicalMap, TopoNavigator, scorer_distance
+            from navwm_cli.planning.topomap import TopoNavigator
 
-            graph = TopologicalMap.from_frames([*route, goal.value], every=4)
-            navigator = TopoNavigator(graph, distance=scorer_distance(scorer), window=2, lookahead=1)
+            navigator = TopoNavigator.for_route([*route, goal.value], scorer)
         model = self.batcher.bind() if self.batcher is not None else self.model
         session = PlanSession(model, scorer, self.cem, None, self.robot, self.config.execute_steps,
                               warm_start=True, navigator=navigator, seed=seed)
@@ -226,11 +222,10 @@ class Planner:
     def plan(self, session: Any, observation: Any, world_pose: np.ndarray | None = None,
              warm_start: np.ndarray | None = None) -> Any:
         """One plan step of ``session`` (runs in a worker thread)."""
-        if self.env is not None:  # the oracle renders from the robot's true pose in its scene
-            with self.env_lock:
+        with self.env_lock if self.env is not None else contextlib.nullcontext():
+            if self.env is not None:  # the oracle renders from the robot's true pose in its scene
                 self.env.set_pose(world_pose)
-                return session.plan(observation.rgb, observation.depth, observation.pose, warm_start)
-        return session.plan(observation.rgb, observation.depth, observation.pose, warm_start)
+            return session.plan(observation.rgb, observation.depth, observation.pose, warm_start)
 
     def check_world_pose(self, message: dict[str, Any]) -> np.ndarray | None:
         """The oracle needs the robot's true pose in its scene (``world_pose``); others ignore it."""

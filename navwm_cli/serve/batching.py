@@ -73,8 +73,9 @@ class MicroBatcher:
             for c in calls:  # calls batch together when their inputs stack
                 groups.setdefault((c.context.shape[1:], c.actions.shape[1:], c.depth is None), []).append(c)
             for group in groups.values():
-                for start in range(0, len(group), max(1, self.max_rows // max(1, len(group[0].context)))):
-                    self._run(group[start:start + max(1, self.max_rows // max(1, len(group[0].context)))])
+                per_batch = max(1, self.max_rows // max(1, len(group[0].context)))  # calls per world-model call
+                for start in range(0, len(group), per_batch):
+                    self._run(group[start:start + per_batch])
 
     def _run(self, calls: list[_Call]) -> None:
         try:

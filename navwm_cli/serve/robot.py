@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.planning.mpc import episode_goal, odometry_pose
+from navwm_cli.planning.mpc import Drive, episode_goal, odometry_pose
 from navwm_cli.sim.tasks import Episode, goal_distance
 
 
@@ -34,35 +34,30 @@ def drive_episode(client: Any, env: Any, episode: Episode, seed: int = 0, execut
                   max_steps: int = 60, realtime: bool = False, send_world_pose: bool = False) -> dict[str, Any]:
     """Drive ``episode`` in ``env`` through a server session; returns the outcome and the trajectory.
 
-    ``realtime`` paces the commands at the robot's control rate (4 Hz), as a real robot would;
-    planning time then adds to each step as it does on a robot that waits for its plan.
+    The robot's side is :class:`~navwm_cli.planning.mpc.Drive`, as in the in-process evaluation;
+    only the plans come from the server. ``realtime`` paces the commands at the robot's control
+    rate (4 Hz), as a real robot would; planning time then adds to each step as it does on a
+    robot that waits for its plan.
     """
     env.set_pose(episode.start_pose)
     env.reset_collisions()
     start = np.asarray(episode.start_pose, dtype=np.float64)
-    trajectory, latencies = [env.pose], []
-    steps, success, stopped = 0, goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius, False
+    latencies: list[float] = []
     with client.session(episode_goal_message(env, episode), seed=seed) as robot:
-        observation = env.render()
-        while not success and not stopped and steps < max_steps:
+        drive = Drive(env, episode, 1, on_frame=lambda rgb, depth: None)  # the server keeps the context
+        success, stopped = drive.at_goal(), False
+        while not success and not stopped and drive.steps < max_steps:
             t0 = time.perf_counter()
-            reply = robot.step(observation.rgb, odometry_pose(start, env.pose), observation.depth,
+            reply = robot.step(drive.observation.rgb, odometry_pose(start, env.pose), drive.observation.depth,
                                world_pose=env.pose if send_world_pose else None)
             latencies.append(time.perf_counter() - t0)
             stopped = bool(reply["stop"])
-            for v, w in reply["commands"][: min(execute_steps, max_steps - steps)]:
-                tick = time.perf_counter()
-                env.step(float(v), float(w))
-                steps += 1
-                trajectory.append(env.pose)
-                if goal_distance(episode, env.pose[:2], env.spec) <= episode.success_radius:
-                    success = True
-                    break
-                if realtime:
-                    time.sleep(max(0.0, env.robot.dt - (time.perf_counter() - tick)))
+            budget = min(execute_steps, max_steps - drive.steps)
+            success, _ = drive.execute(reply["commands"][:budget], stop_on_collision=False,
+                                       pace_s=env.robot.dt if realtime else 0.0)
             if not success:
-                observation = env.render()
-    return {"episode_id": episode.episode_id, "success": bool(success), "steps": steps,
+                drive.observe()
+    return {"episode_id": episode.episode_id, "success": bool(success), "steps": drive.steps,
             "plan_steps": len(latencies), "collisions": int(env.collisions),
             "final_distance": float(goal_distance(episode, env.pose[:2], env.spec)),
-            "latency_s": latencies, "trajectory": np.stack(trajectory)}
+            "latency_s": latencies, "trajectory": np.stack(drive.trajectory)}

@@ -117,8 +117,7 @@ class GraphNetwork(nn.Module):
     def runtime(self) -> str:
         return "onnxruntime" if self._session is not None else "torchscript"
 
-    def to(self, *args: Any, **kwargs: Any) -> GraphNetwork:
-        device = torch._C._nn._parse_to(*args, **kwargs)[0]
+    def to(self, device: Any = None, *args: Any, **kwargs: Any) -> GraphNetwork:
         if device is not None and torch.device(device).type != "cpu":
             raise GraphError(f"{self.path}: exported graphs run on the CPU here; got device {device}")
         return self
@@ -238,8 +237,7 @@ def export_graph(checkpoint: str | Path, out: str | Path, fmt: str, force: bool 
                  "prior and sampler run in navwm)", **({"opset": ONNX_OPSET} if fmt == "onnx" else {})}
         config = {**ck.config, "exported_from": str(ck.path), "dtype": "float32", "graph": graph}
         tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))
-        weights = {k: v for k, v in model.state_dict().items()}
-        card = model_card(ck, weights, half=False) + (
+        card = model_card(ck, model.state_dict(), half=False) + (
             f"\nFormat: {fmt}{f' (opset {ONNX_OPSET})' if fmt == 'onnx' else ''} graph of the denoiser network, "
             f"float32, dynamic batch; the codec, the geometric prior and the sampler run in navwm around it. "
             f"At export it matched eager PyTorch to {diff:.2g} (max |difference|, tolerance {tolerance:g}).\n")
