@@ -39,6 +39,15 @@ def test_small_presets_are_their_advertised_size(size, low, high):
     assert low < params_on_meta(f"unet3d-{size}") < high
 
 
+def test_cpu_fast_preset_is_the_cpu_preset_narrowed_without_attention():
+    """unet3d-cpu-fast is what its training run built: unet3d-cpu with the overrides its README lists."""
+    narrowed = WORLD_MODELS["unet3d-cpu"].replace(channels=(8, 16, 32), attention_levels=(False, False, False),
+                                                   norm_groups=4)
+    assert WORLD_MODELS["unet3d-cpu-fast"] == narrowed
+    assert params_on_meta("unet3d-cpu-fast", in_channels=64, prior_channels=80) < params_on_meta(
+        "unet3d-cpu", in_channels=64, prior_channels=80) / 3
+
+
 @pytest.mark.parametrize("size", ["tiny", "small", "paper"])
 def test_cdit_matches_unet3d_size(size):
     unet, cdit = params_on_meta(f"unet3d-{size}"), params_on_meta(f"cdit-{size}")

@@ -270,16 +270,18 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     assert ckpt.load_checkpoint(tmp_path / "run").step == 3
 
 
-def test_shipped_checkpoint_follows_turns_on_an_unseen_apartment():
-    """The shipped model, turning in place on a scene it never trained on (apartment-3): for each
-    true future, the prediction from its own actions is closer than the one from the opposite
+@pytest.mark.parametrize(("name", "parameters"), [("shipped", 1_410_640),
+                                                  ("shipped:unet3d-cpu-fast-apartments", 261_152)])
+def test_shipped_checkpoint_follows_turns_on_an_unseen_apartment(name, parameters):
+    """Each shipped world model, turning in place on a scene it never trained on (apartment-3): for
+    each true future, the prediction from its own actions is closer than the one from the opposite
     turn, and both beat copying the current frame (frames 6-11, where the two turns differ most)."""
     from navwm_cli.data.windows import relative_actions
     from navwm_cli.sim.env import make_env
 
-    wm = WorldModel.from_checkpoint("shipped")
+    wm = WorldModel.from_checkpoint(name)
     assert wm.cfg.model.name == "unet3d-cpu" and wm.image_size == 64 and wm.geometric_prior
-    assert sum(p.numel() for p in wm.model.parameters()) == 1_410_640
+    assert sum(p.numel() for p in wm.model.parameters()) == parameters
     rng = np.random.default_rng(0)
     with make_env("apartment-3") as env:
         for _ in range(3):

@@ -90,7 +90,7 @@ def train_with_progress(task: Any, run_dir: Path, cfg: Any, json_: bool, init: A
 def pretrain(
     data: DataOpt,
     run_dir: RunOpt,
-    model: Annotated[Optional[str], typer.Option("--model", help="World-model preset: unet3d-tiny|cpu|small|paper, cdit-tiny|small|paper.", show_default=False)] = None,
+    model: Annotated[Optional[str], typer.Option("--model", help="World-model preset: unet3d-tiny|cpu|cpu-fast|small|paper, cdit-tiny|small|paper.", show_default=False)] = None,
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,
     sampling: SamplingOpt = None,
