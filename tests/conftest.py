@@ -8,6 +8,12 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# The suite runs in two pytest-xdist workers (`-n 2` in pyproject.toml). Each gets its share of the
+# cores for torch's threads (and passes it to the CLI subprocesses it starts): more threads than
+# cores make them fight. Set before any test module imports torch; OMP_NUM_THREADS, if given, wins.
+if "PYTEST_XDIST_WORKER" in os.environ and "OMP_NUM_THREADS" not in os.environ:
+    _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    os.environ["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // _workers))
 
 
 @pytest.fixture(autouse=True)

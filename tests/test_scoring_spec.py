@@ -96,7 +96,8 @@ def test_a_plugin_scorer_without_options_gets_json_keyword_arguments():
         build_scorer("plain:colour=3", "image", table)
 
 
-def test_navwm_plugins_prints_every_scorers_options():
+def test_navwm_plugins_prints_every_scorers_options(monkeypatch):
+    from navwm_cli.cli import render
     from navwm_cli.cli.app import app
 
     result = CliRunner().invoke(app, ["plugins", "--json"])
@@ -107,5 +108,7 @@ def test_navwm_plugins_prints_every_scorers_options():
     assert pool == {"name": "pool", "type": "int", "default": 1, "allowed": "an integer >= 1",
                     "help": "average-pool the latent maps pool x pool before comparing (a coarse layout match)"}
     assert [o["name"] for o in options["revisit"]] == ["radius"] and options["avoid-seen"] == []
-    table = CliRunner().invoke(app, ["plugins"], env={"COLUMNS": "250"})
+    # render's consoles read COLUMNS once, when first imported (by whichever test came first): set the width.
+    monkeypatch.setattr(render.out, "width", 250)
+    table = CliRunner().invoke(app, ["plugins"])
     assert "scorer options" in table.stdout and "one of last, mean, min" in table.stdout
