@@ -27,17 +27,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from navwm_cli.planning.actions import VelocityLimits, anchor_grid, integrate_unicycle, waypoints_to_actions
 from navwm_cli.sim import make_env
-from navwm_cli.world.model import WorldModel, _noise
+from navwm_cli.world.model import WorldModel
 
 
-def median_seconds(fn: Callable[[], Any], repeats: int) -> float:
-    fn()
-    times = []
+def timed(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
+    """The median seconds of ``repeats`` calls of ``fn`` after one warm-up, and its result."""
+    result, times = fn(), []
     for _ in range(repeats):
         t = time.perf_counter()
-        fn()
+        result = fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return statistics.median(times), result
 
 
 @torch.no_grad()
@@ -46,26 +46,22 @@ def parts(wm: WorldModel, rgb: np.ndarray, depth: np.ndarray, actions: np.ndarra
     ctx_rgb, ctx_depth = np.repeat(rgb[None, None], N, 0), np.repeat(depth[None, None], N, 0)
     acts = torch.as_tensor(actions, dtype=torch.float32)
     out: dict[str, float] = {}
-    out["encode"] = median_seconds(lambda: wm.encode(ctx_rgb[:, 0], ctx_depth[:, 0]), repeats)
-    lat = wm.encode(ctx_rgb[:, 0], ctx_depth[:, 0])
+    out["encode"], lat = timed(lambda: wm.encode(ctx_rgb[:, 0], ctx_depth[:, 0]), repeats)
     context = lat[:, :, None]  # (N, C, 1, h, w)
     prior = None
     if wm.geometric_prior:
-        out["prior"] = median_seconds(lambda: wm.prior(ctx_rgb[:, 0], ctx_depth[:, 0], acts), repeats)
-        prior = wm.prior(ctx_rgb[:, 0], ctx_depth[:, 0], acts)
+        out["prior"], prior = timed(lambda: wm.prior(ctx_rgb[:, 0], ctx_depth[:, 0], acts), repeats)
     shape = (N, context.shape[1], L, *context.shape[-2:])
-    out["noise"] = median_seconds(lambda: _noise(shape, torch.Generator().manual_seed(0), wm.device), repeats)
+    # what WorldModel draws for a plan call's noise (one seeded generator)
+    out["noise"], x0 = timed(lambda: torch.randn(shape, generator=torch.Generator().manual_seed(0)), repeats)
     cond: dict[str, Any] = {"context": context, "actions": acts, "offsets": torch.arange(1, L + 1).expand(N, L)}
     if prior is not None:
-        out["prior channels"] = median_seconds(prior.channels, repeats)
-        cond["prior"] = prior.channels()
-    x0 = _noise(shape, torch.Generator().manual_seed(0), wm.device)
+        out["prior channels"], cond["prior"] = timed(prior.channels, repeats)
     t, d = torch.zeros(N), torch.full((N,), wm.cfg.objective.d_min)
-    out["network"] = median_seconds(lambda: wm.model(x0, t, d, **cond), repeats)
-    fut = wm.model(x0, t, d, **cond)
+    out["network"], fut = timed(lambda: wm.model(x0, t, d, **cond), repeats)
     flat = fut.transpose(1, 2).reshape(N * L, fut.shape[1], *fut.shape[-2:])
-    out["decode"] = median_seconds(lambda: wm.decode(flat), repeats)
-    out["whole call"] = median_seconds(lambda: wm.imagine(ctx_rgb, actions, context_depth=ctx_depth, mean=True), repeats)
+    out["decode"], _ = timed(lambda: wm.decode(flat), repeats)
+    out["whole call"], _ = timed(lambda: wm.imagine(ctx_rgb, actions, context_depth=ctx_depth, mean=True), repeats)
     return out
 
 

@@ -468,10 +468,11 @@ PRESETS: dict[str, UNet3DConfig] = {
         channels=(16, 32, 64), attention_levels=(False, False, True), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=8, frame_film=True, in_kernel=1,
     ),
-    # The planning model that fits issue 10's 1.5 s plan step on 2 CPU cores: half as wide again and
-    # no attention at all, so the actions reach the network through per-frame FiLM and the geometric
-    # prior only (no cross-attention). One 33-candidate pass 0.30 s against unet3d-cpu's 0.76-0.86
-    # (docs/results.md, "Plan step").
+    # A faster, weaker planning model: half as wide again and no attention at all, so the actions
+    # reach the network through per-frame FiLM and the geometric prior only (no cross-attention).
+    # One 33-candidate pass 0.25-0.27 s against unet3d-cpu's 0.80-0.88, a plan step 2.34 s against
+    # 3.44 s on 2 CPU cores (docs/results.md, "A narrower planning model"); ships as
+    # unet3d-cpu-fast-apartments.
     "unet3d-cpu-fast": UNet3DConfig(
         channels=(8, 16, 32), attention_levels=(False, False, False), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=4, frame_film=True, in_kernel=1,

@@ -118,7 +118,8 @@ class GraphNetwork(nn.Module):
         return "onnxruntime" if self._session is not None else "torchscript"
 
     def to(self, device: Any = None, *args: Any, **kwargs: Any) -> GraphNetwork:
-        if device is not None and torch.device(device).type != "cpu":
+        device = kwargs.get("device", device)
+        if isinstance(device, str | torch.device) and torch.device(device).type != "cpu":
             raise GraphError(f"{self.path}: exported graphs run on the CPU here; got device {device}")
         return self
 
