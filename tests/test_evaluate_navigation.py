@@ -101,6 +101,8 @@ def test_parse_method_and_shard():
     assert (m.name, m.kind, m.checkpoint) == ("blind", "blind", "runs/x")
     m = parse_method("b2=blind:shipped")
     assert (m.name, m.kind, m.checkpoint, m.learned) == ("b2", "blind", "shipped", True)
+    m = parse_method("blind=blind:shipped")  # the kind said twice: the same as blind=shipped
+    assert (m.name, m.kind, m.checkpoint) == ("blind", "blind", "shipped")
     for reserved in ("warp=runs/x", "copy=runs/x"):
         with pytest.raises(ConfigError, match="reserved"):
             parse_method(reserved)

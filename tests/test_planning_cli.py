@@ -103,5 +103,10 @@ def test_plan_with_a_tiny_checkpoint_and_an_image_goal(tiny_checkpoint, tmp_path
     code, out_again, _ = navwm_plan([*args, "--json"], capsys)
     again = json.loads(out_again)
     assert again["iterations"] == 2 and len(again["iteration_best_costs"]) == 2
+    assert again["elites"] == 5  # min(5, samples) unless --elites
+    code, out_elites, _ = navwm_plan([*args, "--elites", "2", "--json"], capsys)
+    assert code == 0 and json.loads(out_elites)["elites"] == 2
+    code, _, err = navwm_plan([*args, "--elites", "7"], capsys)
+    assert code != 0 and "elites must be between 1 and samples (6), got 7" in err
     code, out_repeat, _ = navwm_plan([*args, "--json"], capsys)
     assert json.loads(out_repeat)["velocities"] == again["velocities"]  # seeded: the same plan

@@ -67,6 +67,8 @@ def test_the_server_refuses_to_start_without_auth_or_off_loopback():
     ServeConfig(checkpoint="warp", no_auth=True, host="127.0.0.1").check()
     with pytest.raises(ServeError, match="--scene"):
         ServeConfig(checkpoint="oracle", token="x").check()
+    with pytest.raises(ServeError, match=r"--elites must be between 1 and --samples \(8\), got 9"):
+        ServeConfig(checkpoint="warp", token="x", samples=8, elites=9).check()
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +102,7 @@ def test_auth_refusals(client, env):
     assert closed.value.code == 1008
     info = client.get("/v1/info", headers=auth()).json()
     assert info["model"] == "warp" and info["cem"]["samples"] == 8 and "text" in info["unavailable"]
+    assert info["cem"]["elites"] == 5  # min(5, samples) unless --elites
 
 
 def test_a_good_plan(client, env):

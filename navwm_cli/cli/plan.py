@@ -23,6 +23,7 @@ def plan(
     init: Annotated[str, typer.Option("--init", help="CEM initialisation: anchor or random.")] = "anchor",
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
     iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 5,
+    elites: Annotated[Optional[int], typer.Option("--elites", help="CEM elites (default: min(5, samples)).", show_default=False)] = None,
     scene: Annotated[Optional[str], typer.Option("--scene", help="With --checkpoint oracle: the scene, e.g. apartment-7.", show_default=False)] = None,
     pose: Annotated[Optional[str], typer.Option("--pose", help="With --checkpoint oracle: the robot's pose 'x,y,yaw'.", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed")] = 0,
@@ -34,7 +35,7 @@ def plan(
     with err.status(f"navwm plan: loading {checkpoint} and planning (CEM {samples} x {iterations})..."):
         result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
                                  goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
-                                 samples=samples, iterations=iterations, depth_file=depth)
+                                 samples=samples, iterations=iterations, elites=elites, depth_file=depth)
     if json_:
         print_json(result)
         return

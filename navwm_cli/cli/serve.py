@@ -28,6 +28,8 @@ def serve(
                                               "into one batch (with --workers > 1).")] = False,
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
     iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 3,
+    elites: Annotated[Optional[int], typer.Option("--elites", help="CEM elites (default: min(5, samples)).",
+                                                  show_default=False)] = None,
     execute_steps: Annotated[int, typer.Option("--execute-steps", help="Commands a robot drives per plan "
                                                "(the warm start shifts by this).")] = 4,
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
@@ -51,7 +53,7 @@ def serve(
         token = os.environ["NAVWM_TOKEN"].strip()
     config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
                          workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
-                         micro_batch=micro_batch, samples=samples, iterations=iterations, execute_steps=execute_steps,
+                         micro_batch=micro_batch, samples=samples, iterations=iterations, elites=elites, execute_steps=execute_steps,
                          scorers={"image": scorer_image, "text": scorer_text, "point": scorer_point})
     config.check()
     out.print(f"navwm serve: loading {checkpoint}; then listening on http://{host}:{port} "

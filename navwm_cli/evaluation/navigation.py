@@ -86,6 +86,8 @@ def parse_method(text: str) -> Method:
     prefix = path.partition(":")[0]
     if name in PREFIXED:
         kind = name
+        if path.startswith(f"{name}:"):  # blind=blind:PATH says the kind twice; it means blind=PATH
+            path = path[len(name) + 1:]
     elif prefix in PREFIXED and ":" in path:
         kind, path = prefix, path[len(prefix) + 1:]
     elif name in RESERVED:

@@ -55,8 +55,12 @@ def load_image(path: Path, size: int, option: str) -> np.ndarray:
 def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,
                     goal_text: str | None = None, goal_point: str | None = None, scorer_id: str | None = None,
                     seed: int = 0, init: str = "anchor", scene: str | None = None, pose: str | None = None,
-                    samples: int = 32, iterations: int = 5, depth_file: Path | None = None) -> dict[str, Any]:
-    """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``."""
+                    samples: int = 32, iterations: int = 5, depth_file: Path | None = None,
+                    elites: int | None = None) -> dict[str, Any]:
+    """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``.
+
+    ``elites`` defaults to min(5, samples).
+    """
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
     if len(given) != 1:
@@ -91,12 +95,13 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
-    cem = CEM(CEMConfig(samples=samples, elites=min(5, samples), iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
+    elites = min(5, samples) if elites is None else elites
+    cem = CEM(CEMConfig(samples=samples, elites=elites, iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
     Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)
     info = {**result.to_dict(), "scorer": scorer.scorer_id, "goal_kind": kind, "init": init, "seed": seed,
-            "samples": samples, "iterations": iterations, "picture": str(picture)}
+            "samples": samples, "elites": elites, "iterations": iterations, "picture": str(picture)}
     (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
     return info

@@ -69,6 +69,7 @@ class ServeConfig:
     scorers: dict[str, str | None] = field(default_factory=lambda: dict(DEFAULT_SERVE_SCORERS))
     samples: int = 32
     iterations: int = 3
+    elites: int | None = None  # None: min(5, samples)
     execute_steps: int = 4
     workers: int = 1  # plans running at once (threads)
     queue: int = 8  # plans waiting beyond the running ones before 429
@@ -94,6 +95,8 @@ class ServeConfig:
                                  ("--execute-steps", self.execute_steps, 1)):
             if value < low:
                 raise ServeError(f"{name} must be >= {low}, got {value}")
+        if self.elites is not None and not 1 <= self.elites <= self.samples:
+            raise ServeError(f"--elites must be between 1 and --samples ({self.samples}), got {self.elites}")
         if self.timeout_s <= 0:
             raise ServeError(f"--timeout must be > 0 seconds, got {self.timeout_s}")
         if self.checkpoint == "oracle" and not self.scene:
@@ -118,7 +121,8 @@ class Planner:
         self.config = config
         self.env: Any = None
         self.model = self._load_model(config)
-        self.cem_config = CEMConfig(samples=config.samples, elites=min(5, config.samples),
+        elites = config.elites if config.elites is not None else min(5, config.samples)
+        self.cem_config = CEMConfig(samples=config.samples, elites=elites,
                                     iterations=config.iterations)
         self.cem = CEM(self.cem_config)
         self.batcher = None
