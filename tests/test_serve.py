@@ -19,7 +19,7 @@ from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 from navwm_cli.planning.models import geometric_model
 from navwm_cli.planning.mpc import MPCConfig, run_episode
 from navwm_cli.serve.app import ServeConfig, ServeError, create_app, running_server
-from navwm_cli.serve.client import NavwmClient, ServerError, observation, point_goal
+from navwm_cli.serve.client import NavwmClient, ServerError, observation, point_goal, text_goal
 from navwm_cli.serve.protocol import encode_image
 from navwm_cli.serve.robot import drive_episode
 from navwm_cli.sim import make_env
@@ -113,6 +113,33 @@ def test_a_good_plan(client, env):
     assert body["command"] == body["commands"][0] and body["timing"]["plan_s"] > 0
     warm = client.post("/v1/plan", json={**good_body(env), "warm_start": body["commands"]}, headers=auth())
     assert warm.status_code == 200
+
+
+def test_a_text_goal_through_the_server_plans_with_a_vlm_scorer(env, tmp_path):
+    """The text scorer the server builds from its spec (a tiny random SigLIP, loaded from a folder
+    the real way): /v1/info lists it as available, and a text goal plans over HTTP and over a session."""
+    from starlette.testclient import TestClient
+
+    testing = pytest.importorskip("navwm_vlm.testing")
+    folder = testing.build("siglip", tmp_path / "tiny-siglip")
+    app = create_app(config(scorers={"image": None, "point": "point", "text": f"siglip:model_path={folder}"}))
+    obs = env.render()
+    with TestClient(app) as c:
+        info = c.get("/v1/info", headers=auth()).json()
+        assert "text" not in info["unavailable"] and "siglip" in info["scorers"]["text"]
+        body = {"observation": observation(obs.rgb, [0, 0, 0], obs.depth), "goal": text_goal("the red sofa"),
+                "seed": 1}
+        r = c.post("/v1/plan", json=body, headers=auth())
+        assert r.status_code == 200, r.text
+        assert np.asarray(r.json()["commands"]).shape == (11, 2) and r.json()["cost"] is not None
+        again = c.post("/v1/plan", json=body, headers=auth()).json()
+        assert again["commands"] == r.json()["commands"]  # seeded: the same plan
+        with c.websocket_connect("/v1/session", headers=auth()) as ws:
+            ws.send_text(json.dumps({"goal": text_goal("the red sofa"), "seed": 1}))
+            assert ws.receive_json()["session"] == "started"
+            ws.send_text(json.dumps({"observation": observation(obs.rgb, [0, 0, 0], obs.depth)}))
+            reply = ws.receive_json()
+        assert reply["plan_step"] == 1 and np.asarray(reply["commands"]).shape == (11, 2), reply
 
 
 def _png_of_size(side: int) -> str:
