@@ -8,7 +8,8 @@
 Every model plans from the same pose of ``--scene`` towards the same image goal with the same
 scorer (the weight-free image recipe by default) and CEM; the real depth frame is passed as the
 robot would. ``--cem SAMPLESxITERATIONS[:ELITES]`` may be given several times instead of
-``--samples`` / ``--iterations``: each model is then timed with each setting, in the order given. Each row is the median of ``--repeats`` plan steps after one warm-up, split into
+``--samples`` / ``--iterations``: each model is then timed with each setting, in the order given.
+Each row is the median of ``--repeats`` plan steps after one warm-up, split into
 time inside the world model and inside the scorer, and its ratio to the first row (these
 machines are noisy: compare rows of one run only). ``oracle`` renders the true futures, ``warp``
 and ``copy`` are the weight-free models, anything else is a checkpoint, optionally ``NAME=PATH``.
