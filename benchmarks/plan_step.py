@@ -47,13 +47,13 @@ def build(spec: str, env: Any, mean: bool) -> tuple[str, Any]:
     return name, load_world_model(path, mean=mean)
 
 
-def cem_setting(text: str) -> tuple[int, int, int]:
+def cem_setting(text: str) -> tuple[int, int, int | None]:
     """``"16x2:4"`` -> (samples 16, iterations 2, elites 4); elites default to min(5, samples)."""
     head, _, elites = text.partition(":")
     samples, _, iterations = head.partition("x")
     try:
         n, k = int(samples), int(iterations)
-        return n, k, int(elites) if elites else min(5, n)
+        return n, k, int(elites) if elites else None
     except ValueError:
         raise SystemExit(f"--cem {text!r}: expected SAMPLESxITERATIONS[:ELITES], e.g. 32x3 or 16x2:4") from None
 
@@ -71,8 +71,7 @@ def main() -> None:
     ap.add_argument("--sample", action="store_true", help="one-step samples instead of the posterior mean")
     ap.add_argument("--runtimes", action="store_true", help="add each checkpoint's TorchScript and ONNX Runtime rows")
     args = ap.parse_args()
-    settings = [cem_setting(text) for text in args.cem] if args.cem else [(args.samples, args.iterations,
-                                                                          min(5, args.samples))]
+    settings = [cem_setting(text) for text in args.cem] if args.cem else [(args.samples, args.iterations, None)]
     specs = list(args.checkpoint)
     if args.runtimes:
         from navwm_cli.world.graph import export_graph

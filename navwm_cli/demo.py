@@ -94,7 +94,7 @@ def evaluation(demo: Demo) -> Any:
         methods=[parse_method(m.format(run=demo.run_dir)) for m in METHODS], tasks=["image", "point"],
         scenes=[demo.scene], episodes=size["episodes"], seed=1000,
         scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point"}, wm_mean=True, gifs=size["gifs"],
-        cem=CEMConfig(samples=size["samples"], elites=min(5, size["samples"]), iterations=size["iterations"]),
+        cem=CEMConfig(samples=size["samples"], iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 

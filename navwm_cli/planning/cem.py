@@ -33,7 +33,7 @@ class CEMConfig:
     """How one plan step searches."""
 
     samples: int = 32  # N, candidates imagined and scored per iteration
-    elites: int = 5  # the cheapest candidates each iteration refits the sampling Gaussian to
+    elites: int | None = None  # the cheapest candidates each iteration refits the Gaussian to; None: min(5, samples)
     iterations: int = 5  # rounds of sample -> imagine -> score -> refit
     init: Literal["anchor", "random"] = "anchor"  # first round: the anchor grid, or Gaussian around zero
     init_std: float = 0.5  # std of the random init, as a fraction of the limits (v: max_v, w: max_w)
@@ -43,6 +43,8 @@ class CEMConfig:
     seed: int = 0  # seeds the sampling and the world model's noise; same seed, same plan
 
     def __post_init__(self) -> None:
+        if self.elites is None:
+            self.elites = min(5, self.samples)
         self.validate()
 
     def validate(self) -> None:

@@ -95,13 +95,12 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
-    elites = min(5, samples) if elites is None else elites
     cem = CEM(CEMConfig(samples=samples, elites=elites, iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
     Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)
     info = {**result.to_dict(), "scorer": scorer.scorer_id, "goal_kind": kind, "init": init, "seed": seed,
-            "samples": samples, "elites": elites, "iterations": iterations, "picture": str(picture)}
+            "samples": samples, "elites": cem.config.elites, "iterations": iterations, "picture": str(picture)}
     (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
     return info

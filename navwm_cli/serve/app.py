@@ -121,8 +121,7 @@ class Planner:
         self.config = config
         self.env: Any = None
         self.model = self._load_model(config)
-        elites = config.elites if config.elites is not None else min(5, config.samples)
-        self.cem_config = CEMConfig(samples=config.samples, elites=elites,
+        self.cem_config = CEMConfig(samples=config.samples, elites=config.elites,
                                     iterations=config.iterations)
         self.cem = CEM(self.cem_config)
         self.batcher = None
