@@ -132,7 +132,7 @@ def test_micro_batched_calls_get_what_each_would_get_alone(prior_run, sim_datase
         t.start()
     for t in threads:
         t.join()
-    assert batcher.batches == [3]  # one world-model call for the three
+    assert list(batcher.batches) == [3]  # one world-model call for the three
     for k in range(3):
         assert float((got[k]["latents"] - alone[k]["latents"]).abs().max()) < 1e-4
         assert got[k]["rgb"].shape == alone[k]["rgb"].shape

@@ -151,3 +151,51 @@ def test_context_depth_reaches_the_model_only_when_given():
     assert seen["context_depth"].shape == (6, 2, 4, 4) and np.all(seen["context_depth"] == 1.5)  # padded to Tc = 2
     with pytest.raises(PlanningError, match="context_depth must be"):
         CEM().plan(DepthModel(), FRAME, np.zeros(2), scorer, context_depth=np.zeros((3, 3)))
+
+
+class RankScorer(EndpointScorer):
+    """The endpoint distance rank-normalised within its batch: every batch's best costs 0."""
+
+    batch_relative = True
+
+    def score(self, imagination, goal_state):
+        d = super().score(imagination, goal_state)
+        return np.argsort(np.argsort(d, kind="stable"), kind="stable") / max(1, len(d) - 1)
+
+
+class SoftmaxScorer(EndpointScorer):
+    """The paper's text cost shape: 1 - softmax(-distance / tau) over the batch's candidates."""
+
+    batch_relative = True
+
+    def score(self, imagination, goal_state):
+        logits = -super().score(imagination, goal_state) / 0.05
+        p = np.exp(logits - logits.max())
+        return 1.0 - p / p.sum()
+
+
+@pytest.mark.parametrize("scorer_cls", [RankScorer, SoftmaxScorer])
+def test_a_batch_relative_cost_is_decided_inside_the_final_batch(scorer_cls):
+    """Costs of different batches are not comparable when each batch normalises its own: the plan
+    is the final batch's best (which holds the re-scored incumbent), not the first batch's."""
+    goal = np.array([0.9, 0.7])
+    scorer = scorer_cls()
+    relative = CEM(CEMConfig(iterations=4)).plan(SpyModel(), FRAME, scorer.encode_goal(goal), scorer)
+    last = relative.iterations[-1]
+    np.testing.assert_array_equal(relative.velocities, last.velocities[int(np.argmin(last.costs))])
+    first = relative.iterations[0]
+    first_best = first.velocities[int(np.argmin(first.costs))]
+    distance = lambda v: np.linalg.norm(v_end(v) - goal)  # noqa: E731
+    assert distance(relative.velocities) < 0.5 * distance(first_best)  # the search's progress is kept
+    assert distance(relative.velocities) < 0.1
+
+
+def v_end(velocities: np.ndarray) -> np.ndarray:
+    from navwm_cli.planning.actions import integrate_unicycle
+
+    return integrate_unicycle(velocities[None], SpyModel.dt)[0, -1, :2]
+
+
+def test_the_winners_frames_do_not_hold_the_whole_batch():
+    result, _, _ = run(iterations=2)
+    assert result.rgb.base is None or result.rgb.base.nbytes == result.rgb.nbytes  # a copy, not a view of (N, ...)

@@ -208,3 +208,17 @@ def test_avoid_seen_penalises_driving_into_what_the_depth_camera_showed():
         assert not term.map.occupied.any()
         scorer.observe(obs.rgb, obs.depth, np.zeros(3), env.robot)  # the far wall, 2 m ahead
         assert term.map.occupied.any()
+
+
+def test_the_visit_memory_keeps_the_most_recent_plans_in_fixed_memory():
+    from navwm_cli.scoring.memory import VisitMemory
+
+    visits = VisitMemory(radius=0.3)
+    before = visits._xy.nbytes
+    for i in range(VisitMemory.capacity + 10):
+        visits.add([float(i), 0.0])
+    assert visits._xy.nbytes == before and len(visits.visits) == VisitMemory.capacity
+    np.testing.assert_array_equal(visits.visits[[0, -1], 0], [10.0, VisitMemory.capacity + 9.0])  # oldest first
+    assert visits.density([[5.0, 0.0]])[0] < 1e-12  # plan 5 is forgotten
+    visits.reset()
+    assert len(visits.visits) == 0

@@ -18,10 +18,10 @@ from navwm_cli.planning import CEM, CEMConfig
 from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 from navwm_cli.planning.models import geometric_model
 from navwm_cli.planning.mpc import MPCConfig, run_episode
-from navwm_cli.serve.app import ServeConfig, ServeError, create_app, running_server
+from navwm_cli.serve.app import Planner, ServeConfig, ServeError, create_app, running_server
 from navwm_cli.serve.client import NavwmClient, ServerError, observation, point_goal, text_goal
-from navwm_cli.serve.protocol import encode_image
-from navwm_cli.serve.robot import drive_episode
+from navwm_cli.serve.protocol import decode_goal, decode_observation, encode_image
+from navwm_cli.serve.robot import drive_episode, episode_goal_message
 from navwm_cli.sim import make_env
 from navwm_cli.sim.tasks import make_episodes
 
@@ -266,3 +266,322 @@ def test_a_plan_slower_than_the_timeout_answers_503(env):
 def test_info_names_each_goal_kinds_scorer_spec(client):
     scorers = client.get("/v1/info", headers=auth()).json()["scorers"]
     assert scorers["point"] == "point" and "latent-l2" in scorers["image"] and "clearance" in scorers["image"]
+
+
+# ---- A server a robot can leave running: bounded state, no 500s, close codes, admission first ----
+
+
+def _png16_header_only(width: int, height: int) -> str:
+    """A 16-bit greyscale PNG that declares ``width`` x ``height`` in about 60 bytes (a decompression bomb)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
+    raw = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\x00" * 3)) + chunk(b"IEND", b"")
+    return base64.b64encode(raw).decode()
+
+
+def _nested(depth: int) -> str:
+    return '{"observation": ' + "[" * depth + "]" * depth + "}"
+
+
+RAW_BAD = {
+    "nested-1000": (_nested(1000), 400, "body"),
+    "nested-40": (_nested(40), 400, "body"),
+    "long-int": ('{"seed": ' + "7" * 5000 + "}", 400, "body"),
+}
+
+
+@pytest.mark.parametrize("name", list(RAW_BAD))
+def test_bodies_that_broke_the_parser_get_a_400(client, name):
+    text, status, field = RAW_BAD[name]
+    r = client.post("/v1/plan", content=text.encode(), headers={**auth(), "content-type": "application/json"})
+    assert r.status_code == status, r.text
+    assert r.json()["error"]["field"] == field
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda b: b["observation"]["depth"].update(shape=[True, True]), "observation.depth.shape"),
+    (lambda b: b["observation"].update(depth={"png16_mm": _png16_header_only(30000, 30000)}),
+     "observation.depth.png16_mm"),
+    (lambda b: b["observation"].update(depth={"png16_mm": _png16_header_only(12000, 12000)}),
+     "observation.depth.png16_mm"),
+], ids=["bool-shape", "png16-bomb", "png16-too-large"])
+def test_depth_that_broke_the_decoder_gets_a_422(client, env, change, field):
+    body = good_body(env)
+    change(body)
+    r = client.post("/v1/plan", json=body, headers=auth())
+    assert r.status_code == 422, r.text
+    assert r.json()["error"]["field"] == field
+
+
+def test_a_websocket_answers_bad_messages_and_closes_binary_frames_with_1003(client, env):
+    from starlette.websockets import WebSocketDisconnect
+
+    with client.websocket_connect("/v1/session", headers=auth()) as ws:
+        for text, _status, _field in RAW_BAD.values():
+            ws.send_text(text)
+            reply = ws.receive_json()
+            assert reply["status"] == 400 and reply["error"]["field"] == "message", reply
+        ws.send_text(json.dumps({"goal": point_goal(1.0, 0.0)}))
+        assert ws.receive_json()["session"] == "started"
+        obs = env.render()
+        message = {"observation": {**observation(obs.rgb, [0, 0, 0]), "depth": {"f32": "", "shape": [True, True]}}}
+        ws.send_text(json.dumps(message))
+        assert ws.receive_json()["error"]["field"] == "observation.depth.shape"
+        ws.send_text(json.dumps({"observation": observation(obs.rgb, [0, 0, 0], obs.depth)}))
+        assert ws.receive_json()["plan_step"] == 1  # the session survived every bad message
+        ws.send_bytes(b"\x00\x01")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_text()
+    assert closed.value.code == 1003 and "binary" in closed.value.reason
+
+
+def _retained_bytes(obj, skip=(), seen=None) -> int:
+    """Bytes held by ``obj``'s object graph: numpy arrays by their base buffer (a view pins its whole
+    base), containers and instances walked; ``skip`` objects (and torch modules) not counted."""
+    import sys
+
+    seen = set() if seen is None else seen
+    if id(obj) in seen or any(obj is s for s in skip) or isinstance(obj, type):
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        base = obj
+        while isinstance(base.base, np.ndarray):
+            base = base.base
+        if id(base) in seen and base is not obj:
+            return 0
+        seen.add(id(base))
+        return base.nbytes
+    size = sys.getsizeof(obj)
+    if isinstance(obj, dict):
+        return size + sum(_retained_bytes(v, skip, seen) for v in obj.values())
+    if isinstance(obj, list | tuple | set):
+        return size + sum(_retained_bytes(v, skip, seen) for v in obj)
+    if hasattr(obj, "__dict__") and type(obj).__module__.startswith(("navwm", "tests")):
+        return size + _retained_bytes(vars(obj), skip, seen)
+    return size
+
+
+@pytest.mark.parametrize("kind", ["image", "point"])
+def test_a_sessions_retained_bytes_do_not_grow_with_its_plans(env, kind):
+    planner = Planner(config(samples=8, iterations=2))
+    episode = make_episodes(env.spec, kind, 1, seed=4, min_geodesic=2.0, max_geodesic=4.0)[0]
+    goal = decode_goal(episode_goal_message(env, episode), 64)
+    session = planner.session(goal, seed=0)
+    obs = env.render()
+    sizes = []
+    for plans in (3, 12, 24):
+        while session.plan_count < plans:
+            planner.plan(session, decode_observation(observation(obs.rgb, [0.01 * session.plan_count, 0, 0], obs.depth),
+                                                     64))
+        sizes.append(_retained_bytes(session, skip=(planner.model, planner.cem)))
+    # What the next plan needs, never a history: flat to within a few small Python objects (the
+    # session kept every plan's whole candidate batch: about 6 MB a plan at 16 candidates).
+    assert max(sizes) - min(sizes) < 2048, sizes
+
+
+def test_the_old_session_kept_every_plans_batch():
+    """The measure above can fail: a list of plan results whose frames are views of their batch grows."""
+    batch = np.zeros((33, 11, 64, 64, 3), np.uint8)
+    one, many = [batch[0]], [np.zeros_like(batch)[0] for _ in range(3)]
+    assert _retained_bytes(one) >= batch.nbytes and _retained_bytes(many) >= 3 * batch.nbytes
+
+
+def test_a_scorer_named_by_the_user_that_cannot_be_built_stops_the_server(tmp_path):
+    with pytest.raises(ServeError, match=r"the text scorer 'siglip:model_path=.*' cannot be built"):
+        create_app(config(scorers={"text": f"siglip:model_path={tmp_path / 'missing'}"}))
+    planner = Planner(config())  # the default text scorer may be missing: that goal kind is unavailable
+    assert "text" in planner.unavailable and "text" not in planner.scorers
+
+
+def test_sessions_share_the_scorers_networks_and_keep_their_own_memories():
+    import torch
+
+    from navwm_cli.scoring.base import episode_copy
+
+    class Scorer:
+        def __init__(self):
+            self.net, self.memory = torch.nn.Linear(4, 4), []
+
+    prototype = Scorer()
+    a, b = episode_copy(prototype), episode_copy(prototype)
+    a.memory.append(1)
+    assert a.net is prototype.net is b.net and b.memory == [] and prototype.memory == []
+
+
+def _wait_until(predicate, timeout_s=10.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def test_websocket_refusals_reach_a_real_client_as_close_codes(env):
+    """Over uvicorn (not the test client): a wrong token closes with 1008, a full server with 1013,
+    both after the handshake, so a robot can tell them apart; the session limit holds under a rush."""
+    import threading
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    with running_server(config(max_sessions=2)) as url:
+        ws_url = url.replace("http", "ws") + "/v1/session"
+        with connect(ws_url, additional_headers=auth("wrong")) as ws, pytest.raises(ConnectionClosed) as bad:
+            ws.recv(timeout=10)
+        assert bad.value.rcvd.code == 1008 and "token" in bad.value.rcvd.reason
+        codes: list = []
+        opened: list = []
+        lock = threading.Lock()
+
+        counted, release = threading.Barrier(7), threading.Event()
+
+        def rush() -> None:
+            with connect(ws_url, additional_headers=auth()) as ws:
+                try:
+                    ws.send(json.dumps({"goal": point_goal(1.0, 0.0)}))
+                    started = json.loads(ws.recv(timeout=30))["session"] == "started"
+                    with lock:
+                        opened.append(started)
+                except ConnectionClosed as e:
+                    with lock:
+                        codes.append(e.rcvd.code)
+                counted.wait(timeout=30)
+                release.wait(timeout=30)  # the accepted ones stay open until the count is checked
+
+        threads = [threading.Thread(target=rush) for _ in range(6)]
+        for t in threads:
+            t.start()
+        counted.wait(timeout=30)
+        client = NavwmClient(url, token=TOKEN)
+        sessions = client.info()["sessions"]
+        release.set()
+        for t in threads:
+            t.join()
+        assert opened == [True, True] and codes == [1013] * 4 and sessions == 2, (opened, codes, sessions)
+        _wait_until(lambda: client.info()["sessions"] == 0)
+        client.close()
+
+
+def test_admission_comes_before_decoding_and_busy_answers_carry_retry_after(env):
+    """With the one worker busy and no queue, a request is refused with 429 before it is parsed:
+    a body that would be a 422 (bad base64) is a 429 with Retry-After while the server is busy."""
+    import threading
+
+    import httpx
+
+    with running_server(config(queue=0, samples=32, iterations=6)) as url:
+        client = NavwmClient(url, token=TOKEN)
+        obs = env.render()
+        busy = threading.Thread(target=client.plan, args=(obs.rgb, point_goal(1.0, 0.0)),
+                                kwargs={"depth": obs.depth, "pose": [0, 0, 0]})
+        busy.start()
+        _wait_until(lambda: _admitted(url) == 1)
+        body = good_body(env)
+        body["observation"]["image"] = "%%% not base64"
+        r = httpx.post(url + "/v1/plan", json=body, headers=auth(), timeout=30)
+        assert r.status_code == 429 and r.headers["retry-after"] == "1" and r.json()["error"]["field"] == "queue"
+        busy.join()
+        r = httpx.post(url + "/v1/plan", json=body, headers=auth(), timeout=30)
+        assert r.status_code == 422 and r.json()["error"]["field"] == "observation.image"
+        client.close()
+
+
+def _admitted(url: str) -> int:
+    import httpx
+
+    info = httpx.get(url + "/v1/info", headers=auth(), timeout=10).json()
+    return int(info["admitted"])
+
+
+def test_healthz_answers_at_once_while_a_client_sends_a_huge_route(env):
+    """The 62-image route of 4096 px PNGs is refused at the message's pixel limit; a route within it
+    (three such images, about a second of decoding) is decoded off the event loop. /healthz stays
+    within 0.1 s throughout."""
+    import threading
+    import time
+
+    import httpx
+    from websockets.sync.client import connect
+
+    big = _png_of_size(4096)
+    goal = point_goal(1.0, 0.0) | {"kind": "image", "image": encode_image(frame(env))}
+    with running_server(config()) as url:
+        ws_url = url.replace("http", "ws") + "/v1/session"
+        replies: list = []
+
+        def send(route: list[str]) -> None:
+            with connect(ws_url, additional_headers=auth(), max_size=None) as ws:
+                ws.send(json.dumps({"goal": goal, "route": route}))
+                replies.append(json.loads(ws.recv(timeout=60)))
+
+        for route in ([big] * 62, [big] * 3):
+            sender = threading.Thread(target=send, args=(route,))
+            sender.start()
+            worst = 0.0
+            with httpx.Client(base_url=url, timeout=10) as http:
+                while sender.is_alive():
+                    t0 = time.perf_counter()
+                    assert http.get("/healthz").status_code == 200
+                    worst = max(worst, time.perf_counter() - t0)
+                    time.sleep(0.02)
+            sender.join()
+            assert worst < 0.1, worst
+    refused, started = replies
+    assert refused["status"] == 422 and refused["error"]["field"] == "route[4]", refused
+    assert started["session"] == "started"
+
+
+def test_idle_and_slow_connections_are_closed_and_healthz_answers_beside_them():
+    """75 connections that never send a request do not make /healthz answer 503, and are closed after
+    the header timeout; a body that never arrives in full is a 408, a disconnect mid-body one log line."""
+    import socket
+    import time
+
+    import httpx
+
+    with running_server(config(header_timeout_s=0.5, body_timeout_s=0.5)) as url:
+        host, port = url.rsplit("/", 1)[1].split(":")
+        idle = [socket.create_connection((host, int(port))) for _ in range(75)]
+        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+        assert httpx.get(url + "/v1/info", headers=auth(), timeout=5).status_code == 200
+        time.sleep(1.0)
+        for s in idle:
+            s.settimeout(5)
+            assert s.recv(1) == b""  # closed by the server
+            s.close()
+        slow = socket.create_connection((host, int(port)))
+        slow.sendall(f"POST /v1/plan HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n"
+                     "Content-Type: application/json\r\nContent-Length: 1000\r\n\r\n{\"seed\"".encode())
+        slow.settimeout(5)
+        answer = ""
+        while "}" not in answer:
+            answer += slow.recv(4096).decode()
+        assert answer.startswith("HTTP/1.1 408") and '"field":"body"' in answer.replace(" ", ""), answer
+        slow.close()
+
+
+def test_a_client_that_disconnects_mid_body_is_one_log_line(caplog):
+    import logging
+    import socket
+    import time
+
+    import httpx
+
+    with caplog.at_level(logging.INFO), running_server(config()) as url:
+        host, port = url.rsplit("/", 1)[1].split(":")
+        gone = socket.create_connection((host, int(port)))
+        gone.sendall(f"POST /v1/plan HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n"
+                     "Content-Length: 1000\r\n\r\n{\"se".encode())
+        time.sleep(0.2)
+        gone.close()
+        _wait_until(lambda: any("disconnected" in r.getMessage() for r in caplog.records))
+        assert httpx.get(url + "/healthz", timeout=5).status_code == 200
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR], caplog.text
+    assert sum("disconnected" in r.getMessage() for r in caplog.records) == 1

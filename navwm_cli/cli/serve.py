@@ -24,6 +24,16 @@ def serve(
     queue: Annotated[int, typer.Option("--queue", help="Plans waiting beyond those before 429.")] = 8,
     timeout: Annotated[float, typer.Option("--timeout", help="Seconds before a plan answers 503.")] = 30.0,
     max_body: Annotated[int, typer.Option("--max-body", help="Request / message size limit, bytes.")] = 4 << 20,
+    max_sessions: Annotated[int, typer.Option("--max-sessions", help="WebSocket sessions open at once "
+                                              "(beyond: closed with 1013).")] = 64,
+    max_route_frames: Annotated[int, typer.Option("--max-route-frames", help="Frames of a session's "
+                                                  "topological route.")] = 512,
+    max_message_pixels: Annotated[int, typer.Option("--max-message-pixels", help="Pixels of all images of one "
+                                                    "request or message together.")] = 4 * 4096**2,
+    header_timeout: Annotated[float, typer.Option("--header-timeout", help="Seconds a connection has to send a "
+                                                  "request's headers.")] = 10.0,
+    body_timeout: Annotated[float, typer.Option("--body-timeout", help="Seconds a request has to send its "
+                                                "body (408 after).")] = 30.0,
     micro_batch: Annotated[bool, typer.Option("--micro-batch", help="Merge concurrent plans' world-model calls "
                                               "into one batch (with --workers > 1).")] = False,
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
@@ -34,10 +44,15 @@ def serve(
                                                "(the warm start shifts by this).")] = 4,
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
                                                         "(default: the weight-free recipe).")] = None,
-    scorer_text: Annotated[str, typer.Option("--scorer-text", help="Text-goal scorer spec.")] = "siglip",
-    scorer_point: Annotated[str, typer.Option("--scorer-point", help="Point-goal scorer spec.")] = "point",
+    scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "
+                                                       "siglip, where its weights are).")] = None,
+    scorer_point: Annotated[Optional[str], typer.Option("--scorer-point", help="Point-goal scorer spec "
+                                                        "(default: point).")] = None,
 ) -> None:
-    """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info."""
+    """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info.
+
+    A scorer named with --scorer-* must build, or the server does not start; an unnamed default
+    that cannot (SigLIP without weights) leaves its goal kind unavailable, as /v1/info says."""
     from navwm_cli.serve.app import ServeConfig, ServeError
     from navwm_cli.serve.app import serve as run
 
@@ -53,8 +68,12 @@ def serve(
         token = os.environ["NAVWM_TOKEN"].strip()
     config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
                          workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
+                         max_sessions=max_sessions, max_route_frames=max_route_frames,
+                         max_message_pixels=max_message_pixels, header_timeout_s=header_timeout,
+                         body_timeout_s=body_timeout,
                          micro_batch=micro_batch, samples=samples, iterations=iterations, elites=elites, execute_steps=execute_steps,
-                         scorers={"image": scorer_image, "text": scorer_text, "point": scorer_point})
+                         scorers={k: v for k, v in (("image", scorer_image), ("text", scorer_text),
+                                                     ("point", scorer_point)) if v})
     config.check()
     out.print(f"navwm serve: loading {checkpoint}; then listening on http://{host}:{port} "
               f"({'no auth' if no_auth else 'bearer token'}; Ctrl-C stops)")

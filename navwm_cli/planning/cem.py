@@ -4,6 +4,13 @@ One plan step: the first iteration's candidates are the anchor grid (or Gaussian
 zero); each iteration integrates them into waypoints, imagines all of them in ONE batched world
 model call, scores all of them in ONE batched scorer call, and fits a Gaussian (per step and
 per command) to the ``elites`` cheapest, from which the next iteration samples.
+
+The plan returned is the cheapest candidate seen. Costs of different iterations are compared
+only when they are absolute: a scorer whose costs are relative to their own batch
+(``batch_relative``: rank normalisation, a softmax over candidates) gives every batch's best the
+same cost, so such a plan is chosen inside the final batch, where ``keep_best`` re-scores the
+incumbent beside the new candidates. The winner's frames are copied out of the batch, so a kept
+:class:`PlanResult` holds one candidate's frames, never the whole batch's.
 """
 
 from __future__ import annotations
@@ -145,6 +152,7 @@ class CEM:
         pose = np.asarray(pose, dtype=np.float64).reshape(3)
         floor = cfg.min_std * np.array([limits.max_v, limits.max_w])  # (2,)
 
+        relative = bool(getattr(scorer, "batch_relative", False))
         candidates = self.initial_candidates(L, limits, rng, warm_start)  # (N, L, 2)
         records: list[IterationRecord] = []
         best: tuple[float, np.ndarray, np.ndarray, dict[str, Any]] | None = None  # cost, commands, waypoints, frames
@@ -174,9 +182,9 @@ class CEM:
             model_s, scorer_s = model_s + t1 - t0, scorer_s + time.perf_counter() - t1
             records.append(IterationRecord(candidates.copy(), waypoints, costs))
             i = int(np.argmin(costs))
-            if best is None or costs[i] < best[0]:
-                frames = {key: out[key][i] for key in PER_CANDIDATE if out.get(key) is not None}
-                best = (float(costs[i]), candidates[i].copy(), waypoints[i], frames)
+            if best is None or costs[i] < best[0] or relative:  # relative costs: the latest batch decides
+                frames = {key: np.array(out[key][i]) for key in PER_CANDIDATE if out.get(key) is not None}  # copies
+                best = (float(costs[i]), candidates[i].copy(), waypoints[i].copy(), frames)
         assert best is not None  # iterations >= 1
         cost, commands, waypoints_best, frames = best
         extras = {k: v for k, v in frames.items() if k not in ("rgb", "depth", "latents")}

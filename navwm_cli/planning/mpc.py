@@ -141,17 +141,31 @@ class Drive:
         return False, False
 
 
-def episode_record(episode: Episode, env: Any, drive: Drive, plans: list[PlanResult], success: bool) -> EpisodeRecord:
+def episode_record(episode: Episode, env: Any, drive: Drive, times: PlanTimes, success: bool) -> EpisodeRecord:
     """The outcome of a driven episode, SPL included (``metrics.navigation.spl``)."""
     geodesic = float(episode.geodesic_distance)
     return EpisodeRecord(
         episode_id=episode.episode_id, task=episode.task, success=bool(success), steps=drive.steps,
-        plan_steps=len(plans), collisions=int(env.collisions), path_length=drive.path, geodesic_distance=geodesic,
+        plan_steps=times.count, collisions=int(env.collisions), path_length=drive.path, geodesic_distance=geodesic,
         spl=spl_of(success, geodesic, drive.path),
         final_distance=goal_distance(episode, env.pose[:2], env.spec),
-        seconds_per_plan=float(np.mean([p.seconds for p in plans])) if plans else 0.0,
-        model_seconds_per_plan=float(np.mean([p.model_seconds for p in plans])) if plans else 0.0,
+        seconds_per_plan=times.seconds / times.count if times.count else 0.0,
+        model_seconds_per_plan=times.model_seconds / times.count if times.count else 0.0,
     )
+
+
+@dataclass
+class PlanTimes:
+    """What an episode's record needs of its plans: how many, and their summed seconds."""
+
+    count: int = 0
+    seconds: float = 0.0
+    model_seconds: float = 0.0
+
+    def add(self, plan: PlanResult) -> None:
+        self.count += 1
+        self.seconds += float(plan.seconds)
+        self.model_seconds += float(plan.model_seconds)
 
 
 def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer: GoalScorer | None, cem: Any,
@@ -180,10 +194,11 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         session.set_goal(episode_goal(env, episode))
     start = np.asarray(episode.start_pose, dtype=np.float64)
     drive = Drive(env, episode, tc, on_frame=session.add_frame)  # renders the first frame into the session
-    plans = session.plans
+    times = PlanTimes()  # the record's plan statistics; the plans themselves are not kept
     success, stopped = drive.at_goal(), False
     while not success and not stopped and drive.steps < config.max_steps:
         plan = session.plan(None, None, odometry_pose(start, env.pose))
+        times.add(plan)
         budget = min(config.execute_steps, config.max_steps - drive.steps)
         success, hit = drive.execute(plan.velocities[:budget], config.stop_on_collision)
         stopped = len(plan.velocities) == 0 or hit
@@ -192,5 +207,5 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
         if on_plan is not None:
             on_plan(plan, session.history[-1])
         if progress is not None:
-            progress(len(plans), drive.steps, goal_distance(episode, env.pose[:2], env.spec))
-    return episode_record(episode, env, drive, plans, success), np.stack(drive.trajectory)
+            progress(times.count, drive.steps, goal_distance(episode, env.pose[:2], env.spec))
+    return episode_record(episode, env, drive, times, success), np.stack(drive.trajectory)

@@ -3,7 +3,9 @@
 A :class:`PlanSession` holds the goal (encoded once), the scorer's episode memories (its
 ``reset`` / ``observe`` hooks: revisits, the point scorer's occupancy memory), the warm start
 (the previous plan's unexecuted tail), the topological navigator of a long image-goal route, the
-last ``Tc`` observed frames and the plan counter that seeds each plan. The closed-loop evaluation
+last ``Tc`` observed frames, the last plan and the plan counter that seeds each plan: what the
+next plan needs, never a history, so a session that plans all day holds the same memory as one
+that planned once (``tests/test_serve.py`` counts its bytes). The closed-loop evaluation
 (:func:`~navwm_cli.planning.mpc.run_episode`) and ``navwm serve`` drive the same class, so an
 episode driven through the server plans exactly as the in-process evaluation does.
 """
@@ -37,7 +39,8 @@ class PlanSession:
         self.navigator = navigator
         self.seed = int(seed)
         self.context_frames = 1 if model is None else int(model.context_frames)
-        self.plans: list[PlanResult] = []
+        self.last_plan: PlanResult | None = None  # the warm start's source
+        self.plan_count = 0  # plans made so far; seeds the next one
         self.history: list[np.ndarray] = []  # observed frames, newest last (at most Tc)
         self.depths: list[np.ndarray | None] = []
         if scorer is not None:
@@ -61,8 +64,8 @@ class PlanSession:
             self.add_frame(rgb, depth)
         current, current_depth = self.history[-1], self.depths[-1]
         warm = warm_start
-        if warm is None and self.warm_start and self.plans:
-            warm = self.plans[-1].shifted(self.execute_steps)
+        if warm is None and self.warm_start and self.last_plan is not None:
+            warm = self.last_plan.shifted(self.execute_steps)
         if self.scorer is not None:
             observe_scorer(self.scorer, current, current_depth, pose, self.robot)
         goal_state = self.goal_state
@@ -72,6 +75,6 @@ class PlanSession:
         if self.model is not None and all(d is not None for d in self.depths):
             extra["context_depth"] = np.stack(self.depths)
         plan = self.planner.plan(self.model, np.stack(self.history), goal_state, self.scorer, pose=pose,
-                                 warm_start=warm, seed=self.seed * 100003 + len(self.plans), **extra)
-        self.plans.append(plan)
+                                 warm_start=warm, seed=self.seed * 100003 + self.plan_count, **extra)
+        self.last_plan, self.plan_count = plan, self.plan_count + 1
         return plan

@@ -146,3 +146,40 @@ def observe_scorer(scorer: Any, rgb: np.ndarray, depth: np.ndarray | None, pose:
     hook = getattr(scorer, "observe", None)
     if hook is not None:
         hook(rgb, depth, pose, robot)
+
+
+def episode_copy(scorer: Any) -> Any:
+    """A copy of ``scorer`` with episode memories of its own that shares its networks.
+
+    A server plans for many robots with one scorer prototype: each robot's session needs its own
+    ``reset`` / ``observe`` state, but a deep copy would also copy every weight (a SigLIP is
+    hundreds of MB). Every ``torch.nn.Module`` and tensor reachable from the scorer is shared
+    (networks are read-only at planning time); everything else is copied.
+    """
+    import copy
+
+    shared: dict[int, Any] = {}
+    _collect_networks(scorer, shared, set())
+    return copy.deepcopy(scorer, memo=shared)
+
+
+def _collect_networks(obj: Any, shared: dict[int, Any], seen: set[int]) -> None:
+    import sys
+
+    torch = sys.modules.get("torch")  # no torch imported: no networks to share
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if torch is not None and isinstance(obj, torch.nn.Module | torch.Tensor):
+        shared[id(obj)] = obj
+        return
+    if isinstance(obj, dict):
+        children: Any = obj.values()
+    elif isinstance(obj, list | tuple | set | frozenset):
+        children = obj
+    elif hasattr(obj, "__dict__") and not isinstance(obj, type):
+        children = vars(obj).values()
+    else:
+        return
+    for child in children:
+        _collect_networks(child, shared, seen)

@@ -197,23 +197,38 @@ class VisitMemory:
     candidate view after a few plans instead of waiting there for the rest of its budget.
     """
 
+    #: Plans remembered: the most recent ones (at one plan a second, the last 17 minutes), so a
+    #: robot that plans all day holds a fixed-size memory and scores in fixed time.
+    capacity = 1024
+
     def __init__(self, radius: float = 0.3) -> None:
         if not (isinstance(radius, int | float) and math.isfinite(radius) and radius > 0):
             raise ScorerError(f"visit memory: radius must be a positive number of metres, got {radius!r}")
         self.radius = float(radius)
-        self.visits: list[np.ndarray] = []
+        self._xy = np.zeros((self.capacity, 2))  # a ring of the last `capacity` plan positions
+        self._added = 0
 
     def reset(self) -> None:
-        self.visits.clear()
+        self._added = 0
+
+    @property
+    def visits(self) -> np.ndarray:
+        """(V, 2) the remembered plan positions, oldest first."""
+        if self._added <= self.capacity:
+            return self._xy[: self._added]
+        start = self._added % self.capacity
+        return np.concatenate([self._xy[start:], self._xy[:start]])
 
     def add(self, pose: Any) -> None:
         """Record a plan made at odometry ``pose`` (x, y[, yaw])."""
-        self.visits.append(np.asarray(pose, dtype=np.float64).reshape(-1)[:2].copy())
+        self._xy[self._added % self.capacity] = np.asarray(pose, dtype=np.float64).reshape(-1)[:2]
+        self._added += 1
 
     def density(self, xy: Any) -> np.ndarray:
-        """(N,) sum over recorded visits of exp(-d^2 / (2 radius^2)) at points ``xy`` (N, 2)."""
+        """(N,) sum over remembered visits of exp(-d^2 / (2 radius^2)) at points ``xy`` (N, 2)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        if not self.visits:
+        visits = self.visits
+        if not len(visits):
             return np.zeros(len(xy))
-        d2 = ((xy[:, None, :] - np.stack(self.visits)[None]) ** 2).sum(axis=-1)  # (N, V)
+        d2 = ((xy[:, None, :] - visits[None]) ** 2).sum(axis=-1)  # (N, V)
         return np.exp(-d2 / (2 * self.radius**2)).sum(axis=1)

@@ -2,25 +2,32 @@
 
 The server loads one world model (a checkpoint, an exported graph, ``warp``, or the oracle of an
 embedded scene) and builds each goal kind's scorer once; every robot session gets its own copy of
-the scorer (scorers keep episode memory) and its own :class:`~navwm_cli.planning.session.PlanSession`.
+the scorer's episode memories (sharing its networks: :func:`~navwm_cli.scoring.base.episode_copy`)
+and its own :class:`~navwm_cli.planning.session.PlanSession`, which keeps what the next plan needs
+and nothing more, so a session may plan for as long as the robot runs.
 
-- ``GET /healthz``: liveness, no auth.
+- ``GET /healthz``: liveness, no auth, never behind the planning limits.
 - ``GET /v1/info``: the model, the scorers (and why one is unavailable), limits, versions.
 - ``POST /v1/plan``: one stateless plan step: ``{"observation": {...}, "goal": {...}, "seed", "warm_start"}``.
 - ``WS /v1/session``: one robot. First message ``{"goal": {...}, "seed": int, "route": [images]?}``,
-  then one ``{"observation": {...}}`` per plan step; each is answered with the plan. The session
-  keeps the scorer's memories, the warm start and the topological route between frames.
+  then one ``{"observation": {...}}`` per plan step; each is answered with the plan. A bad message
+  is answered with ``{"error": {...}, "status": 4xx}`` and the session goes on; the connection is
+  closed with a code and a reason: 1008 (bad token), 1013 (sessions full), 1003 (a binary frame).
 
-Planning is CPU- (or GPU-) bound and runs in ``workers`` threads; at most ``queue`` more requests
-wait, beyond that a plan is refused with 429 (WebSocket: an ``{"error": ...}`` message with
-``status`` 429). A plan that takes longer than ``timeout_s`` answers 503; it finishes in the
-background (a running torch call cannot be interrupted) and still holds its worker slot until
-then, so a slow model cannot pile up unbounded work. With ``micro_batch`` the world-model calls
-of concurrent plans are merged into one batched call (:mod:`navwm_cli.serve.batching`).
+Admission comes before work: a request or message is read (size limit, body deadline), then
+admitted (at most ``workers`` run and ``queue`` wait, beyond that 429 with ``Retry-After``), and
+only then parsed, decoded and planned, in a worker thread, so the event loop (and ``/healthz``)
+never waits on a client's images. A plan slower than ``timeout_s`` answers 503; it finishes in the
+background (a running torch call cannot be interrupted) and holds its worker slot until then.
+With ``micro_batch`` the world-model calls of concurrent plans are merged into one batched call
+(:mod:`navwm_cli.serve.batching`).
 
-Starlette + uvicorn rather than FastAPI: the requests are parsed by :mod:`~navwm_cli.serve.protocol`
-(which names every bad field itself), so FastAPI's pydantic layer would add a dependency and a
-second error format without adding checks.
+The code follows Starlette's own documentation: routes at module level reading
+``request.app.state``, authentication as middleware, one ``lifespan`` that shuts the worker pool
+down, and exception handlers that turn every error into JSON. Starlette + uvicorn rather than
+FastAPI: requests are parsed by :mod:`~navwm_cli.serve.protocol` (which names every bad field
+itself), so FastAPI's pydantic layer would add a dependency and a second error format without
+adding checks.
 """
 
 from __future__ import annotations
@@ -28,13 +35,12 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import copy
 import hmac
 import ipaddress
-import json
+import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -43,19 +49,26 @@ import numpy as np
 from navwm_cli.errors import NavwmError
 from navwm_cli.serve.protocol import (
     GOAL_KINDS,
+    MAX_MESSAGE_PIXELS,
+    MAX_ROUTE_FRAMES,
     Goal,
+    PixelBudget,
     RequestError,
     decode_goal,
-    decode_image,
     decode_int,
     decode_numbers,
     decode_observation,
+    decode_route,
+    parse_json,
     plan_reply,
 )
 
-#: The default scorer of each goal kind on the server: the weight-free recipe for images (no
-#: LPIPS weights needed), the point scorer, SigLIP for text (available where its weights are).
-DEFAULT_SERVE_SCORERS = {"image": None, "text": "siglip", "point": "point"}
+logger = logging.getLogger("navwm.serve")
+
+#: The scorer each goal kind gets when none is named: the weight-free recipe for images (no LPIPS
+#: weights needed), the point scorer, SigLIP for text (where its weights are; else unavailable).
+#: A scorer named on the command line must build, or the server does not start.
+DEFAULT_SERVE_SCORERS: dict[str, Any] = {"image": None, "text": "siglip", "point": "point"}
 
 
 class ServeError(NavwmError):
@@ -66,7 +79,7 @@ class ServeError(NavwmError):
 class ServeConfig:
     checkpoint: str = "shipped"  # a checkpoint, exported directory, "warp", or "oracle" (with scene)
     scene: str | None = None  # the embedded scene the oracle renders
-    scorers: dict[str, str | None] = field(default_factory=lambda: dict(DEFAULT_SERVE_SCORERS))
+    scorers: dict[str, str | None] = field(default_factory=dict)  # a spec per goal kind the user named
     samples: int = 32
     iterations: int = 3
     elites: int | None = None  # None: min(5, samples)
@@ -75,7 +88,13 @@ class ServeConfig:
     queue: int = 8  # plans waiting beyond the running ones before 429
     timeout_s: float = 30.0  # a plan slower than this answers 503
     max_body_bytes: int = 4 << 20  # request (or WebSocket message) size limit
-    max_sessions: int = 64
+    max_sessions: int = 64  # WebSocket sessions open at once; beyond that, closed with 1013
+    max_route_frames: int = MAX_ROUTE_FRAMES  # frames of a session's topological route
+    max_message_pixels: int = MAX_MESSAGE_PIXELS  # pixels of all images of one message together
+    header_timeout_s: float = 10.0  # a connection must send a request's headers within this
+    body_timeout_s: float = 30.0  # ... and its body within this
+    keep_alive_s: int = 5  # an idle keep-alive connection is closed after this
+    retry_after_s: int = 1  # the Retry-After of 429 and 503 answers
     micro_batch: bool = False
     batch_wait_s: float = 0.01
     token: str | None = None  # bearer token; None only with no_auth
@@ -92,15 +111,29 @@ class ServeConfig:
             raise ServeError("no auth token: give --token-file FILE or set NAVWM_TOKEN (or --no-auth on 127.0.0.1)")
         for name, value, low in (("--workers", self.workers, 1), ("--queue", self.queue, 0),
                                  ("--samples", self.samples, 1), ("--iterations", self.iterations, 1),
-                                 ("--execute-steps", self.execute_steps, 1)):
+                                 ("--execute-steps", self.execute_steps, 1), ("--max-sessions", self.max_sessions, 1),
+                                 ("--max-route-frames", self.max_route_frames, 0),
+                                 ("--max-message-pixels", self.max_message_pixels, 1)):
             if value < low:
                 raise ServeError(f"{name} must be >= {low}, got {value}")
         if self.elites is not None and not 1 <= self.elites <= self.samples:
             raise ServeError(f"--elites must be between 1 and --samples ({self.samples}), got {self.elites}")
-        if self.timeout_s <= 0:
-            raise ServeError(f"--timeout must be > 0 seconds, got {self.timeout_s}")
+        for name, seconds in (("--timeout", self.timeout_s), ("--header-timeout", self.header_timeout_s),
+                              ("--body-timeout", self.body_timeout_s)):
+            if seconds <= 0:
+                raise ServeError(f"{name} must be > 0 seconds, got {seconds}")
         if self.checkpoint == "oracle" and not self.scene:
             raise ServeError("--checkpoint oracle renders the true futures in an embedded scene: give --scene")
+        unknown = sorted(set(self.scorers) - set(GOAL_KINDS))
+        if unknown:
+            raise ServeError(f"scorers: unknown goal kind(s) {unknown}; the kinds are {', '.join(GOAL_KINDS)}")
+
+    @property
+    def limits(self) -> dict[str, Any]:
+        return {"workers": self.workers, "queue": self.queue, "timeout_s": self.timeout_s,
+                "max_body_bytes": self.max_body_bytes, "max_sessions": self.max_sessions,
+                "max_route_frames": self.max_route_frames, "max_message_pixels": self.max_message_pixels,
+                "header_timeout_s": self.header_timeout_s, "body_timeout_s": self.body_timeout_s}
 
 
 def _is_loopback(host: str) -> bool:
@@ -113,7 +146,7 @@ def _is_loopback(host: str) -> bool:
 
 
 class Planner:
-    """The loaded model and scorer prototypes, and the plan step every endpoint runs."""
+    """The loaded model and scorer prototypes (the objects that hold weights), and the work of every request."""
 
     def __init__(self, config: ServeConfig) -> None:
         from navwm_cli.planning.cem import CEM, CEMConfig
@@ -133,7 +166,7 @@ class Planner:
         self.specs: dict[str, str] = {}  # the spec each goal kind's scorer was built from
         self.unavailable: dict[str, str] = {}
         for kind in GOAL_KINDS:
-            self._build_scorer(kind, config.scorers.get(kind))
+            self._build_scorer(kind)
         if not self.scorers:
             raise ServeError(f"no goal scorer could be built: {self.unavailable}")
         self.env_lock = threading.Lock()  # the oracle's one scene is rendered by one plan at a time
@@ -157,20 +190,23 @@ class Planner:
             return geometric_model(config.checkpoint, RobotConfig())
         return load_world_model(config.checkpoint)
 
-    def _build_scorer(self, kind: str, spec: str | None) -> None:
-        from navwm_cli.planning.command import DEFAULT_SCORERS, WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+    def _build_scorer(self, kind: str) -> None:
+        """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
+        from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 
-        if kind == "image" and spec is None:
-            spec = WEIGHT_FREE_IMAGE_SCORER
+        named = self.config.scorers.get(kind)
+        spec = named or DEFAULT_SERVE_SCORERS[kind] or WEIGHT_FREE_IMAGE_SCORER
         try:
-            self.scorers[kind] = resolve_scorer(spec, kind)
-            self.specs[kind] = str(spec or DEFAULT_SCORERS.get(kind, kind))
+            scorer = resolve_scorer(spec, kind)
             if kind in ("image", "text"):  # load the weights now: encode a goal once
-                self.scorers[kind].encode_goal(np.zeros((self.image_size,) * 2 + (3,), np.uint8)
-                                               if kind == "image" else "a door")
+                scorer.encode_goal(np.zeros((self.image_size,) * 2 + (3,), np.uint8) if kind == "image" else "a door")
         except (NavwmError, OSError) as e:
-            self.scorers.pop(kind, None)
-            self.unavailable[kind] = str(e).splitlines()[0]
+            reason = str(e).splitlines()[0]
+            if named:
+                raise ServeError(f"the {kind} scorer {named!r} cannot be built: {reason}") from None
+            self.unavailable[kind] = reason
+            return
+        self.scorers[kind], self.specs[kind] = scorer, str(spec)
 
     @property
     def image_size(self) -> int:
@@ -196,19 +232,19 @@ class Planner:
                 "scorers": dict(self.specs),
                 "unavailable": self.unavailable, "cem": asdict(self.cem_config),
                 "execute_steps": self.config.execute_steps, "micro_batch": self.batcher is not None,
-                "limits": {"workers": self.config.workers, "queue": self.config.queue,
-                           "timeout_s": self.config.timeout_s, "max_body_bytes": self.config.max_body_bytes},
+                "limits": self.config.limits,
                 "versions": {"navwm": getattr(navwm_cli, "__version__", "?"), "torch": torch.__version__,
                              "numpy": np.__version__}}
 
     def session(self, goal: Goal, seed: int, route: list[np.ndarray] | None = None) -> Any:
-        """A new robot session towards ``goal`` (its own scorer copy, memories reset)."""
+        """A new robot session towards ``goal`` (its own episode memories, the prototype's networks)."""
         from navwm_cli.planning.session import PlanSession
+        from navwm_cli.scoring.base import episode_copy
 
         if goal.kind not in self.scorers:
             raise RequestError("goal.kind", f"no {goal.kind} scorer on this server "
                                f"({self.unavailable.get(goal.kind, 'not configured')})")
-        scorer = copy.deepcopy(self.scorers[goal.kind])
+        scorer = episode_copy(self.scorers[goal.kind])
         navigator = None
         if route:
             if goal.kind != "image":
@@ -224,7 +260,7 @@ class Planner:
 
     def plan(self, session: Any, observation: Any, world_pose: np.ndarray | None = None,
              warm_start: np.ndarray | None = None) -> Any:
-        """One plan step of ``session`` (runs in a worker thread)."""
+        """One plan step of ``session``."""
         with self.env_lock if self.env is not None else contextlib.nullcontext():
             if self.env is not None:  # the oracle renders from the robot's true pose in its scene
                 self.env.set_pose(world_pose)
@@ -246,32 +282,96 @@ class Planner:
             raise RequestError("warm_start", f"must be a list of {L} [v, w] commands")
         return np.stack([decode_numbers(c, 2, f"warm_start[{i}]") for i, c in enumerate(value)])
 
+    # The work behind each endpoint: parse, decode, plan. It runs in a worker thread, after admission.
+
+    def _message(self, raw: bytes | str, field: str) -> dict[str, Any]:
+        message = parse_json(raw, field)
+        if not isinstance(message, dict):
+            raise RequestError(field, "must be a JSON object")
+        return message
+
+    def plan_request(self, raw: bytes, waited: Timer) -> dict[str, Any]:
+        """``POST /v1/plan``: a body -> the plan's reply."""
+        waited.stop()
+        body = self._message(raw, "body")
+        size, budget = self.image_size, PixelBudget(self.config.max_message_pixels)
+        observation = decode_observation(body.get("observation"), size, budget=budget)
+        goal = decode_goal(body.get("goal"), size, budget=budget)
+        seed = decode_int(body, "seed", 0, 0, 2**31 - 1)
+        world_pose = self.check_world_pose(body)
+        warm = self.decode_warm_start(body.get("warm_start"))
+        result = self.plan(self.session(goal, seed), observation, world_pose, warm)
+        return plan_reply(result, waited.seconds())
+
+    def session_message(self, robot: RobotSession, text: str, waited: Timer) -> dict[str, Any]:
+        """One WebSocket message of ``robot``'s session -> its reply (the session started, or a plan)."""
+        waited.stop()
+        message = self._message(text, "message")
+        size, budget = self.image_size, PixelBudget(self.config.max_message_pixels)
+        with robot.lock:  # a timed-out plan of this robot may still be running
+            if "goal" in message:  # (re)start the session
+                frames = decode_route(message.get("route"), size, budget, self.config.max_route_frames)
+                robot.session = self.session(decode_goal(message["goal"], size, budget=budget),
+                                             decode_int(message, "seed", 0, 0, 2**31 - 1), frames)
+                return {"ok": True, "session": "started"}
+            if robot.session is None:
+                raise RequestError("goal", "the first message of a session must give the goal")
+            observation = decode_observation(message.get("observation"), size, pose_required=True, budget=budget)
+            world_pose = self.check_world_pose(message)
+            result = self.plan(robot.session, observation, world_pose)
+            return {**plan_reply(result, waited.seconds()), "plan_step": robot.session.plan_count}
+
+
+class Timer:
+    """From a request's arrival to its worker starting (``queue_s``) and to its reply (``total_s``)."""
+
+    def __init__(self) -> None:
+        self.start, self.started = time.perf_counter(), None
+
+    def stop(self) -> None:
+        self.started = time.perf_counter()
+
+    def seconds(self) -> dict[str, float]:
+        now = time.perf_counter()
+        return {"queue_s": (self.started or now) - self.start, "total_s": now - self.start}
+
+
+@dataclass
+class RobotSession:
+    """One WebSocket's state: its plan session (None until the goal) and a lock for its worker."""
+
+    session: Any = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
 
 class Gate:
-    """Admission: at most ``workers`` plans run and ``queue`` wait; beyond that, 429."""
+    """Admission: at most ``workers`` requests run and ``queue`` wait; beyond that, 429."""
 
-    def __init__(self, workers: int, queue: int) -> None:
+    def __init__(self, workers: int, queue: int, retry_after_s: int = 1) -> None:
         self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="navwm-plan")
         self.capacity = workers + queue
+        self.retry_after_s = retry_after_s
         self.admitted = 0
         self.lock = threading.Lock()
         self.rejected = 0
         self.timeouts = 0
 
-    def try_admit(self) -> bool:
+    def admit(self) -> None:
+        """Take a slot, or raise the 429."""
         with self.lock:
             if self.admitted >= self.capacity:
                 self.rejected += 1
-                return False
+                raise RequestError("queue", "the server is busy; retry later", status=429,
+                                   retry_after=self.retry_after_s)
             self.admitted += 1
-            return True
 
     def _release(self, _future: Any = None) -> None:
         with self.lock:
             self.admitted -= 1
 
     async def run(self, timeout_s: float, fn: Any, *args: Any) -> Any:
-        """``fn(*args)`` in a worker thread (already admitted); 503 after ``timeout_s``."""
+        """``fn(*args)`` in a worker thread, if admitted; 503 after ``timeout_s``."""
+        self.admit()
         future = self.pool.submit(fn, *args)
         future.add_done_callback(self._release)
         try:
@@ -279,135 +379,193 @@ class Gate:
         except TimeoutError:
             with self.lock:
                 self.timeouts += 1
-            raise RequestError("timeout", f"the plan took longer than {timeout_s:g} s", status=503) from None
+            raise RequestError("timeout", f"the plan took longer than {timeout_s:g} s", status=503,
+                               retry_after=self.retry_after_s) from None
+
+
+class Sessions:
+    """The open WebSocket sessions, counted without a race (check and count in one step)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit, self.open = int(limit), 0
+        self.lock = threading.Lock()
+
+    def try_open(self) -> bool:
+        with self.lock:
+            if self.open >= self.limit:
+                return False
+            self.open += 1
+            return True
+
+    def close(self) -> None:
+        with self.lock:
+            self.open -= 1
+
+
+# Routes: module-level functions reading request.app.state (config, planner, gate, sessions).
+
+
+async def healthz(request: Any) -> Any:
+    from starlette.responses import JSONResponse
+
+    return JSONResponse({"ok": True})
+
+
+async def info(request: Any) -> Any:
+    from starlette.responses import JSONResponse
+
+    state = request.app.state
+    gate = state.gate
+    return JSONResponse({**state.planner.info(), "admitted": gate.admitted, "rejected": gate.rejected,
+                         "timeouts": gate.timeouts, "sessions": state.sessions.open})
+
+
+async def read_body(request: Any, config: ServeConfig) -> bytes:
+    """The request body, at most ``max_body_bytes``, within ``body_timeout_s``."""
+    length = request.headers.get("content-length")
+    if length is not None and (not length.isdigit() or int(length) > config.max_body_bytes):
+        raise RequestError("body", f"larger than the limit of {config.max_body_bytes} bytes", status=413)
+    body = bytearray()
+    chunks = request.stream().__aiter__()
+    deadline = time.monotonic() + config.body_timeout_s
+    while True:
+        try:
+            chunk = await asyncio.wait_for(chunks.__anext__(), max(0.0, deadline - time.monotonic()))
+        except StopAsyncIteration:
+            return bytes(body)
+        except TimeoutError:
+            raise RequestError("body", f"not received within {config.body_timeout_s:g} s", status=408) from None
+        body += chunk
+        if len(body) > config.max_body_bytes:
+            raise RequestError("body", f"larger than the limit of {config.max_body_bytes} bytes", status=413)
+
+
+async def plan(request: Any) -> Any:
+    from starlette.requests import ClientDisconnect
+    from starlette.responses import JSONResponse, Response
+
+    state = request.app.state
+    waited = Timer()
+    try:
+        raw = await read_body(request, state.config)
+    except ClientDisconnect:
+        logger.info("a client disconnected before sending its whole request body")
+        return Response(status_code=400)
+    reply = await state.gate.run(state.config.timeout_s, state.planner.plan_request, raw, waited)
+    return JSONResponse(reply)
+
+
+async def session(ws: Any) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    state = ws.app.state
+    config, planner, gate = state.config, state.planner, state.gate
+    await ws.accept()  # refusals close with a code and a reason, which needs an accepted socket
+    if not state.sessions.try_open():
+        await ws.close(code=1013, reason=f"at most {config.max_sessions} sessions; retry later")
+        return
+    robot = RobotSession()
+    try:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            if message.get("text") is None:
+                await ws.close(code=1003, reason="binary frames are not accepted: send JSON text")
+                return
+            text = message["text"]
+            try:
+                if len(text) > config.max_body_bytes:
+                    raise RequestError("message", f"larger than the limit of {config.max_body_bytes} bytes", 413)
+                reply = await gate.run(config.timeout_s, planner.session_message, robot, text, Timer())
+            except RequestError as e:
+                reply = e.reply()
+            except NavwmError as e:  # the planner refused these inputs (e.g. a prior model without depth)
+                reply = RequestError("request", str(e).splitlines()[0]).reply()
+            except Exception:  # a bug: logged, answered, and the session goes on
+                logger.exception("internal error in a session message")
+                reply = {"error": {"field": "server", "message": "internal error; see the server's log"}, "status": 500}
+            await ws.send_json(reply)
+    except WebSocketDisconnect:
+        pass
+    finally:
+        state.sessions.close()
+
+
+class BearerAuth:
+    """ASGI middleware: every route but ``/healthz`` needs ``Authorization: Bearer TOKEN``.
+
+    HTTP: 401 with a JSON body. WebSocket: accepted, then closed with 1008 and a reason (closing
+    before accepting reaches a client through uvicorn as a bare HTTP 403)."""
+
+    OPEN = ("/healthz",)
+
+    def __init__(self, app: Any, token: str | None) -> None:
+        self.app, self.token = app, token
+
+    def authorised(self, scope: Any) -> bool:
+        if self.token is None or scope.get("path") in self.OPEN:
+            return True
+        headers = dict(scope.get("headers") or [])
+        scheme, _, token = headers.get(b"authorization", b"").decode("latin-1").partition(" ")
+        return scheme.lower() == "bearer" and hmac.compare_digest(token.strip().encode(), self.token.encode())
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] not in ("http", "websocket") or self.authorised(scope):
+            await self.app(scope, receive, send)
+            return
+        if scope["type"] == "http":
+            from starlette.responses import JSONResponse
+
+            error = RequestError("authorization", "missing or wrong bearer token", status=401)
+            await JSONResponse(error.to_dict(), status_code=401)(scope, receive, send)
+            return
+        if (await receive())["type"] == "websocket.connect":
+            await send({"type": "websocket.accept"})
+            await send({"type": "websocket.close", "code": 1008, "reason": "missing or wrong bearer token"})
+
+
+async def request_error(request: Any, exc: Exception) -> Any:
+    from starlette.responses import JSONResponse
+
+    if not isinstance(exc, RequestError):  # the planner refused these inputs (e.g. a prior model without depth)
+        exc = RequestError("request", str(exc).splitlines()[0])
+    headers = {"Retry-After": str(exc.retry_after)} if exc.retry_after is not None else None
+    return JSONResponse(exc.to_dict(), status_code=exc.status, headers=headers)
+
+
+async def internal_error(request: Any, exc: Exception) -> Any:
+    from starlette.responses import JSONResponse
+
+    logger.exception("internal error on %s", request.url.path, exc_info=exc)
+    return JSONResponse({"error": {"field": "server", "message": "internal error; see the server's log"}},
+                        status_code=500)
 
 
 def create_app(config: ServeConfig, planner: Planner | None = None) -> Any:
-    """The ASGI app (Starlette). ``planner`` may be given (tests); else it is built from ``config``."""
+    """The ASGI app (Starlette). ``planner`` may be given (tests); else it is built from ``config`` now,
+    so a model or a named scorer that cannot load stops the server before it listens."""
     from starlette.applications import Starlette
-    from starlette.requests import Request
-    from starlette.responses import JSONResponse
+    from starlette.middleware import Middleware
     from starlette.routing import Route, WebSocketRoute
-    from starlette.websockets import WebSocket, WebSocketDisconnect
 
     config.check()
     planner = planner or Planner(config)
-    gate = Gate(config.workers, config.queue)
-    sessions = {"open": 0}
+    gate = Gate(config.workers, config.queue, config.retry_after_s)
 
-    def authorised(headers: Any) -> bool:
-        if config.no_auth:
-            return True
-        got = headers.get("authorization", "")
-        scheme, _, token = got.partition(" ")
-        return scheme.lower() == "bearer" and hmac.compare_digest(token.strip().encode(), str(config.token).encode())
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Any) -> AsyncIterator[None]:
+        yield
+        gate.pool.shutdown(wait=False, cancel_futures=True)
 
-    def error(e: RequestError) -> JSONResponse:
-        return JSONResponse(e.to_dict(), status_code=e.status)
-
-    async def read_json(request: Request) -> Any:
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > config.max_body_bytes):
-            raise RequestError("body", f"larger than the limit of {config.max_body_bytes} bytes", status=413)
-        body = bytearray()
-        async for chunk in request.stream():
-            body += chunk
-            if len(body) > config.max_body_bytes:
-                raise RequestError("body", f"larger than the limit of {config.max_body_bytes} bytes", status=413)
-        try:
-            return json.loads(body)
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise RequestError("body", "is not JSON", status=400) from None
-
-    async def healthz(request: Request) -> JSONResponse:
-        return JSONResponse({"ok": True})
-
-    async def info(request: Request) -> JSONResponse:
-        if not authorised(request.headers):
-            return error(RequestError("authorization", "missing or wrong bearer token", status=401))
-        return JSONResponse({**planner.info(), "rejected": gate.rejected, "timeouts": gate.timeouts,
-                             "sessions": sessions["open"]})
-
-    async def plan(request: Request) -> JSONResponse:
-        t0 = time.perf_counter()
-        try:
-            if not authorised(request.headers):
-                raise RequestError("authorization", "missing or wrong bearer token", status=401)
-            body = await read_json(request)
-            if not isinstance(body, dict):
-                raise RequestError("body", "must be a JSON object")
-            size = planner.image_size
-            observation = decode_observation(body.get("observation"), size)
-            goal = decode_goal(body.get("goal"), size)
-            seed = decode_int(body, "seed", 0, 0, 2**31 - 1)
-            world_pose = planner.check_world_pose(body)
-            warm = planner.decode_warm_start(body.get("warm_start"))
-            session = planner.session(goal, seed)
-            if not gate.try_admit():
-                raise RequestError("queue", "the server is busy; retry later", status=429)
-            t1 = time.perf_counter()
-            result = await gate.run(config.timeout_s, planner.plan, session, observation, world_pose, warm)
-            return JSONResponse(plan_reply(result, {"queue_s": t1 - t0, "total_s": time.perf_counter() - t0}))
-        except RequestError as e:
-            return error(e)
-        except NavwmError as e:  # the planner refused these inputs (e.g. a prior model without depth)
-            return error(RequestError("request", str(e).splitlines()[0]))
-
-    async def session_ws(ws: WebSocket) -> None:
-        if not authorised(ws.headers):
-            await ws.close(code=1008, reason="missing or wrong bearer token")
-            return
-        if sessions["open"] >= config.max_sessions:
-            await ws.close(code=1013, reason=f"at most {config.max_sessions} sessions")
-            return
-        await ws.accept()
-        sessions["open"] += 1
-        state: Any = None
-        try:
-            while True:
-                text = await ws.receive_text()
-                t0 = time.perf_counter()
-                try:
-                    if len(text) > config.max_body_bytes:
-                        raise RequestError("message", f"larger than the limit of {config.max_body_bytes} bytes", 413)
-                    try:
-                        message = json.loads(text)
-                    except json.JSONDecodeError:
-                        raise RequestError("message", "is not JSON", status=400) from None
-                    if not isinstance(message, dict):
-                        raise RequestError("message", "must be a JSON object")
-                    size = planner.image_size
-                    if "goal" in message:  # (re)start the session
-                        route = message.get("route")
-                        if route is not None and not isinstance(route, list):
-                            raise RequestError("route", "must be a list of base64 images")
-                        frames = [decode_image(r, size, f"route[{i}]") for i, r in enumerate(route or [])]
-                        state = planner.session(decode_goal(message["goal"], size),
-                                                decode_int(message, "seed", 0, 0, 2**31 - 1), frames)
-                        await ws.send_json({"ok": True, "session": "started"})
-                        continue
-                    if state is None:
-                        raise RequestError("goal", "the first message of a session must give the goal")
-                    observation = decode_observation(message.get("observation"), size, pose_required=True)
-                    world_pose = planner.check_world_pose(message)
-                    if not gate.try_admit():
-                        raise RequestError("queue", "the server is busy; retry later", status=429)
-                    t1 = time.perf_counter()
-                    result = await gate.run(config.timeout_s, planner.plan, state, observation, world_pose)
-                    reply = plan_reply(result, {"queue_s": t1 - t0, "total_s": time.perf_counter() - t0})
-                    await ws.send_json({**reply, "plan_step": len(state.plans)})
-                except RequestError as e:
-                    await ws.send_json({**e.to_dict(), "status": e.status})
-                except NavwmError as e:
-                    await ws.send_json({**RequestError("request", str(e).splitlines()[0]).to_dict(), "status": 422})
-        except WebSocketDisconnect:
-            pass
-        finally:
-            sessions["open"] -= 1
-
-    app = Starlette(routes=[Route("/healthz", healthz), Route("/v1/info", info), Route("/v1/plan", plan, methods=["POST"]),
-                            WebSocketRoute("/v1/session", session_ws)])
-    app.state.planner, app.state.gate = planner, gate
+    app = Starlette(
+        routes=[Route("/healthz", healthz), Route("/v1/info", info), Route("/v1/plan", plan, methods=["POST"]),
+                WebSocketRoute("/v1/session", session)],
+        middleware=[Middleware(BearerAuth, token=None if config.no_auth else str(config.token))],
+        exception_handlers={RequestError: request_error, NavwmError: request_error, Exception: internal_error},
+        lifespan=lifespan)
+    app.state.config, app.state.planner, app.state.gate = config, planner, gate
+    app.state.sessions = Sessions(config.max_sessions)
     return app
 
 
@@ -417,9 +575,12 @@ def serve(config: ServeConfig) -> None:
         import uvicorn
     except ImportError:
         raise ServeError("navwm serve needs the serve extra: pip install 'navwm[serve]'") from None
+    from navwm_cli.serve.http import uvicorn_config
+
     app = create_app(config)
-    uvicorn.run(app, host=config.host, port=config.port, log_level="warning", ws_max_size=config.max_body_bytes,
-                limit_concurrency=config.max_sessions + config.workers + config.queue + 8)
+    for kind, reason in app.state.planner.unavailable.items():
+        logger.warning("no %s goals on this server: %s", kind, reason)
+    uvicorn.Server(uvicorn_config(app, config)).run()
 
 
 @contextlib.contextmanager
@@ -432,12 +593,13 @@ def running_server(config: ServeConfig, planner: Planner | None = None) -> Itera
 
     import uvicorn
 
+    from navwm_cli.serve.http import uvicorn_config
+
     app = create_app(config, planner)
     with socket.socket() as s:
         s.bind((config.host, 0))
         port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host=config.host, port=port, log_level="warning",
-                                           ws_max_size=config.max_body_bytes, lifespan="off"))
+    server = uvicorn.Server(uvicorn_config(app, config, port))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 30
@@ -450,4 +612,5 @@ def running_server(config: ServeConfig, planner: Planner | None = None) -> Itera
     finally:
         server.should_exit = True
         thread.join(timeout=10)
-        app.state.gate.pool.shutdown(wait=False, cancel_futures=True)
+        gate = app.state.gate
+        gate.pool.shutdown(wait=False, cancel_futures=True)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +45,7 @@ class MicroBatcher:
         self._run_lock = threading.Lock()
         self._pending: list[_Call] = []
         self._leading = False
-        self.batches: list[int] = []  # calls per batch run (for the load test)
+        self.batches: deque[int] = deque(maxlen=4096)  # calls per batch, the latest runs (for the load test)
 
     def bind(self) -> BatchedModel:
         return BatchedModel(self)

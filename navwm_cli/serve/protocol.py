@@ -7,7 +7,12 @@ model's frames as the command line resizes them). Depth is optional and travels 
 in the robot's odometry frame (start pose = origin, x forward, y left), metres and radians.
 
 Every parse error is a :class:`RequestError` naming the field (``observation.image``,
-``goal.point``...) and what was wrong; the server answers it with a 4xx, never a 500.
+``goal.point``...) and what was wrong; the server answers it with a 4xx, never a 500. Before
+anything is decoded, a message is held to limits that bound the work it can cause: JSON nested at
+most :data:`MAX_JSON_DEPTH` deep with numbers of at most :data:`MAX_NUMBER_CHARS` characters
+(:func:`parse_json`), every image and depth map at most :data:`MAX_IMAGE_SIDE` a side as its
+header declares it, and all of one message's images together at most a :class:`PixelBudget`
+(a route of at most ``max_route`` frames).
 """
 
 from __future__ import annotations
@@ -15,7 +20,10 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import json
 import math
+import re
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,17 +36,34 @@ from navwm_cli.errors import NavwmError
 GOAL_KINDS = ("image", "text", "point")
 #: The largest decoded image side accepted (a 4K frame), against decompression bombs.
 MAX_IMAGE_SIDE = 4096
+#: The deepest JSON nesting accepted (a request needs 4 levels; Python's parser recurses).
+MAX_JSON_DEPTH = 32
+#: The longest JSON number accepted, in characters (Python refuses ints of over 4300 digits itself).
+MAX_NUMBER_CHARS = 64
+#: The pixels one message may declare over all its images together (e.g. a route), by default:
+#: four 4K frames, about a second of PNG decoding on one core.
+MAX_MESSAGE_PIXELS = 4 * MAX_IMAGE_SIDE**2
+#: The most frames a topological route may have, by default.
+MAX_ROUTE_FRAMES = 512
 
 
 class RequestError(NavwmError):
-    """A request field is missing or malformed: ``status`` 4xx, ``field`` its dotted name."""
+    """A request field is missing or malformed: ``status`` 4xx (or 503), ``field`` its dotted name;
+    ``retry_after`` seconds where trying again later may succeed (429, 503)."""
 
-    def __init__(self, field: str, message: str, status: int = 422) -> None:
+    def __init__(self, field: str, message: str, status: int = 422, retry_after: int | None = None) -> None:
         super().__init__(f"{field}: {message}")
-        self.field, self.message, self.status = field, message, status
+        self.field, self.message, self.status, self.retry_after = field, message, status, retry_after
 
     def to_dict(self) -> dict[str, Any]:
         return {"error": {"field": self.field, "message": self.message}}
+
+    def reply(self) -> dict[str, Any]:
+        """The WebSocket form: the error, its status, and ``retry_after_s`` where it applies."""
+        out: dict[str, Any] = {**self.to_dict(), "status": self.status}
+        if self.retry_after is not None:
+            out["retry_after_s"] = self.retry_after
+        return out
 
 
 def _get(body: dict[str, Any], key: str, field: str, kind: type | tuple[type, ...], required: bool = True) -> Any:
@@ -56,6 +81,62 @@ def _get(body: dict[str, Any], key: str, field: str, kind: type | tuple[type, ..
     return value
 
 
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')  # a JSON string, escapes included
+
+
+def parse_json(raw: bytes | str, field: str = "body") -> Any:
+    """JSON text -> Python, refusing nesting deeper than :data:`MAX_JSON_DEPTH` (before parsing)
+    and numbers longer than :data:`MAX_NUMBER_CHARS` characters (while parsing), each with a 400."""
+    data = raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else bytes(raw)
+    skeleton = np.frombuffer(_STRING.sub(b'""', data), dtype=np.uint8)
+    step = np.isin(skeleton, (ord("["), ord("{"))).astype(np.int32) - np.isin(skeleton, (ord("]"), ord("}")))
+    depth = int(np.cumsum(step).max(initial=0))
+    if depth > MAX_JSON_DEPTH:
+        raise RequestError(field, f"is nested {depth} deep; at most {MAX_JSON_DEPTH}", status=400)
+
+    def number(kind: type) -> Any:
+        def parse(text: str) -> Any:
+            if len(text) > MAX_NUMBER_CHARS:
+                raise RequestError(field, f"holds a number of {len(text)} characters; at most {MAX_NUMBER_CHARS}",
+                                   status=400)
+            return kind(text)
+        return parse
+
+    try:
+        return json.loads(data, parse_int=number(int), parse_float=number(float))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise RequestError(field, "is not JSON", status=400) from None
+
+
+class PixelBudget:
+    """The pixels one message's images may still declare (headers are read before any decoding)."""
+
+    def __init__(self, pixels: int = MAX_MESSAGE_PIXELS) -> None:
+        self.limit, self.left = int(pixels), int(pixels)
+
+    def take(self, width: int, height: int, field: str) -> None:
+        if max(width, height) > MAX_IMAGE_SIDE:
+            raise RequestError(field, f"is {width}x{height} px; at most {MAX_IMAGE_SIDE} px a side")
+        if width * height > self.left:
+            raise RequestError(field, f"is {width}x{height} px, past the message's limit of {self.limit} pixels "
+                               "over all its images")
+        self.left -= width * height
+
+
+def _open_image(raw: bytes, field: str, budget: PixelBudget | None, formats: tuple[str, ...]) -> Image.Image:
+    """PIL image of ``raw`` (not yet decoded), its declared size checked against the limits."""
+    try:
+        with warnings.catch_warnings():  # sizes are checked below, against limits far under PIL's warning
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            im = Image.open(io.BytesIO(raw))
+    except (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError, ValueError):
+        raise RequestError(field, f"cannot be decoded as {' or '.join(formats)}") from None
+    if im.format not in formats:
+        raise RequestError(field, f"must be {' or '.join(formats)}, got {im.format}")
+    (budget or PixelBudget()).take(*im.size, field)
+    return im
+
+
 def _b64(text: str, field: str) -> bytes:
     try:
         return base64.b64decode(text, validate=True)
@@ -63,17 +144,13 @@ def _b64(text: str, field: str) -> bytes:
         raise RequestError(field, "is not valid base64") from None
 
 
-def decode_image(text: Any, size: int, field: str) -> np.ndarray:
+def decode_image(text: Any, size: int, field: str, budget: PixelBudget | None = None) -> np.ndarray:
     """base64 JPEG/PNG -> (size, size, 3) uint8, resized as ``data.format.load_image`` resizes."""
     if not isinstance(text, str):
         raise RequestError(field, f"must be a base64 string of JPEG or PNG bytes, got {type(text).__name__}")
     raw = _b64(text, field)
     try:
-        with Image.open(io.BytesIO(raw)) as im:
-            if im.format not in ("JPEG", "PNG"):
-                raise RequestError(field, f"must be JPEG or PNG, got {im.format}")
-            if max(im.size) > MAX_IMAGE_SIDE:
-                raise RequestError(field, f"is {im.size[0]}x{im.size[1]} px; at most {MAX_IMAGE_SIDE} px a side")
+        with _open_image(raw, field, budget, ("JPEG", "PNG")) as im:
             im = im.convert("RGB")
             if im.size != (size, size):
                 im = im.resize((size, size), Image.BICUBIC)
@@ -89,29 +166,43 @@ def encode_image(rgb: np.ndarray, fmt: str = "PNG", quality: int = 90) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def decode_depth(body: Any, size: int, field: str) -> np.ndarray:
+def decode_route(value: Any, size: int, budget: PixelBudget, max_frames: int = MAX_ROUTE_FRAMES,
+                 field: str = "route") -> list[np.ndarray]:
+    """A list of base64 images (a prior traversal, goal last) -> frames; at most ``max_frames``."""
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise RequestError(field, "must be a list of base64 images")
+    if len(value) > max_frames:
+        raise RequestError(field, f"has {len(value)} frames; at most {max_frames}")
+    return [decode_image(r, size, f"{field}[{i}]", budget) for i, r in enumerate(value)]
+
+
+def decode_depth(body: Any, size: int, field: str, budget: PixelBudget | None = None) -> np.ndarray:
     """``{"f32": ..., "shape": [H, W]}`` or ``{"png16_mm": ...}`` -> (size, size) float32 metres."""
     if not isinstance(body, dict):
         raise RequestError(field, 'must be {"f32": base64, "shape": [H, W]} or {"png16_mm": base64}')
     if "f32" in body:
         shape = body.get("shape")
-        if (not isinstance(shape, list) or len(shape) != 2 or not all(isinstance(v, int) and 0 < v <= MAX_IMAGE_SIDE
-                                                                      for v in shape)):
+        if (not isinstance(shape, list) or len(shape) != 2
+                or not all(type(v) is int and 0 < v <= MAX_IMAGE_SIDE for v in shape)):  # JSON true is no size
             raise RequestError(f"{field}.shape", f"must be [H, W], two positive integers up to {MAX_IMAGE_SIDE}")
+        (budget or PixelBudget()).take(shape[1], shape[0], field)
         raw = _b64(body["f32"], f"{field}.f32") if isinstance(body["f32"], str) else None
         if raw is None or len(raw) != 4 * shape[0] * shape[1]:
             raise RequestError(f"{field}.f32", f"must be base64 of {shape[0]}x{shape[1]} little-endian float32 "
                                f"({4 * shape[0] * shape[1]} bytes)")
         depth = np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
     elif "png16_mm" in body:
-        raw = _b64(body["png16_mm"], f"{field}.png16_mm") if isinstance(body["png16_mm"], str) else b""
+        sub = f"{field}.png16_mm"
+        raw = _b64(body["png16_mm"], sub) if isinstance(body["png16_mm"], str) else b""
         try:
-            with Image.open(io.BytesIO(raw)) as im:
-                if im.format != "PNG" or im.mode not in ("I;16", "I;16B", "I"):
-                    raise RequestError(f"{field}.png16_mm", f"must be a 16-bit PNG, got {im.format} {im.mode}")
+            with _open_image(raw, sub, budget, ("PNG",)) as im:
+                if im.mode not in ("I;16", "I;16B", "I"):
+                    raise RequestError(sub, f"must be a 16-bit PNG, got {im.format} {im.mode}")
                 depth = np.asarray(im, dtype=np.float32) / 1000.0
-        except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
-            raise RequestError(f"{field}.png16_mm", "cannot be decoded as a 16-bit PNG") from None
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError, ValueError):
+            raise RequestError(sub, "cannot be decoded as a 16-bit PNG") from None
     else:
         raise RequestError(field, 'must hold "f32" (with "shape") or "png16_mm"')
     if not np.all(np.isfinite(depth)) or depth.min() < 0:
@@ -142,14 +233,14 @@ class Goal:
     value: Any  # (H, W, 3) uint8, a sentence, or (2,) odometry-frame metres
 
 
-def decode_goal(body: Any, size: int, field: str = "goal") -> Goal:
+def decode_goal(body: Any, size: int, field: str = "goal", budget: PixelBudget | None = None) -> Goal:
     if body is None:
         raise RequestError(field, "missing")
     kind = _get(body, "kind", f"{field}.kind", str)
     if kind not in GOAL_KINDS:
         raise RequestError(f"{field}.kind", f"must be one of {', '.join(GOAL_KINDS)}, got {kind!r}")
     if kind == "image":
-        return Goal(kind, decode_image(_get(body, "image", f"{field}.image", str), size, f"{field}.image"))
+        return Goal(kind, decode_image(_get(body, "image", f"{field}.image", str), size, f"{field}.image", budget))
     if kind == "text":
         text = _get(body, "text", f"{field}.text", str)
         if not text.strip() or len(text) > 1000:
@@ -165,7 +256,8 @@ class Observation:
     pose: np.ndarray  # (3,) odometry
 
 
-def decode_observation(body: Any, size: int, field: str = "observation", pose_required: bool = False) -> Observation:
+def decode_observation(body: Any, size: int, field: str = "observation", pose_required: bool = False,
+                       budget: PixelBudget | None = None) -> Observation:
     if body is None:
         raise RequestError(field, "missing")
     image = _get(body, "image", f"{field}.image", str)
@@ -173,8 +265,9 @@ def decode_observation(body: Any, size: int, field: str = "observation", pose_re
     pose = body.get("pose") if isinstance(body, dict) else None
     if pose is None and pose_required:
         raise RequestError(f"{field}.pose", "missing (the robot's odometry pose [x, y, yaw])")
-    return Observation(rgb=decode_image(image, size, f"{field}.image"),
-                       depth=None if depth is None else decode_depth(depth, size, f"{field}.depth"),
+    budget = budget or PixelBudget()
+    return Observation(rgb=decode_image(image, size, f"{field}.image", budget),
+                       depth=None if depth is None else decode_depth(depth, size, f"{field}.depth", budget),
                        pose=np.zeros(3) if pose is None else decode_numbers(pose, 3, f"{field}.pose"))
 
 
