@@ -52,6 +52,7 @@ class DataSection:
     stride: int = 1  # frame stride between future frames for uniform sampling
     max_offset: int = 20  # random sampling: largest offset of the final frame
     normalize: bool = False  # divide positions by the dataset's metric_waypoint_spacing
+    splits_dir: str | None = None  # visualnav-transformer's data_splits folder (<dir>/<dataset>/{train,test}/traj_names.txt); None: <dataset>/splits
 
 
 @dataclass

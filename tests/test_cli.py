@@ -108,9 +108,20 @@ def test_multi_scene_parallel_collect(tmp_path):
     out = tmp_path / "corpus"
     r = navwm("collect", "--scenes", "0-1", "-n", "2", "-j", "2", "--out", str(out), "--json", *SMALL)
     assert [x["scene"] for x in json.loads(r.stdout)] == ["apartment-0", "apartment-1"]
+    splits = {}
     for scene in ("apartment-0", "apartment-1"):
         assert fmt.list_trajectories(out / scene) == ["traj_00000", "traj_00001"]
-        assert fmt.DatasetInfo.read(out / scene).scene == scene
+        info = fmt.DatasetInfo.read(out / scene)
+        assert info.scene == info.extra["collect"]["scene"] == scene  # not the config's default scene
+        assert json.loads((out / scene / ".navwm-collect.json").read_text())["collect"]["scene"] == scene
+        splits[scene] = fmt.read_splits(fmt.splits_dir(out / scene))
+    # grown, every scene keeps every trajectory's split
+    navwm("collect", "--scenes", "0-1", "-n", "4", "-j", "0", "--out", str(out), *SMALL)
+    for scene, before in splits.items():
+        after = fmt.read_splits(fmt.splits_dir(out / scene))
+        assert set(before["test"]) <= set(after["test"]) and set(before["train"]) <= set(after["train"])
+        assert sorted(after["train"] + after["test"]) == [f"traj_{i:05d}" for i in range(4)]
+        assert fmt.DatasetInfo.read(out / scene).extra["collect"]["scene"] == scene
 
 
 def _children(pid: int) -> list[int]:

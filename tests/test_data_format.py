@@ -97,10 +97,56 @@ def test_restricted_unpickler_refuses_arbitrary_classes():
 
 def test_splits_are_stable_when_the_dataset_grows():
     a = fmt.assign_splits([f"t{i}" for i in range(50)], 0.2)
-    b = fmt.assign_splits([f"t{i}" for i in range(100)], 0.2)
+    b = fmt.assign_splits([f"t{i}" for i in range(100)], 0.2, keep=a)
     assert set(a["test"]) <= set(b["test"]) and set(a["train"]) <= set(b["train"])
     assert 5 <= len(b["test"]) <= 35
-    assert fmt.assign_splits(["only"], 0.5)["train"] == ["only"] or fmt.assign_splits(["only"], 0.5)["test"]
+    assert fmt.assign_splits(["only"], 0.5) == {"train": ["only"], "test": []}
+
+
+def test_a_small_dataset_grown_keeps_its_test_trajectory():
+    """6 trajectories with no score under 0.1 put their lowest in test; growing to 9 must not move it back."""
+    six = [f"traj_{i:05d}" for i in range(6)]
+    first = fmt.assign_splits(six, 0.1, seed=0)
+    assert first["test"] == ["traj_00001"]  # no name scores under 0.1: the lowest one is test
+    grown = fmt.assign_splits([f"traj_{i:05d}" for i in range(9)], 0.1, seed=0, keep=first)
+    assert grown["test"][0] == "traj_00001" and set(first["train"]) <= set(grown["train"])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_growing_in_steps_never_moves_a_trajectory(seed):
+    names = [f"traj_{i:05d}" for i in range(60)]
+    splits: dict[str, list[str]] = {}
+    for n in (1, 2, 3, 6, 9, 20, 60):
+        before = {name: side for side, listed in splits.items() for name in listed}
+        splits = fmt.assign_splits(names[:n], 0.1, seed, keep=splits)
+        after = {name: side for side, listed in splits.items() for name in listed}
+        assert sorted(after) == names[:n]
+        assert all(after[name] == side for name, side in before.items()), f"a trajectory moved at {n} names"
+        if n > 1:
+            assert splits["test"] and splits["train"]
+    assert fmt.assign_splits(names, 0.1, seed, keep=splits) == splits  # re-split: the same
+
+
+def test_split_cli_keeps_splits_when_the_dataset_grows_in_either_layout(tmp_path):
+    from tests.helpers import navwm
+
+    root = tmp_path / "apartment-5"
+    rgb = np.zeros((4, 8, 8, 3), np.uint8)
+    for i in range(6):
+        fmt.write_trajectory(root, f"traj_{i:05d}", rgb, make_poses(4, i))
+    navwm("data", "split", str(root))
+    first = fmt.read_splits(fmt.splits_dir(root))
+    navwm("data", "split", str(root), "--splits", str(tmp_path / "data_splits"))  # their layout: navwm's split copied
+    assert fmt.read_splits(tmp_path / "data_splits" / "apartment-5") == first
+    for i in range(6, 9):
+        fmt.write_trajectory(root, f"traj_{i:05d}", rgb, make_poses(4, i))
+    r = navwm("data", "split", str(root))
+    assert "6 kept where they were, 3 new" in r.stdout
+    grown = fmt.read_splits(fmt.splits_dir(root))
+    assert set(first["test"]) <= set(grown["test"]) and set(first["train"]) <= set(grown["train"])
+    assert len(grown["train"]) + len(grown["test"]) == 9
+    navwm("data", "split", str(root), "--splits", str(tmp_path / "data_splits"))
+    assert fmt.read_splits(tmp_path / "data_splits" / "apartment-5") == grown
 
 
 def test_dataset_info_keeps_unknown_keys(tmp_path):

@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.options import JsonOpt, OutOpt, SplitsOpt
 from navwm_cli.cli.render import err, out, print_json, progress_bar
 
 LABELS = {"psnr": "PSNR dB ↑", "ssim": "SSIM ↑", "lpips": "LPIPS ↓", "dreamsim": "DreamSim ↓", "fid": "FID ↓",
@@ -22,6 +22,7 @@ def generation(
     checkpoint: Annotated[list[str], typer.Option("--checkpoint", help="World-model checkpoint or run directory (`shipped` for navwm's), or NAME=PATH; repeat to compare.")],
     data: Annotated[list[Path], typer.Option("--data", help="GNM dataset whose test split is evaluated (repeatable).")],
     split: Annotated[str, typer.Option("--split", help="Trajectories evaluated: test, train, or all (for scenes no model saw).")] = "test",
+    splits: SplitsOpt = None,
     out_dir: OutOpt = Path("out/evaluate-generation"),
     limit: Annotated[Optional[int], typer.Option("--limit", help="At most this many windows (default: all).", show_default=False)] = None,
     every: Annotated[int, typer.Option("--every", help="One window every N frames of each test trajectory.")] = 8,
@@ -60,7 +61,7 @@ def generation(
 
         report = evaluate_generation(checkpoint, data, out_dir, names, weights, limit=limit, every=every,
                                      steps=steps, mean=mean, seed=seed, device=device, batch=batch, samples=samples,
-                                     progress=progress, split=split)
+                                     progress=progress, split=split, splits_root=splits)
     result = report.to_dict()
     if json_:
         print_json(result)

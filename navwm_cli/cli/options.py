@@ -19,3 +19,8 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON 
 OutOpt = Annotated[Path, typer.Option("-o", "--out", help="Output directory.")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Random seed (overrides the config's).", show_default=False)]
 WorkersOpt = Annotated[Optional[int], typer.Option("-j", "--workers", help="Worker processes (overrides the config's).", show_default=False)]
+SplitsOpt = Annotated[
+    Optional[Path],
+    typer.Option("--splits", help="visualnav-transformer's data_splits folder (DIR/<dataset>/{train,test}/traj_names.txt), "
+                 "or one dataset's folder in it, instead of DATASET/splits.", show_default=False),
+]

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from navwm_cli.cli.options import ConfigOpt, JsonOpt, SetOpt
+from navwm_cli.cli.options import ConfigOpt, JsonOpt, SetOpt, SplitsOpt
 from navwm_cli.cli.render import out, print_json
 from navwm_cli.cli.train import BatchOpt, DataOpt, DryOpt, RunOpt, StepsOpt
 
@@ -21,6 +21,7 @@ def train(
     model: Annotated[Optional[str], typer.Option("--model", help="Goal-network preset: gnm-tiny or gnm-small (policy.name).", show_default=False)] = None,
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,
+    splits: SplitsOpt = None,
     dry_run: DryOpt = False,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -40,7 +41,7 @@ def train(
     from navwm_cli.models import count_parameters
     from navwm_cli.training.policy import PolicyTask
 
-    overrides = _overrides(set_, steps, batch_size, None)
+    overrides = _overrides(set_, steps, batch_size, None, splits)
     if model is not None:
         overrides.insert(0, f"policy.name={model}")
     cfg = load_config(config, overrides)
@@ -60,6 +61,7 @@ def distance(
     checkpoint: Annotated[list[str], typer.Option("--checkpoint", help="A goal network (checkpoint, run directory, or shipped:gnm-tiny-apartments), optionally NAME=PATH, or `pixels` (the weight-free control: 8x8-pooled pixel distance); repeatable.")],
     data: DataOpt,
     split: Annotated[str, typer.Option("--split", help="Which split of the datasets: test, train or all.")] = "test",
+    splits: SplitsOpt = None,
     pairs: Annotated[int, typer.Option("--pairs", help="Triples drawn (a goal and two earlier frames of its trajectory).")] = 512,
     seed: Annotated[int, typer.Option("--seed", help="Seeds the draw: same seed, same triples.")] = 0,
     json_: JsonOpt = False,
@@ -86,6 +88,7 @@ def distance(
     for name, path in specs:
         net = nets[name] if path != "pixels" else first
         cfg = load_config_dict(net.navwm_config if net is not None else {})  # the sampling it was trained with
+        cfg.data.splits_dir = None if splits is None else str(splits)  # the datasets' splits, not its training's
         context, waypoints = (net.context, net.model.config.waypoints) if net is not None else (1, 1)
         for root in roots:
             sampler = GoalSampler([root], split, cfg, context, waypoints)

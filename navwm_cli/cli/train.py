@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
 
-from navwm_cli.cli.options import ConfigOpt, JsonOpt, SetOpt
+from navwm_cli.cli.options import ConfigOpt, JsonOpt, SetOpt, SplitsOpt
 from navwm_cli.cli.render import out, print_json, progress_bar
 
 DataOpt = Annotated[list[Path], typer.Option("--data", help="A GNM dataset, or a folder of datasets (repeatable).")]
@@ -18,8 +19,11 @@ SamplingOpt = Annotated[Optional[str], typer.Option("--sampling", help="Window s
 DryOpt = Annotated[bool, typer.Option("--dry-run", help="Build model and data, print the parameter count and one batch's shapes, exit.")]
 
 
-def _overrides(set_: list[str] | None, steps: int | None, batch: int | None, sampling: str | None) -> list[str]:
+def _overrides(set_: list[str] | None, steps: int | None, batch: int | None, sampling: str | None,
+               splits: Path | None = None) -> list[str]:
     o = []
+    if splits is not None:
+        o.append(f"data.splits_dir={json.dumps(str(splits))}")  # a JSON string is YAML, whatever the path looks like
     if steps is not None:
         o.append(f"train.steps={steps}")
     if batch is not None:
@@ -94,6 +98,7 @@ def pretrain(
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,
     sampling: SamplingOpt = None,
+    splits: SplitsOpt = None,
     dry_run: DryOpt = False,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -105,7 +110,7 @@ def pretrain(
     """
     from navwm_cli.config import load_config
 
-    overrides = _overrides(set_, steps, batch_size, sampling)
+    overrides = _overrides(set_, steps, batch_size, sampling, splits)
     if model is not None:
         overrides.insert(0, f"model.name={model}")
     cfg = load_config(config, overrides)
@@ -120,6 +125,7 @@ def finetune(
     steps: StepsOpt = None,
     batch_size: BatchOpt = None,
     sampling: SamplingOpt = None,
+    splits: SplitsOpt = None,
     dry_run: DryOpt = False,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -128,5 +134,5 @@ def finetune(
     """Continue training a pre-trained checkpoint on a new scene (from its EMA weights)."""
     from navwm_cli.training.world import finetune_setup
 
-    cfg, init = finetune_setup(from_, model, config, _overrides(set_, steps, batch_size, sampling))
+    cfg, init = finetune_setup(from_, model, config, _overrides(set_, steps, batch_size, sampling, splits))
     _run(cfg, data, run_dir, dry_run, json_, init=init)

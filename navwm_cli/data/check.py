@@ -141,7 +141,11 @@ def check_dataset(
 
 
 def _check_splits(root: Path, splits_root: str | Path | None, names: set[str], report: CheckReport) -> None:
-    base = Path(splits_root) if splits_root is not None else fmt.splits_dir(root)
+    try:
+        base = fmt.split_folder(root, splits_root)
+    except DataError as exc:  # --splits given, and it holds no splits of this dataset
+        report.problems.append(str(exc))
+        return
     if not base.exists():
         report.warnings.append(f"no splits at {base} (create them with `navwm data split {root}`)")
         return
@@ -164,11 +168,12 @@ def _check_splits(root: Path, splits_root: str | Path | None, names: set[str], r
         report.warnings.append(f"{len(unlisted)} trajectories are in no split, e.g. {unlisted[0]!r}")
 
 
-def validate_for_training(roots: list[Path]) -> None:
+def validate_for_training(roots: list[Path], splits_root: str | Path | None = None) -> None:
     """Refuse, before any step, datasets with trajectories that training would choke on.
 
     The quick form of ``navwm data check`` (``check_trajectory(decode=False)``) over every
-    trajectory of every root, whatever its split (the probe reads the test split); one error
+    trajectory of every root, whatever its split (the probe reads the test split; the splits are
+    read from ``splits_root`` as :func:`~navwm_cli.data.format.split_folder` finds them); one error
     names up to five bad trajectories and their reasons.
     """
     bad: list[str] = []
@@ -177,9 +182,8 @@ def validate_for_training(roots: list[Path]) -> None:
         info = fmt.DatasetInfo.read(root)
         expect = tuple(info.image_size) if info.image_size else None
         names = fmt.list_trajectories(root)
-        for split in ("train", "test"):  # a split may name a trajectory whose traj_data.pkl is gone
-            if (fmt.splits_dir(root) / split / "traj_names.txt").exists():
-                names += fmt.read_split(root, split)
+        for listed in fmt.read_splits(fmt.split_folder(root, splits_root)).values():
+            names += listed  # a split may name a trajectory whose traj_data.pkl is gone
         for name in dict.fromkeys(names):
             reasons, _ = check_trajectory(root / name, expect, decode=False)  # type: ignore[arg-type]
             if reasons:

@@ -234,9 +234,15 @@ def _prepare(out: Path, scene: str, config: Config) -> None:
                              {"explore": 0.0, **info.extra.get("collect", {})})  # before collect.explore: no detours
     if not started.exists():
         tmp = out / f"{SETTINGS_FILE}.{os.getpid()}.tmp"
-        tmp.write_text(json.dumps({"scene": scene, "robot": asdict(config.robot), "collect": asdict(config.collect)},
+        tmp.write_text(json.dumps({"scene": scene, "robot": asdict(config.robot), "collect": _collect_settings(config, scene)},
                                   indent=1) + "\n")
         os.replace(tmp, started)
+
+
+def _collect_settings(config: Config, scene: str) -> dict[str, Any]:
+    """The collect section as this scene's dataset records it: ``scene`` is the scene collected, not
+    the config's default (``--scenes`` collects many from one config)."""
+    return {**asdict(config.collect), "scene": scene}
 
 
 def _check_same_settings(out: Path, scene: str, config: Config, old_scene: str | None,
@@ -269,9 +275,10 @@ def _finish(out: Path, scene: str, config: Config, n: int) -> dict[str, Any]:
         image_size=[size, size],
         source="navwm-sim",
         scene=scene,
-        extra={"robot": asdict(config.robot), "collect": asdict(config.collect), "trajectories": n},
+        extra={"robot": asdict(config.robot), "collect": _collect_settings(config, scene), "trajectories": n},
     ).write(out)
-    fmt.write_splits(out, fmt.assign_splits(names, config.collect.test_fraction, config.collect.seed))
+    kept = fmt.read_splits(fmt.splits_dir(out))  # a grown collection keeps every trajectory's split
+    fmt.write_splits(out, fmt.assign_splits(names, config.collect.test_fraction, config.collect.seed, kept))
     write_contact_sheet(out, names[:8], out / "contact_sheet.png")
     write_preview(out, scene, paths, out / "preview.png", config)
     return {"scene": scene, "out": str(out), "trajectories": n, "metric_waypoint_spacing": spacing}

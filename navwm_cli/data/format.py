@@ -256,39 +256,108 @@ def consecutive_frames(names: set[str] | dict[str, object]) -> int:
     return n
 
 
+def metres_per_frame(root: str | Path, names: list[str] | None = None) -> float:
+    """``metric_waypoint_spacing`` of dataset ``root``: from ``dataset.yaml``, else the mean step of the
+    poses of (up to 50 of) ``names`` (default: every trajectory), as GNM defines it."""
+    info = DatasetInfo.read(root)
+    if info.metric_waypoint_spacing:
+        return float(info.metric_waypoint_spacing)
+    names = list_trajectories(root) if names is None else names
+    steps = [np.linalg.norm(np.diff(read_poses(Path(root) / n)[:, :2], axis=0), axis=1) for n in names[:50]]
+    moved = np.concatenate(steps) if steps else np.zeros(0)
+    if not moved.size or moved.mean() <= 0:
+        raise DataError(f"{root}: cannot tell the metres per frame (no metric_waypoint_spacing in dataset.yaml, "
+                        "and the poses do not move)")
+    return float(moved.mean())
+
+
 def splits_dir(root: str | Path) -> Path:
     return Path(root) / "splits"
 
 
+def dataset_name(root: str | Path) -> str:
+    """The name visualnav-transformer and NWM know a dataset by: its folder's name."""
+    return Path(root).resolve().name
+
+
+def split_folder(root: str | Path, splits_root: str | Path | None = None) -> Path:
+    """The folder holding ``train/`` and ``test/`` (each a ``traj_names.txt``) of dataset ``root``.
+
+    ``<root>/splits`` by default. ``splits_root`` is visualnav-transformer's ``data_splits`` folder,
+    which holds ``<dataset name>/{train,test}/traj_names.txt`` (the name is ``root``'s folder name),
+    or that one dataset's folder in it (``data_splits/<name>``) given directly.
+    """
+    if splits_root is None:
+        return splits_dir(root)
+    base = Path(splits_root)
+    named = base / dataset_name(root)
+    if named.is_dir():
+        return named
+    if any((base / s).is_dir() for s in SPLITS):
+        return base
+    raise DataError(f"--splits {base}: no splits of dataset {dataset_name(root)!r} in it (expected "
+                    f"{named}/train/traj_names.txt, as visualnav-transformer's data_split.py writes them; "
+                    f"`navwm data split {root} --splits {base}` writes them)")
+
+
 def read_split(root: str | Path, split: str, splits_root: str | Path | None = None) -> list[str]:
-    """Trajectory names of ``split``; from ``<root>/splits`` unless ``splits_root`` is given."""
-    base = Path(splits_root) if splits_root is not None else splits_dir(root)
-    path = base / split / "traj_names.txt"
+    """Trajectory names of ``split``; from ``<root>/splits`` unless ``splits_root`` is given (see :func:`split_folder`)."""
+    path = split_folder(root, splits_root) / split / "traj_names.txt"
     if not path.exists():
-        raise DataError(f"{path}: split file missing (run `navwm data split {root}`)")
+        hint = f" --splits {splits_root}" if splits_root is not None else ""
+        raise DataError(f"{path}: split file missing (run `navwm data split {root}{hint}`)")
     return [line.strip() for line in path.read_text().splitlines() if line.strip()]
 
 
-def write_splits(root: str | Path, splits: dict[str, Iterable[str]]) -> None:
+def read_splits(folder: str | Path) -> dict[str, list[str]]:
+    """The splits recorded in a split folder (``train/``, ``test/``); a missing file reads as no names."""
+    found = {}
+    for split in SPLITS:
+        path = Path(folder) / split / "traj_names.txt"
+        if path.exists():
+            found[split] = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    return found
+
+
+def write_splits(root: str | Path, splits: dict[str, Iterable[str]], folder: str | Path | None = None) -> None:
+    """Write ``traj_names.txt`` of each split into ``folder`` (default ``<root>/splits``)."""
+    base = Path(folder) if folder is not None else splits_dir(root)
     for split, names in splits.items():
-        d = splits_dir(root) / split
+        d = base / split
         d.mkdir(parents=True, exist_ok=True)
         atomic_write_text(d / "traj_names.txt", "".join(f"{n}\n" for n in names))
 
 
-def assign_splits(names: list[str], test_fraction: float, seed: int = 0) -> dict[str, list[str]]:
-    """A deterministic train/test split: a name's split depends only on the name and seed."""
+def split_score(name: str, seed: int) -> float:
+    """A name's place in [0, 1): its test/train draw, a pure function of name and seed."""
     import hashlib
 
-    def u(name: str) -> float:
-        h = hashlib.sha256(f"{seed}:{name}".encode()).digest()
-        return int.from_bytes(h[:8], "big") / 2**64
+    h = hashlib.sha256(f"{seed}:{name}".encode()).digest()
+    return int.from_bytes(h[:8], "big") / 2**64
 
-    test = [n for n in names if u(n) < test_fraction]
-    if test_fraction > 0 and not test and len(names) > 1:
-        test = [min(names, key=u)]
-    train = [n for n in names if n not in set(test)]
-    return {"train": train, "test": test}
+
+def assign_splits(names: list[str], test_fraction: float, seed: int = 0,
+                  keep: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
+    """A train/test split that never moves a trajectory once it has one.
+
+    A name listed in ``keep`` (the splits already written) stays where it is. A new name goes to
+    test when its :func:`split_score` is below ``test_fraction``. So that a small dataset still has
+    a test trajectory, when that leaves test empty the new name with the lowest score goes to
+    test instead, and when it leaves train empty the new name with the highest score trains (only
+    a new name: an old one never moves). Names ``keep`` lists that are not in ``names`` (deleted
+    trajectories) are dropped.
+    """
+    present = set(names)
+    kept = {n: s for s in reversed(SPLITS) for n in (keep or {}).get(s, ()) if n in present}  # train wins a clash
+    new = [n for n in names if n not in kept]
+    score = {n: split_score(n, seed) for n in new}
+    test = {n for n in new if score[n] < test_fraction}
+    if test_fraction > 0 and not test and "test" not in kept.values() and len(names) > 1 and new:
+        test = {min(new, key=score.__getitem__)}
+    if test and test == set(new) and "train" not in kept.values():  # nothing would train
+        test.discard(max(new, key=score.__getitem__))
+    side = {**{n: "test" if n in test else "train" for n in new}, **kept}
+    return {s: [n for n in names if side[n] == s] for s in SPLITS}
 
 
 def clean_partial(root: str | Path) -> list[str]:

@@ -91,7 +91,7 @@ class WindowDataset:
                 if not info.metric_waypoint_spacing:
                     raise DataError(f"{root}: data.normalize needs metric_waypoint_spacing in dataset.yaml")
                 scale = float(info.metric_waypoint_spacing)
-            names = fmt.read_split(root, split) if split else fmt.list_trajectories(root)
+            names = fmt.read_split(root, split, data.splits_dir) if split else fmt.list_trajectories(root)
             for name in names:
                 poses = fmt.read_poses(root / name)
                 T = len(poses)

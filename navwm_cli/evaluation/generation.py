@@ -67,14 +67,19 @@ def _has_depth(root: Path) -> bool:
 
 
 def test_windows(roots: list[str | Path], data: DataSection, image_size: int, every: int = 8,
-                 limit: int | None = None, split: str = "test") -> tuple[WindowDataset, list[int]]:
+                 limit: int | None = None, split: str = "test",
+                 splits_root: str | Path | None = None) -> tuple[WindowDataset, list[int]]:
     """The fixed evaluation windows: ``split`` (test, train or all), uniform stride 1, one window every
-    ``every`` frames. Windows carry the context depth when every dataset has depth."""
+    ``every`` frames. Windows carry the context depth when every dataset has depth.
+
+    The split files are the datasets' own (``<dataset>/splits``) or those under ``splits_root``
+    (visualnav-transformer's ``data_splits``), never the folder a checkpoint was trained with."""
     if split not in SPLITS:
         raise ConfigError(f"--split {split!r}: expected one of {', '.join(SPLITS)}")
     with_depth = all(_has_depth(Path(r)) for r in roots)
-    ds = WindowDataset(list(roots), None if split == "all" else split, replace(data, sampling="uniform", stride=1),
-                       image_size=image_size, with_depth=with_depth)
+    windows = replace(data, sampling="uniform", stride=1, splits_dir=None if splits_root is None else str(splits_root))
+    ds = WindowDataset(list(roots), None if split == "all" else split, windows, image_size=image_size,
+                       with_depth=with_depth)
     idx = [i for i, (_k, t) in enumerate(ds.index) if (t - ds.index[0][1]) % every == 0]
     return ds, idx[:limit] if limit else idx
 
@@ -485,7 +490,7 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
                         limit: int | None = None, every: int = 8, steps: int = 1, mean: bool = False,
                         seed: int = 0, device: str = "cpu", batch: int = 16, samples: int = 4,
                         latency_runs: int = 5, progress: Callable[[int, int], None] | None = None,
-                        split: str = "test") -> GenerationReport:
+                        split: str = "test", splits_root: str | Path | None = None) -> GenerationReport:
     """``navwm evaluate generation``: copy-the-current-frame, warp and each checkpoint on the same windows.
 
     Writes ``grid.png`` (rows samples; columns context, ground truth, each method) and
@@ -514,14 +519,15 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         if window_config(wm) != window_config(ref):
             raise ConfigError(f"--checkpoint {ck} has {window_config(wm)} but --checkpoint {ref_ck} has "
                               f"{window_config(ref)}; compare checkpoints that see the same windows")
-    ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit, split=split)
+    ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit, split=split,
+                           splits_root=splits_root)
     if ds.with_depth:
         methods.insert(1, warp_method(ref.cfg))
     loaded, skipped = load_metrics(metric_names or list(METRICS), weights, device)
     report, keep = benchmark(methods, ds, idx, loaded, skipped, batch=batch, samples=samples,
                              latency_runs=latency_runs, progress=progress)
     report.settings = {"steps": steps, "mean": mean, "seed": seed, "every": every, "limit": limit, "device": device,
-                       "split": split, "depth": ds.with_depth,
+                       "split": split, "splits": None if splits_root is None else str(splits_root), "depth": ds.with_depth,
                        "sampler": "posterior mean" if mean else f"{steps}-step shortcut"}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -68,15 +68,7 @@ class GoalSample:
 
 def step_metres(root: Path, names: list[str], spacing: int) -> float:
     """Metres of one waypoint step in ``root``: ``metric_waypoint_spacing`` x spacing, else measured."""
-    info = fmt.DatasetInfo.read(root)
-    if info.metric_waypoint_spacing:
-        return float(info.metric_waypoint_spacing) * spacing
-    steps = [np.linalg.norm(np.diff(fmt.read_poses(root / n)[:, :2], axis=0), axis=1) for n in names[:50]]
-    moved = np.concatenate(steps) if steps else np.zeros(0)
-    if not moved.size or moved.mean() <= 0:
-        raise DataError(f"{root}: cannot tell the metres per frame (no metric_waypoint_spacing in dataset.yaml, "
-                        "and the poses do not move)")
-    return float(moved.mean()) * spacing
+    return fmt.metres_per_frame(root, names) * spacing
 
 
 class GoalSampler:
@@ -91,7 +83,7 @@ class GoalSampler:
         self.index: list[tuple[int, int]] = []  # (trajectory, current frame)
         self.units: list[float] = []
         for root in roots:
-            names = fmt.list_trajectories(root) if split == "all" else fmt.read_split(root, split)
+            names = fmt.list_trajectories(root) if split == "all" else fmt.read_split(root, split, cfg.data.splits_dir)
             if not names:
                 continue
             unit = step_metres(root, names, spacing)
@@ -160,7 +152,7 @@ class PolicyTask:
         self.device = device or torch.device("cpu")
         self.model_cfg = policy_model_config(cfg)
         self.roots = [Path(r) for r in data_dirs]
-        validate_for_training(self.roots)  # every trajectory, before the first step
+        validate_for_training(self.roots, cfg.data.splits_dir)  # every trajectory, before the first step
         context, waypoints = int(self.model_cfg["context"]), int(self.model_cfg["waypoints"])
         self.samples = GoalSampler(self.roots, "train", cfg, context, waypoints)
         self._probe_sampler: GoalSampler | None = None

@@ -90,12 +90,12 @@ class WorldModelTask:
         self.model_cfg = model_config(cfg, self.codec)
         self.objective = build_objective(cfg.objective)
         self.roots = [Path(r) for r in data_dirs]
-        validate_for_training(self.roots)  # every trajectory, before the first step (seconds for 1,000)
+        validate_for_training(self.roots, cfg.data.splits_dir)  # every trajectory, before the first step (seconds for 1,000)
         self.windows = WindowDataset(self.roots, "train", cfg.data, image_size=cfg.robot.image_size,
                                      seed=cfg.train.seed)
         if cfg.model.geometric_prior:
             for root in self.roots:
-                for name in fmt.read_split(root, "train")[:1]:
+                for name in fmt.read_split(root, "train", cfg.data.splits_dir)[:1]:
                     if not (root / name / fmt.DEPTH_FILE).exists():
                         raise DataError(f"{root / name}: model.geometric_prior needs depth ({fmt.DEPTH_FILE}) in "
                                         "every trajectory; this dataset is RGB only (set model.geometric_prior=false)")
@@ -307,6 +307,7 @@ def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: 
     if "navwm" not in ck.config or "model" not in ck.config:
         raise CheckpointError(f"{ck.path}: not a world-model checkpoint (config.json lacks navwm/model)")
     base = load_config_dict(ck.config["navwm"])
+    base.data.splits_dir = None  # the pretraining run's split folder belongs to its datasets, not the new ones
     if model_name is not None and model_name != base.model.name:
         raise CheckpointError(f"--model {model_name!r} does not match the checkpoint {ck.path}, a {base.model.name!r} model")
     cfg = load_config(config_path, overrides) if config_path else None
