@@ -239,6 +239,16 @@ def test_navwm_trains_and_evaluates_on_their_data_split_layout(tiny_dataset, tmp
 
     task = WorldModelTask(load(None, [*TINY, no_depth, f"data.splits_dir={json.dumps(str(splits))}"]), [tiny_dataset])
     assert sorted({t.name for t in task.windows.trajs}) == sorted(theirs["train"])
+    tiny = [a for o in (*TINY, no_depth) for a in ("--set", o)]
+    r = navwm("pretrain", "--data", str(tiny_dataset), "--splits", str(splits), "--out", str(tmp_path / "p"),
+              "--dry-run", "--json", *tiny)
+    assert json.loads(r.stdout)["windows"] == len(task.windows)
+    r = navwm("finetune", "--from", str(run), "--data", str(tiny_dataset), "--splits", str(splits),
+              "--out", str(tmp_path / "f"), "--dry-run", "--json")
+    assert json.loads(r.stdout)["windows"] == len(task.windows)
+    from navwm_cli.training.world import finetune_setup
+
+    assert finetune_setup(run, None, None, [])[0].data.splits_dir is None  # the pretraining run's is not inherited
     r = navwm("evaluate", "generation", "--checkpoint", str(run), "--data", str(tiny_dataset), "--splits", str(splits),
               "--metrics", "psnr", "--out", str(tmp_path / "gen"), "--json")
     report = json.loads(r.stdout)
