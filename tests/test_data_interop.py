@@ -216,6 +216,8 @@ def test_split_warns_about_their_stale_caches(gnm_dataset, tmp_path):
     navwm("data", "split", str(gnm_dataset), "--splits", str(splits))
     cache = splits / "apartment-5" / "train" / "dataset_dist_0_to_20_context_temporal_n5_slack_0.pkl"
     cache.write_bytes(b"")
+    assert "cache" not in navwm("data", "split", str(gnm_dataset), "--splits", str(splits)).stderr  # nothing changed
+    fmt.write_trajectory(gnm_dataset, "traj_00005", np.zeros((6, 8, 8, 3), np.uint8), make_poses(6, 5))  # it grows
     r = navwm("data", "split", str(gnm_dataset), "--splits", str(splits))
     assert "visualnav-transformer cache" in r.stderr and str(cache) in r.stderr
 

@@ -1,4 +1,4 @@
-"""``navwm data check`` and ``navwm data split``."""
+"""``navwm data check``, ``split``, ``export-config`` and ``nwm-eval``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from rich.table import Table
 from navwm_cli.cli.options import JsonOpt, SplitsOpt
 from navwm_cli.cli.render import err, out, print_json
 
-app = typer.Typer(no_args_is_help=True, help="Check and split GNM-format trajectory datasets.")
+app = typer.Typer(no_args_is_help=True, help="Check and split GNM-format trajectory datasets; hand them to "
+                  "visualnav-transformer and NWM.")
 
 
 @app.command("check")
@@ -73,14 +74,15 @@ def split(
         raise ConfigError("--name names the dataset under --splits; give --splits DIR too")
     names = fmt.list_trajectories(dataset)
     folder = fmt.splits_dir(dataset) if splits is None else splits / (name or fmt.dataset_name(dataset))
-    kept = {} if fresh else fmt.read_splits(folder) or fmt.read_splits(fmt.splits_dir(dataset))
+    before = fmt.read_splits(folder)
+    kept = {} if fresh else before or fmt.read_splits(fmt.splits_dir(dataset))
     result = fmt.assign_splits(names, test_fraction, seed, kept)
     fmt.write_splits(dataset, result, folder)
     old = {n for listed in kept.values() for n in listed} & set(names)
     out.print(f"{escape(str(folder))}: {len(result['train'])} train, {len(result['test'])} test "
               f"({len(old)} kept where they were, {len(names) - len(old)} new)")
     stale = stale_caches(folder)
-    if stale:
+    if stale and result != {split: before.get(split, []) for split in fmt.SPLITS}:
         err.print(f"[yellow]warning:[/yellow] {len(stale)} visualnav-transformer cache(s) in the split folder predate "
                   f"this split and would hide the changes, e.g. {escape(str(stale[0]))}; remove them: "
                   + escape(" ".join(f"rm -r {p}" for p in stale)))
@@ -89,7 +91,7 @@ def split(
 @app.command("export-config")
 def export_config(
     dataset: Annotated[Path, typer.Argument(help="Dataset directory.")],
-    splits: Annotated[Optional[Path], typer.Option("--splits", help="Their data_splits folder holding the dataset's split (default DATASET/splits).", show_default=False)] = None,
+    splits: SplitsOpt = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Dataset name in their configs (default: the folder's name).", show_default=False)] = None,
     data_config: Annotated[Optional[Path], typer.Option("--data-config", help="Append the entry to this data_config.yaml (theirs; comments kept).", show_default=False)] = None,
     json_: JsonOpt = False,
@@ -123,7 +125,7 @@ def export_config(
 @app.command("nwm-eval")
 def nwm_eval(
     dataset: Annotated[Path, typer.Argument(help="Dataset directory.")],
-    splits: Annotated[Optional[Path], typer.Option("--splits", help="The data_splits folder NWM reads (its repository's data_splits), default DATASET/splits.", show_default=False)] = None,
+    splits: SplitsOpt = None,
     len_traj_pred: Annotated[int, typer.Option("--len-traj-pred", help="Frames predicted per entry (NWM's eval_len_traj_pred).")] = 64,
     context_size: Annotated[int, typer.Option("--context-size", help="Context frames (NWM's eval_context_size).")] = 4,
     seed: Annotated[int, typer.Option("--seed", help="Seeds which entries are drawn.")] = 0,
