@@ -49,7 +49,8 @@ def start_server(args: argparse.Namespace, token_file: Path) -> tuple[subprocess
     cmd = [sys.executable, "-m", "navwm_cli", "serve", "--checkpoint", args.checkpoint, "--token-file",
            str(token_file), "--port", str(args.port), "--samples", str(args.samples), "--iterations",
            str(args.iterations)]
-    server = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    cwd = Path(args.repo).resolve() if args.repo else None  # `python -m` puts the working directory first
+    server = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     url = f"http://127.0.0.1:{args.port}"
     import httpx
 
