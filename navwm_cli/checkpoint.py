@@ -189,6 +189,19 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     return Checkpoint(found, config, int(config.get("step", 0)))
 
 
+def load_trained(path: str | Path, arch: str, command: str, build: Any) -> tuple[torch.nn.Module, Checkpoint]:
+    """The EMA model of a checkpoint whose ``model.arch`` is ``arch`` (written by ``command``), built by
+    ``build(config["model"])``; any other checkpoint is refused with a message naming both."""
+    ck = load_checkpoint(path)
+    found = ck.config.get("model", {}).get("arch")
+    if found != arch:
+        raise CheckpointError(f"{ck.path}: not a {command} checkpoint (its model is {found!r}; `navwm {command}` "
+                              f"writes {arch!r})")
+    model = build(ck.config["model"])
+    load_weights_into(model, ck.weights(ema=True), ck.path)
+    return model, ck
+
+
 def clean_partial(run_dir: str | Path) -> None:
     root = Path(run_dir) / CKPT_DIR
     if root.is_dir():

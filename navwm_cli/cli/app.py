@@ -18,6 +18,7 @@ from navwm_cli.cli import episodes as episodes_cmd
 from navwm_cli.cli import evaluate as evaluate_cmd
 from navwm_cli.cli import export as export_cmd
 from navwm_cli.cli import generate as generate_cmd
+from navwm_cli.cli import language as language_cmd
 from navwm_cli.cli import plan as plan_cmd
 from navwm_cli.cli import plugins_cmd
 from navwm_cli.cli import policy as policy_cmd
@@ -60,6 +61,7 @@ app.command("episodes", rich_help_panel="Data")(episodes_cmd.episodes)
 app.command("pretrain", rich_help_panel="Train")(train_cmd.pretrain)
 app.command("finetune", rich_help_panel="Train")(train_cmd.finetune)
 app.add_typer(policy_cmd.app, name="policy", rich_help_panel="Train")
+app.add_typer(language_cmd.app, name="language", rich_help_panel="Train")
 app.command("generate", rich_help_panel="Use")(generate_cmd.generate)
 app.command("plan", rich_help_panel="Use")(plan_cmd.plan)
 app.add_typer(evaluate_cmd.app, name="evaluate", rich_help_panel="Use")

@@ -84,6 +84,7 @@ class NavEnv:
         self._c_coef = float(np.float32(-0.5) * c_coef - np.float32(0.5))
         self._d_coef = float(np.float32(-0.5) * d_coef)
         self._pose = np.zeros(3)
+        self._geom_object: np.ndarray | None = None  # geom id -> index into spec.objects (-1: not furniture)
         self._closed = False
         self.set_pose(self.sample_free_pose(np.random.default_rng(spec.seed)))
 
@@ -188,6 +189,36 @@ class NavEnv:
         ndc = np.flipud(self._depth).astype(np.float64)
         depth = (self._d_coef / (ndc + self._c_coef)).astype(np.float32)
         return Observation(rgb=rgb, depth=depth)
+
+    def render_labels_at(self, pose: Any) -> np.ndarray:
+        """(H, W) int32: which furniture each pixel of the camera frame at ``pose`` shows, as an index
+        into ``spec.objects`` (-1: wall, floor, ceiling or nothing). MuJoCo's segmentation pass, so
+        occlusion is exact: what the captions of language goals say is what the frame shows."""
+        if self._closed:
+            raise SimError(f"render called on a closed env of {self.spec.name}")
+        mj = self._mj
+        if self._geom_object is None:  # geom id -> object index, from the MJCF names obj{k}_{j}
+            self._geom_object = np.full(self._model.ngeom, -1, dtype=np.int32)
+            for g in range(self._model.ngeom):
+                name = mj.mj_id2name(self._model, mj.mjtObj.mjOBJ_GEOM, g) or ""
+                if name.startswith("obj") and "_" in name:
+                    self._geom_object[g] = int(name[3:name.index("_")])
+        self.render_at(pose)  # poses the robot and fills the scene
+        flags = self._scene.flags
+        flags[mj.mjtRndFlag.mjRND_SEGMENT] = flags[mj.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mj.mjr_render(self._rect, self._scene, self._context)
+            mj.mjr_readPixels(self._rgb, None, self._rect, self._context)
+        finally:
+            flags[mj.mjtRndFlag.mjRND_SEGMENT] = flags[mj.mjtRndFlag.mjRND_IDCOLOR] = False
+        segid = np.flipud(self._rgb).astype(np.int64)
+        segid = segid[..., 0] + (segid[..., 1] << 8) + (segid[..., 2] << 16)  # 0: background, else scene geom + 1
+        lookup = np.full(self._scene.ngeom + 1, -1, dtype=np.int32)
+        for i in range(self._scene.ngeom):
+            geom = self._scene.geoms[i]
+            if geom.segid >= 0 and geom.objtype == mj.mjtObj.mjOBJ_GEOM:
+                lookup[geom.segid + 1] = self._geom_object[geom.objid]
+        return lookup[np.clip(segid, 0, self._scene.ngeom)]
 
     def close(self) -> None:
         """Free the GL context; the env cannot render afterwards. Safe to call twice."""

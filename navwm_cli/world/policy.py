@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
+from navwm_cli.checkpoint import load_trained
 from navwm_cli.codecs import images_from_uint8
 from navwm_cli.errors import NavwmError
 from navwm_cli.models.gnm import GNM, build_gnm
@@ -42,12 +42,7 @@ class GoalNetwork:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path = SHIPPED_POLICY, device: torch.device | str = "cpu") -> GoalNetwork:
-        ck = load_checkpoint(path)
-        if ck.config.get("model", {}).get("arch") != "gnm":
-            raise CheckpointError(f"{ck.path}: not a goal-network checkpoint (its model is "
-                                  f"{ck.config.get('model', {}).get('arch')!r}; `navwm policy train` writes 'gnm')")
-        model = build_gnm(ck.config["model"])
-        load_weights_into(model, ck.weights(ema=True), ck.path)
+        model, ck = load_trained(path, "gnm", "policy train", build_gnm)
         return cls(model, ck.config, device)
 
     def _frames(self, frames: np.ndarray, what: str) -> torch.Tensor:
