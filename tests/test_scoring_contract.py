@@ -1,53 +1,54 @@
-"""The shared ``GoalScorer`` contract, run against every scorer class navwm can see.
+"""The shared ``GoalScorer`` contract (``navwm_cli.testing``), run against every scorer navwm ships.
 
-Which classes: every scorer in the plugin registry (``plugins.get_registry().scorers``: navwm's
-built-ins and any installed third-party plugin, e.g. the example plugin's ``colour-hist``), plus
-``navwm_cli.scoring.builtin.SCORERS`` directly.
+Which classes: every scorer and term in the plugin registry (navwm's built-ins and any installed
+plugin), ``navwm_cli.scoring.builtin.SCORERS``, the plugins in this checkout's ``plugins/``
+(``siglip``, ``clip``, ``blip``, ``point-da``: tiny random weights from their ``testing`` modules,
+through ``for_tests``) and the example plugin in ``examples/navwm-example-scorer`` (``colour-hist``).
+The plugins and the example are imported from this checkout, not from wherever an installed copy
+lives. One test per class and check, so a failure names both.
 
-How a class is built here (the convention a plugin author follows):
-
-- ``cls.for_tests(tmp_path)`` when the class defines it: a classmethod that writes tiny or random
-  weights under ``tmp_path`` (a ``pathlib.Path``) and loads them through the scorer's *real*
-  loading code, returning an instance. No downloads, seconds on a CPU. Scorers without weights
-  may simply return ``cls()``;
-- otherwise ``cls()``.
-
-What a scorer must do, on N candidates of L imagined 32 x 32 frames (``Imagination`` with rgb,
-waypoints, pose, metric depth of 2-5 m and the current frame):
-
-- ``score(imagination, encode_goal(goal))`` is a float array of shape (N,), all finite;
-- a candidate that reaches the goal costs less than every random candidate: for an image goal,
-  its imagined frames are the goal image; for a point goal, its trajectory ends on the goal
-  point. For a text goal, a random-weight model cannot be asked to recognise anything, so the
-  class supplies the pair itself: a classmethod ``contract_example(rng, height, width) ->
-  (goal_text, matching_frame (H, W, 3) uint8)`` for which its ``for_tests`` scorer is known to
-  prefer ``matching_frame``; without one, only this check is skipped, and says so;
-- scoring the candidates in chunks gives the same costs as all at once (relative 1e-5), unless
-  the scorer's ``batch_relative`` is True (a class attribute, or set per instance);
-- ``score`` leaves the imagination's arrays unchanged, and gives the same costs when called again.
-
-Episode terms (``goal_kind = "any"``: ``clearance``, ``revisit``, ``avoid-seen``) are registered the
-same way and pass the same checks, with no goal (so not the goal-reaching one).
+The second half checks the contract itself: a scorer that breaks each rule is caught.
 """
 
 from __future__ import annotations
+
+import importlib
+import sys
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from navwm_cli import plugins
-from navwm_cli.scoring import GOAL_KINDS, Imagination
+from navwm_cli.scoring import GoalScorer, ScorerOptions, option
 from navwm_cli.scoring.builtin import SCORERS
+from navwm_cli.testing import CHECKS, N, build_for_contract, check_scorer, not_applicable, run_check
 
-N, L, H, W = 6, 3, 32, 32
-POSE = np.array([1.0, -0.5, 0.3])  # the current pose in the odometry frame
+REPO = Path(__file__).resolve().parent.parent
+CHECKOUT = {  # module -> the folder of this checkout it is imported from
+    "navwm_vlm": REPO / "plugins" / "navwm-vlm",
+    "navwm_depth": REPO / "plugins" / "navwm-depth",
+    "navwm_example_scorer": REPO / "examples" / "navwm-example-scorer",
+}
+PLUGIN_CLASSES = {"navwm_vlm": ("SigLIPScorer", "CLIPScorer", "BLIPScorer"),
+                  "navwm_depth": ("PointDepthAnythingScorer",), "navwm_example_scorer": ("ColourHistogramScorer",)}
+
+
+def _from_checkout(module: str) -> object:
+    """``module`` imported from this checkout's folder (first on sys.path, unless already imported)."""
+    folder = str(CHECKOUT[module])
+    if module not in sys.modules and folder not in sys.path:
+        sys.path.insert(0, folder)
+    return importlib.import_module(module)
 
 
 def _scorer_classes() -> list[type]:
+    shipped = [getattr(_from_checkout(m), name) for m, names in PLUGIN_CLASSES.items() for name in names]
     classes = list(plugins.get_registry().scorers.values())
     plugins.reset()  # tests start from a fresh plugin state (conftest)
     seen, out = set(), []
-    for cls in [*classes, *SCORERS]:
+    for cls in [*classes, *SCORERS, *shipped]:
         key = (cls.__module__, cls.__qualname__)
         if key not in seen:
             seen.add(key)
@@ -58,54 +59,13 @@ def _scorer_classes() -> list[type]:
 CLASSES = _scorer_classes()
 
 
-def build(cls: type, tmp_path) -> object:
-    if hasattr(cls, "for_tests"):
-        return cls.for_tests(tmp_path)
-    try:
-        return cls()
-    except Exception as exc:
-        pytest.fail(f"{cls.__module__}.{cls.__qualname__} has no for_tests(tmp_path) classmethod and cls() failed: "
-                    f"{exc.__class__.__name__}: {exc}", pytrace=False)
-
-
-def _odom_to_robot(xy: np.ndarray) -> np.ndarray:
-    x, y, yaw = POSE
-    d = xy - np.array([x, y])
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-
-
-def case(cls: type, seed: int = 0) -> tuple[Imagination, object]:
-    """(imagination, goal) where candidate 0 reaches the goal and the others are random."""
-    rng = np.random.default_rng(seed)
-    rgb = rng.integers(0, 256, (N, L, H, W, 3), dtype=np.uint8)
-    waypoints = np.concatenate([rng.uniform(-2, 2, (N, L, 2)), rng.uniform(-np.pi, np.pi, (N, L, 1))], axis=2)
-    depth = rng.uniform(2.0, 5.0, (N, L, H, W)).astype(np.float32)
-    kind = cls.goal_kind
-    if kind == "image":
-        ys, xs = np.mgrid[0:H, 0:W]
-        goal = np.stack([ys * 255 // (H - 1), xs * 255 // (W - 1), np.full_like(ys, 90)], axis=-1).astype(np.uint8)
-        rgb[0] = goal
-    elif kind == "point":
-        goal = np.array([2.5, 0.5])
-        waypoints[0, -1, :2] = _odom_to_robot(goal)
-        near = 1 + np.flatnonzero(np.linalg.norm(waypoints[1:, -1, :2] - waypoints[0, -1, :2], axis=1) < 0.5)
-        waypoints[near, -1, 0] += 1.0  # random ends at least 0.5 m away from the goal
-    elif kind == "text":
-        if not hasattr(cls, "contract_example"):
-            goal = "a red sofa"
-        else:
-            goal, frame = cls.contract_example(rng, H, W)
-            rgb[0] = frame
-    elif kind == "any":
-        goal = None  # an episode term ignores the goal
-    else:
-        raise AssertionError(f"{cls.__name__}.goal_kind {kind!r} is not one of {GOAL_KINDS}")
-    return Imagination(rgb, waypoints, POSE.copy(), depth, None, rgb[0, 0].copy()), goal
-
-
-def ids(cls: type) -> str:
-    return str(getattr(cls, "scorer_id", cls.__name__))
+def test_every_shipped_plugin_and_example_is_checked():
+    where = {m: Path(sys.modules[m].__file__).resolve() for m in CHECKOUT}
+    for module, folder in CHECKOUT.items():
+        assert where[module].is_relative_to(folder), f"{module} came from {where[module]}, not from {folder}"
+    ids = {c.scorer_id for c in CLASSES}
+    assert {"lpips", "latent-l2", "distance", "point", "clearance", "revisit", "avoid-seen", "siglip", "clip", "blip",
+            "point-da", "colour-hist"} <= ids, ids
 
 
 @pytest.fixture(scope="module")
@@ -115,58 +75,160 @@ def built(tmp_path_factory):
 
     def get(cls: type) -> object:
         if cls not in cache:
-            cache[cls] = build(cls, tmp_path_factory.mktemp("scorer"))
+            cache[cls] = build_for_contract(cls, tmp_path_factory.mktemp("scorer"))
         return cache[cls]
 
     return get
 
 
-pytestmark = pytest.mark.parametrize("cls", CLASSES, ids=[ids(c) for c in CLASSES])
-
-
-def test_declares_id_and_goal_kind(cls):
-    assert isinstance(cls.scorer_id, str) and cls.scorer_id
-    assert cls.goal_kind in (*GOAL_KINDS, "any")
-
-
-def test_costs_are_finite_with_shape_n(cls, built):
+@pytest.mark.parametrize("check", CHECKS)
+@pytest.mark.parametrize("cls", CLASSES, ids=[c.scorer_id for c in CLASSES])
+def test_contract(cls, check, built):
     scorer = built(cls)
-    imagination, goal = case(cls)
-    costs = scorer.score(imagination, scorer.encode_goal(goal))
-    assert isinstance(costs, np.ndarray) and costs.shape == (N,), getattr(costs, "shape", type(costs))
-    assert np.issubdtype(costs.dtype, np.floating) and np.isfinite(costs).all(), costs
+    why = not_applicable(scorer, check)
+    if why is not None:
+        pytest.skip(why)
+    run_check(scorer, check)
 
 
-def test_reaching_the_goal_costs_less_than_random(cls, built):
-    if cls.goal_kind == "any":
-        pytest.skip(f"{cls.__name__} is an episode term: it has no goal")
-    if cls.goal_kind == "text" and not hasattr(cls, "contract_example"):
-        pytest.skip(f"{cls.__name__} defines no contract_example(rng, height, width) for its text goal")
-    scorer = built(cls)
-    imagination, goal = case(cls, seed=1)
-    costs = scorer.score(imagination, scorer.encode_goal(goal))
-    assert (costs[0] < costs[1:]).all(), f"goal-reaching candidate {costs[0]} vs random ones {costs[1:]}"
+# The contract catches what it says it checks ---------------------------------------------------------
 
 
-def test_chunked_scoring_equals_unchunked(cls, built):
-    scorer = built(cls)
-    if getattr(scorer, "batch_relative", False):  # an instance may decide (e.g. by its cost option)
-        pytest.skip(f"{cls.__name__} is batch_relative: its costs depend on the whole batch")
-    imagination, goal = case(cls)
-    state = scorer.encode_goal(goal)
-    whole = scorer.score(imagination, state)
-    chunks = np.concatenate([scorer.score(imagination.take(slice(a, b)), state) for a, b in [(0, 1), (1, 4), (4, N)]])
-    np.testing.assert_allclose(chunks, whole, rtol=1e-5, atol=1e-9)
-    picked = np.array([5, 0, 3])
-    np.testing.assert_allclose(scorer.score(imagination.take(picked), state), whole[picked], rtol=1e-5, atol=1e-9)
+class Good(GoalScorer):
+    """Distance of the last frame's mean colour to the goal's: keeps every rule."""
+
+    scorer_id, goal_kind = "good", "image"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        scale: float = option(1.0, "cost multiplier", above=0)
+        frames: str = option("last", "which frames", choices=("last",))
+
+    def __init__(self, options: ScorerOptions | None = None, **values: object) -> None:
+        self.options = self.make_options(options, values)
+
+    def encode_goal(self, goal: np.ndarray) -> np.ndarray:
+        return goal.reshape(-1, 3).mean(axis=0)
+
+    def score(self, imagination, goal_state: np.ndarray) -> np.ndarray:
+        means = imagination.rgb[:, -1].reshape(len(imagination), -1, 3).mean(axis=1)  # (N, 3)
+        return self.options.scale * np.abs(means - goal_state).sum(axis=1)
 
 
-def test_score_is_pure(cls, built):
-    scorer = built(cls)
-    imagination, goal = case(cls)
-    before = {k: np.copy(getattr(imagination, k)) for k in ("rgb", "waypoints", "pose", "depth", "current")}
-    state = scorer.encode_goal(goal)
-    first = scorer.score(imagination, state)
-    for k, v in before.items():
-        np.testing.assert_array_equal(getattr(imagination, k), v, err_msg=f"score() changed imagination.{k}")
-    np.testing.assert_allclose(scorer.score(imagination, scorer.encode_goal(goal)), first, rtol=1e-6, atol=1e-12)
+class WrongShape(Good):
+    def score(self, imagination, goal_state):
+        return super().score(imagination, goal_state)[:, None]  # (N, 1)
+
+
+class NotFinite(Good):
+    def score(self, imagination, goal_state):
+        costs = super().score(imagination, goal_state)
+        costs[-1] = np.nan
+        return costs
+
+
+class PrefersRandom(Good):
+    def score(self, imagination, goal_state):
+        return -super().score(imagination, goal_state)
+
+
+class SecretlyBatchRelative(Good):
+    def score(self, imagination, goal_state):
+        costs = super().score(imagination, goal_state)
+        return costs - costs.mean()
+
+
+class Mutates(Good):
+    def score(self, imagination, goal_state):
+        imagination.rgb[:, -1] = 0
+        return super().score(imagination, goal_state)
+
+
+class Forgetful(Good):
+    calls = 0
+
+    def score(self, imagination, goal_state):
+        self.calls += 1
+        return super().score(imagination, goal_state) + self.calls
+
+
+class Nameless:  # Options without GoalScorer: its errors would not say whose option was bad
+    scorer_id, goal_kind = "nameless", "image"
+    Options = ScorerOptions  # no fields, and its owner is only "scorer"
+
+    def encode_goal(self, goal):
+        return goal
+
+    def score(self, imagination, goal_state):
+        return np.zeros(len(imagination))
+
+
+class NoKind(Good):
+    goal_kind = "smell"
+
+
+@pytest.mark.parametrize(("cls", "check", "message"), [
+    (WrongShape, "costs", f"costs have shape ({N}, 1) for {N} candidates"),
+    (NotFinite, "costs", "costs must be finite floats"),
+    (PrefersRandom, "goal_is_cheapest", "the goal-reaching candidate costs"),
+    (SecretlyBatchRelative, "chunking", "must say batch_relative = True"),
+    (Mutates, "purity", "score() changed imagination.rgb"),
+    (Forgetful, "purity", "the same candidates cost"),
+    (Nameless, "options", "does not name ['nameless']"),
+    (NoKind, "declaration", "goal_kind must be one of"),
+])
+def test_a_scorer_that_breaks_a_rule_fails_that_check(cls, check, message, tmp_path):
+    with pytest.raises(AssertionError) as err:
+        check_scorer(cls, tmp_path=tmp_path, checks=(check,))
+    text = str(err.value)
+    assert f"fails the navwm scorer contract ({check})" in text and message in text, text
+
+
+def test_a_scorer_that_keeps_every_rule_passes_every_check():
+    result = check_scorer(Good)
+    assert result.scorer_id == "good" and result.passed == list(CHECKS) and result.not_applicable == {}
+    assert check_scorer(lambda: Good(scale=2.0)).passed == list(CHECKS)  # a factory, and an instance
+    assert check_scorer(Good(), checks=("costs",)).passed == ["costs"]
+
+
+def test_options_that_accept_a_bad_value_fail(tmp_path):
+    class Lax(Good):
+        @dataclass(frozen=True)
+        class Options(ScorerOptions):
+            frames: str = option("last", "which frames", choices=("last",))
+
+            @classmethod
+            def parse(cls, raw):  # ignores what it was given
+                return cls()
+
+    with pytest.raises(AssertionError, match=r"\(options\): no_such_option=1 was accepted"):
+        check_scorer(Lax, checks=("options",))
+
+
+def test_what_does_not_apply_is_reported_not_passed():
+    class Text(Good):
+        scorer_id, goal_kind, batch_relative = "text-good", "text", True
+
+        def encode_goal(self, goal):
+            return np.zeros(3)
+
+    result = check_scorer(Text)
+    assert set(result.not_applicable) == {"goal_is_cheapest", "chunking"}
+    assert "defines no contract_example" in result.not_applicable["goal_is_cheapest"]
+    assert result.passed == ["declaration", "options", "costs", "purity"]
+    frame = np.full((32, 32, 3), 255, np.uint8)  # an example given: the goal check applies (and this scorer fails it)
+    with pytest.raises(AssertionError, match=r"\(goal_is_cheapest\)"):
+        check_scorer(Text, example=("a black wall", frame), checks=("goal_is_cheapest",))
+
+
+def test_a_scorer_that_inherits_its_options_has_errors_that_name_it():
+    from navwm_cli.scoring import ScorerError
+
+    class Other(Good):
+        scorer_id = "other"
+
+    assert Other.Options is not Good.Options and issubclass(Other.Options, Good.Options)
+    with pytest.raises(ScorerError, match=r"^scorer 'other': option scale=abc is not valid: expected a number > 0"):
+        Other.Options.parse({"scale": "abc"})
+    assert Good.Options.owner == "scorer 'good'" and Other(scale=2.0).options.scale == 2.0
+

@@ -91,7 +91,15 @@ class GoalScorer:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        if "Options" in cls.__dict__ and cls.Options is not None:  # errors from the options name their owner
+        sid = cls.__dict__.get("scorer_id")
+        if cls.Options is not None and "Options" not in cls.__dict__ and isinstance(sid, str):
+            # a scorer that inherits its Options gets a subclass of its own, so that its errors name it
+            from dataclasses import dataclass
+
+            cls.Options = dataclass(frozen=True)(type("Options", (cls.Options,), {
+                "__qualname__": f"{cls.__qualname__}.Options", "__module__": cls.__module__}))
+        if "Options" in cls.__dict__ and cls.Options is not None and isinstance(getattr(cls, "scorer_id", None), str):
+            # errors from the options name their owner
             cls.Options.owner = f"{'term' if cls.goal_kind == 'any' else 'scorer'} {cls.scorer_id!r}"
 
     def __init__(self, **options: Any) -> None:
