@@ -182,7 +182,7 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
     ex = rows["example_scorer"]
     assert ex["distribution"] == "navwm-example-scorer" and ex["version"] == "0.1.0"
     assert ex["ids"] == {"scorers": ["colour-hist"]} and ex["hooks"] == ["register_scorers"]
-    assert ex["options"] == {} and "pool" in {o["name"] for o in rows["navwm_builtins"]["options"]["latent-l2"]}
+    assert [o["name"] for o in ex["options"]["colour-hist"]] == ["bins"] and "pool" in {o["name"] for o in rows["navwm_builtins"]["options"]["latent-l2"]}
     assert "pixel" in rows["navwm_builtins"]["ids"]["codecs"]
     assert rows["navwm_builtins"]["builtin"] is True
     # and the scorer itself does its job: the goal costs less than another image
@@ -213,6 +213,12 @@ def test_example_plugin_installs_and_is_listed(tmp_path):
                           capture_output=True, text=True, env=env)
     assert plan.returncode == 0, plan.stderr
     assert len(json.loads(plan.stdout)["velocities"]) == 11 and json.loads(plan.stdout)["scorer"] == "colour-hist"
+    bad = subprocess.run([sys.executable, "-m", "navwm_cli", "plan", "--checkpoint", "oracle", "--scene", "apartment-7",
+                          "--pose", "4.5,2,0", "--goal-image", str(tmp_path / "goal.png"), "--scorer",
+                          "colour-hist:bins=abc", "--out", str(tmp_path / "bad")], capture_output=True, text=True, env=env)
+    assert bad.returncode == 1 and "Traceback" not in bad.stderr, bad.stderr
+    assert bad.stderr.strip().splitlines() == [
+        "error: scorer 'colour-hist': option bins=abc is not valid: expected an integer in [1, 256]"], bad.stderr
     nav = subprocess.run([sys.executable, "-m", "navwm_cli", "evaluate", "navigation", "--method", "oracle", "--task", "image",
                           "--image-scorer", "colour-hist:bins=4 + 0.05*revisit", "--scenes", "apartment-7", "--episodes", "1",
                           "--samples", "8", "--iterations", "1", "--max-steps", "8", "--out", str(tmp_path / "nav")],

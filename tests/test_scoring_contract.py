@@ -68,6 +68,12 @@ def test_every_shipped_plugin_and_example_is_checked():
             "point-da", "colour-hist"} <= ids, ids
 
 
+@pytest.mark.parametrize("cls", CLASSES, ids=[c.scorer_id for c in CLASSES])
+def test_every_scorer_declares_typed_options(cls):
+    """A bad ``ID:key=value`` is one clear error only where the class declares Options."""
+    assert isinstance(getattr(cls, "Options", None), type), f"{cls.__qualname__} declares no Options"
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """``built(cls)``: one test instance per class for the whole module (some take seconds to build)."""
@@ -232,3 +238,14 @@ def test_a_scorer_that_inherits_its_options_has_errors_that_name_it():
         Other.Options.parse({"scale": "abc"})
     assert Good.Options.owner == "scorer 'good'" and Other(scale=2.0).options.scale == 2.0
 
+
+def test_the_example_in_the_plugin_docs_runs(tmp_path):
+    """docs/plugins.md's paste-in test, run on the example plugin's scorer."""
+    doc = (REPO / "docs" / "plugins.md").read_text()
+    block = next(b for b in (part.split("```")[0] for part in doc.split("```python")[1:]) if "check_scorer" in b)
+    assert "from my_package.plugin import MyScorer" in block
+    code = block.replace("from my_package.plugin import MyScorer",
+                         "from navwm_example_scorer import ColourHistogramScorer as MyScorer")
+    namespace: dict = {}
+    exec(compile(code, "docs/plugins.md", "exec"), namespace)
+    namespace["test_my_scorer_keeps_the_navwm_contract"](tmp_path)

@@ -3,20 +3,33 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from navwm_cli import hookimpl
+from navwm_cli.scoring import ScorerOptions, option
 
 
 class ColourHistogramScorer:
-    """Cost = L1 distance between colour histograms of the last frame and the goal image."""
+    """Cost = L1 distance between colour histograms of the last frame and the goal image.
+
+    It does not subclass ``GoalScorer``: a scorer needs only ``scorer_id``, ``goal_kind``,
+    ``encode_goal`` and ``score`` (``reset`` and ``observe`` are optional).
+    """
 
     scorer_id = "colour-hist"
     goal_kind = "image"
 
-    def __init__(self, bins: int = 8) -> None:
-        self.bins = bins
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        owner: ClassVar[str] = "scorer 'colour-hist'"  # what its errors name (GoalScorer subclasses get it set)
+        bins: int = option(8, "histogram bins per colour channel", min=1, max=256)
+
+    def __init__(self, options: Options | None = None, **values: Any) -> None:
+        self.options = options if options is not None else self.Options.make(**values)  # bins=16 works too
+        self.bins = self.options.bins
 
     def _hist(self, images: np.ndarray) -> np.ndarray:
         """(N, H, W, 3) uint8 -> (N, 3 * bins) normalised histograms."""

@@ -2,45 +2,56 @@
 
 from __future__ import annotations
 
-import inspect
+import dataclasses
 import os
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
-from navwm_depth.depth_anything import DepthAnything
+from navwm_cli.scoring.base import GoalScorer, Imagination
+from navwm_cli.scoring.options import ScorerOptions, option
+from navwm_cli.scoring.point import PointScorer
+from navwm_depth.depth_anything import DEFAULT_MODEL_ID, DepthAnything
 
-#: options of ``point-da`` that configure the depth model; every other option goes to ``point``
-DEPTH_OPTIONS = tuple(inspect.signature(DepthAnything.__init__).parameters)[1:]
-
-
-def point_scorer_class() -> type:
-    """navwm's ``PointScorer``, imported on first use (raises ``ScorerError`` where it is missing)."""
-    try:
-        from navwm_cli.scoring.point import PointScorer
-    except ImportError as exc:
-        raise ScorerError("scorer 'point-da' needs navwm's built-in point scorer (navwm_cli.scoring.point.PointScorer), "
-                          f"which this navwm does not have: {exc}") from exc
-    return PointScorer
+DTYPES = ("float32", "float16", "bfloat16")
 
 
 class PointDepthAnythingScorer(GoalScorer):
     """The ``point`` scorer (endpoint distance + obstacle term) whose depth comes from Depth-Anything.
 
-    Options named in ``DEPTH_OPTIONS`` (``model_path``, ``model_id``, ``cache_dir``, ``metric``,
-    ``scale``, ``shift``, ``min_depth``, ``max_depth``, ``input_size``, ``device``, ``dtype``,
-    ``batch_size``) build the ``DepthAnything`` provider; the rest are the ``point`` scorer's own.
+    Its ``Options`` are the ``point`` scorer's, then those named in ``DEPTH_OPTIONS``
+    (``model_path``, ``model_id``, ``cache_dir``, ``metric``, ``scale``, ``shift``, ``min_depth``,
+    ``max_depth``, ``input_size``, ``device``, ``dtype``, ``batch_size``), which build the
+    ``DepthAnything`` provider.
     """
 
     scorer_id: ClassVar[str] = "point-da"
     goal_kind: ClassVar[str] = "point"
 
-    def __init__(self, **options: Any) -> None:
-        depth_options = {k: options.pop(k) for k in DEPTH_OPTIONS if k in options}
-        point_cls = point_scorer_class()
-        self.depth = DepthAnything(**depth_options)
-        self.point = point_cls(depth_provider=self.depth, **options)
+    @dataclass(frozen=True)
+    class Options(PointScorer.Options):
+        model_path: str | None = option(None, "a local save_pretrained Depth-Anything folder")
+        model_id: str = option(DEFAULT_MODEL_ID, "a model id already in the Hugging Face cache")
+        cache_dir: str | None = option(None, "the Hugging Face cache to look in (default: the standard one)")
+        metric: bool | None = option(None, "the checkpoint predicts metres (default: read from its config)")
+        scale: float = option(1.0, "relative checkpoints: 1 / depth = scale * disparity + shift")
+        shift: float = option(0.0, "relative checkpoints: the shift of that affine model (metres^-1)")
+        min_depth: float = option(0.05, "metres: depth is clipped to at least this", above=0)
+        max_depth: float | None = option(None, "metres: depth is clipped to at most this (default: the config's, "
+                                               "or 20)", above=0)
+        input_size: int | None = option(None, "the network's input side in pixels (default: the checkpoint's)",
+                                        min=1)
+        device: str | None = option(None, "torch device (default: cuda when available, else cpu)")
+        dtype: str = option("float32", "the depth model's weights' dtype", choices=DTYPES)
+        batch_size: int = option(16, "frames per depth-model call", min=1)
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        o = self.options = self.make_options(options, values)
+        everything = o.values()
+        self.depth = DepthAnything(**{k: everything[k] for k in DEPTH_OPTIONS})
+        point = PointScorer.Options(**{k: v for k, v in everything.items() if k not in DEPTH_OPTIONS})
+        self.point = PointScorer(point, depth_provider=self.depth)
         self.batch_relative = getattr(self.point, "batch_relative", False)  # type: ignore[misc]
 
     @classmethod
@@ -63,3 +74,8 @@ class PointDepthAnythingScorer(GoalScorer):
 
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
         return self.point.score(imagination, goal_state)
+
+
+#: options of ``point-da`` that configure the depth model; every other option goes to ``point``
+DEPTH_OPTIONS = tuple(f.name for f in dataclasses.fields(PointDepthAnythingScorer.Options)
+                      if f.name not in {g.name for g in dataclasses.fields(PointScorer.Options)})

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import importlib.metadata as md
-import inspect
+from dataclasses import fields
 
 import numpy as np
 import pytest
 import torch
-from navwm_depth import DepthAnything, ModelNotFoundError, PointDepthAnythingScorer, register_scorers
+from navwm_depth import DEPTH_OPTIONS, DepthAnything, ModelNotFoundError, PointDepthAnythingScorer, register_scorers
 from navwm_depth.depth_anything import network_input_size
 from navwm_depth.testing import NET
 
@@ -114,18 +114,7 @@ def test_installed_plugin_is_loaded_by_navwm():
         plugins.reset()
 
 
-def _point_scorer():
-    try:
-        from navwm_cli.scoring.point import PointScorer
-    except ImportError as exc:
-        pytest.skip(f"navwm_cli.scoring.point.PointScorer is not there yet ({exc})")
-    if "depth_provider" not in inspect.signature(PointScorer).parameters:
-        pytest.skip("navwm's PointScorer does not take depth_provider= yet")
-    return PointScorer
-
-
 def test_point_da_scores_with_depth_anything_as_the_depth_source(tiny_depth):
-    _point_scorer()
     scorer = PointDepthAnythingScorer(model_path=str(tiny_depth), device="cpu")
     assert isinstance(scorer.depth, DepthAnything)
     calls: list[tuple[int, ...]] = []
@@ -147,16 +136,34 @@ def test_point_da_scores_with_depth_anything_as_the_depth_source(tiny_depth):
     assert calls or scorer.depth.predict is not spy, "point-da should take its depth from DepthAnything"
 
 
-def test_point_da_without_point_scorer_says_so(tiny_depth, monkeypatch):
-    import sys
+def test_point_da_options_are_typed_and_split_between_depth_and_point(tiny_depth):
+    from navwm_cli.scoring.point import PointScorer
 
-    monkeypatch.setitem(sys.modules, "navwm_cli.scoring.point", None)  # importing it now raises ImportError
-    with pytest.raises(ScorerError, match="needs navwm's built-in point scorer"):
-        PointDepthAnythingScorer(model_path=str(tiny_depth))
+    scorer = PointDepthAnythingScorer(model_path=tiny_depth, device="cpu", min_clearance=0.3, memory=False,
+                                      max_depth=8.0)
+    assert scorer.point.options == PointScorer.Options(min_clearance=0.3, memory=False)
+    assert scorer.depth.max_depth == 8.0 and set(DEPTH_OPTIONS).isdisjoint(f.name for f in fields(PointScorer.Options))
+    assert {f.name for f in fields(PointDepthAnythingScorer.Options)} == {
+        *(f.name for f in fields(PointScorer.Options)), *DEPTH_OPTIONS}
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("point-da:min_depth=abc", "scorer 'point-da': option min_depth=abc is not valid: expected a number > 0"),
+    ("point-da:memory=maybe", "scorer 'point-da': option memory=maybe is not valid: expected true or false"),
+    ("point-da:dtype=int8", "scorer 'point-da': option dtype=int8 is not valid: expected one of float32, float16, "
+                            "bfloat16"),
+    ("point-da:colour=red", "scorer 'point-da': unknown option colour=red; its options are: distance_weight,"),
+])
+def test_a_bad_point_da_value_is_one_error_before_any_model_loads(spec, message):
+    from navwm_cli.plugins import get_registry
+    from navwm_cli.scoring.spec import build_scorer
+
+    with pytest.raises(ScorerError) as err:  # no model_path: it would fail to load if it got that far
+        build_scorer(spec, "point", get_registry().scorers)
+    assert str(err.value).startswith(message), str(err.value)
 
 
 def test_point_da_maps_what_it_observes(tiny_depth):
-    _point_scorer()
     from navwm_cli.sim.robot import RobotConfig
 
     scorer = PointDepthAnythingScorer(model_path=str(tiny_depth), device="cpu", depth_source="provider")

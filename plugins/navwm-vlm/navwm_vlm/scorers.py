@@ -10,17 +10,23 @@ log-odds), averaged over the scored frames; the cost is then
   costs sum to N - 1 and depend on the whole batch, so ``batch_relative`` is True;
 - ``cost="cosine"``: ``-similarity``, one candidate at a time (not batch-relative);
 - ``cost="match"`` (BLIP's ITM head only): ``1 - P(match)``, not batch-relative.
+
+The options are typed: each scorer's ``Options`` is a subclass of :class:`VLMOptions` (BLIP's
+adds ``head`` and the ``match`` cost), so ``navwm plugins`` prints them and a bad
+``siglip:key=value`` is one error naming the scorer, the option and the value.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
 from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError
+from navwm_cli.scoring.options import ScorerOptions, option
 
 FRAMES = ("last", "mean")
 
@@ -45,61 +51,55 @@ class Backend:
         raise NotImplementedError
 
 
+BACKENDS = ("transformers", "open_clip")
+DTYPES = ("float32", "float16", "bfloat16")
+
+
+@dataclass(frozen=True)
+class VLMOptions(ScorerOptions):
+    """The options every image-text scorer has (each scorer's ``Options`` is a subclass naming it)."""
+
+    model_path: str | None = option(None, "a local save_pretrained folder (or open_clip checkpoint folder)")
+    model_id: str | None = option(None, "a model id already in the Hugging Face cache (default: the scorer's own)")
+    cache_dir: str | None = option(None, "the Hugging Face cache to look in (default: the standard one)")
+    backend: str = option("transformers", "which library runs the model", choices=BACKENDS)
+    frames: str = option("last", "which imagined frames: the last, or the mean over all", choices=FRAMES)
+    cost: str = option("softmax", "1 - softmax over the candidates (the paper's; batch-relative), or -cosine",
+                       choices=("softmax", "cosine"))
+    temperature: float | None = option(None, "softmax temperature (default: the model's own logit scale)", above=0)
+    device: str | None = option(None, "torch device (default: cuda when available, else cpu)")
+    dtype: str = option("float32", "the model's weights' dtype", choices=DTYPES)
+    batch_size: int = option(64, "frames per model call", min=1)
+    model_name: str | None = option(None, "backend=open_clip: the open_clip architecture, e.g. ViT-B-32")
+    pretrained: str | None = option(None, "backend=open_clip: a local checkpoint file")
+
+
 class VLMScorer(GoalScorer):
     """Shared option handling and cost for the image-text scorers; subclasses pick the model."""
 
     goal_kind: ClassVar[str] = "text"
     batch_relative: ClassVar[bool] = True  # the default cost is the batch-relative softmax
     default_model_id: ClassVar[str]
-    costs: ClassVar[tuple[str, ...]] = ("softmax", "cosine")
+    Options: ClassVar[type[ScorerOptions] | None] = VLMOptions  # each scorer gets a subclass naming it
 
-    def __init__(
-        self,
-        model_path: str | os.PathLike[str] | None = None,
-        model_id: str | None = None,
-        cache_dir: str | os.PathLike[str] | None = None,
-        backend: str = "transformers",
-        frames: str = "last",
-        cost: str = "softmax",
-        temperature: float | None = None,
-        device: str | None = None,
-        dtype: str = "float32",
-        batch_size: int = 64,
-        **options: Any,
-    ) -> None:
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        o = self.options = self.make_options(options, values)
         owner = f"scorer {self.scorer_id!r}"
-        if frames not in FRAMES:
-            raise ScorerError(f"{owner}: frames must be one of {FRAMES}, got {frames!r}")
-        if cost not in self.costs:
-            raise ScorerError(f"{owner}: cost must be one of {self.costs}, got {cost!r}")
-        if temperature is not None and not temperature > 0:
-            raise ScorerError(f"{owner}: temperature must be positive, got {temperature!r}")
-        if batch_size < 1:
-            raise ScorerError(f"{owner}: batch_size must be at least 1, got {batch_size}")
-        self.frames, self.cost, self.temperature = frames, cost, temperature
-        self.batch_relative = cost == "softmax"  # type: ignore[misc]  # per instance: depends on the cost
-        common = {"model_path": model_path, "model_id": model_id or self.default_model_id, "cache_dir": cache_dir,
-                  "device": device, "dtype": dtype, "batch_size": batch_size}
-        if backend == "transformers":
-            self.backend = self._transformers_backend(owner, **common, **self._backend_options(owner, options))
-        elif backend == "open_clip":
+        self.frames, self.cost, self.temperature = o.frames, o.cost, o.temperature
+        self.batch_relative = o.cost == "softmax"  # type: ignore[misc]  # per instance: depends on the cost
+        common = {"model_path": o.model_path, "model_id": o.model_id or self.default_model_id,
+                  "cache_dir": o.cache_dir, "device": o.device, "dtype": o.dtype, "batch_size": o.batch_size}
+        if o.backend == "transformers":
+            given = [name for name in ("model_name", "pretrained") if getattr(o, name) is not None]
+            if given:
+                raise ScorerError(f"{owner}: option {given[0]} is for backend=open_clip, but backend=transformers")
+            self.backend = self._transformers_backend(owner, **common)
+        else:
             from navwm_vlm.open_clip_backend import OpenClipBackend
 
-            self.backend = OpenClipBackend(owner, **common, **self._open_clip_options(owner, options))
-        else:
-            raise ScorerError(f"{owner}: backend must be 'transformers' or 'open_clip', got {backend!r}")
+            self.backend = OpenClipBackend(owner, **common, model_name=o.model_name, pretrained=o.pretrained)
 
     # Subclass hooks -----------------------------------------------------------------------------
-    def _backend_options(self, owner: str, options: dict[str, Any]) -> dict[str, Any]:
-        """Pop the subclass's own options; anything left is unknown."""
-        _reject(owner, options)
-        return {}
-
-    def _open_clip_options(self, owner: str, options: dict[str, Any]) -> dict[str, Any]:
-        known = {k: options.pop(k) for k in ("model_name", "pretrained") if k in options}
-        _reject(owner, options)
-        return known
-
     def _transformers_backend(self, owner: str, **kwargs: Any) -> Backend:
         raise NotImplementedError
 
@@ -161,11 +161,6 @@ def _contract_example(cls: type[VLMScorer], height: int, width: int) -> tuple[st
     return text, frame
 
 
-def _reject(owner: str, options: dict[str, Any]) -> None:
-    if options:
-        raise ScorerError(f"{owner}: unknown option(s) {sorted(options)}")
-
-
 # The scorers -------------------------------------------------------------------------------------
 
 
@@ -208,22 +203,26 @@ class BLIPScorer(VLMScorer):
 
     scorer_id: ClassVar[str] = "blip"
     default_model_id: ClassVar[str] = "Salesforce/blip-itm-base-coco"
-    costs: ClassVar[tuple[str, ...]] = ("softmax", "cosine", "match")
 
-    def __init__(self, head: str = "itm", **options: Any) -> None:
+    @dataclass(frozen=True)
+    class Options(VLMOptions):
+        cost: str = option("softmax", "1 - softmax over the candidates (batch-relative), -cosine (head=contrastive) "
+                                      "or 1 - P(match) (head=itm)", choices=("softmax", "cosine", "match"))
+        head: str = option("itm", "the image-text matching head, or the contrastive embeddings' cosine",
+                           choices=("itm", "contrastive"))
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        o = self.make_options(options, values)
         owner = f"scorer {self.scorer_id!r}"
-        if head not in ("itm", "contrastive"):
-            raise ScorerError(f"{owner}: head must be 'itm' or 'contrastive', got {head!r}")
-        cost = options.get("cost", "softmax")
-        if head == "itm" and cost == "cosine":
-            raise ScorerError(f"{owner}: cost='cosine' needs head='contrastive'; the ITM head gives "
-                              "cost='softmax' or cost='match'")
-        if head == "contrastive" and cost == "match":
-            raise ScorerError(f"{owner}: cost='match' needs head='itm'")
-        if options.get("backend", "transformers") != "transformers":
-            raise ScorerError(f"{owner}: BLIP has only the 'transformers' backend")
-        self.head = head
-        super().__init__(**options)
+        if o.head == "itm" and o.cost == "cosine":
+            raise ScorerError(f"{owner}: cost=cosine needs head=contrastive; the ITM head gives cost=softmax or "
+                              "cost=match")
+        if o.head == "contrastive" and o.cost == "match":
+            raise ScorerError(f"{owner}: cost=match needs head=itm")
+        if o.backend != "transformers":
+            raise ScorerError(f"{owner}: BLIP has only the transformers backend, got backend={o.backend}")
+        self.head = o.head
+        super().__init__(o)
 
     def _transformers_backend(self, owner: str, **kwargs: Any) -> Backend:
         from navwm_vlm.transformers_backend import BlipBackend

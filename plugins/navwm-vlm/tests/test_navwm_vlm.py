@@ -167,16 +167,43 @@ def test_missing_model_directory_is_named(tmp_path):
 
 
 def test_bad_options_are_scorer_errors(tiny_models):
-    with pytest.raises(ScorerError, match=r"unknown option\(s\) \['colour'\]"):
+    with pytest.raises(ScorerError, match=r"^scorer 'clip': unknown option colour='red'; its options are: model_path,"):
         make("clip", tiny_models, colour="red")
-    with pytest.raises(ScorerError, match="cost must be one of"):
+    with pytest.raises(ScorerError, match=r"^scorer 'siglip': option cost=dot is not valid: expected one of softmax, "
+                                          r"cosine$"):
         make("siglip", tiny_models, cost="dot")
-    with pytest.raises(ScorerError, match="frames must be one of"):
+    with pytest.raises(ScorerError, match=r"^scorer 'siglip': option frames=first is not valid: expected one of last"):
         make("siglip", tiny_models, frames="first")
-    with pytest.raises(ScorerError, match="needs head='contrastive'"):
+    with pytest.raises(ScorerError, match="cost=cosine needs head=contrastive"):
         make("blip-itm", tiny_models, cost="cosine")
-    with pytest.raises(ScorerError, match="backend must be"):
+    with pytest.raises(ScorerError, match=r"^scorer 'clip': option backend=onnx is not valid: expected one of "
+                                          r"transformers, open_clip$"):
         make("clip", tiny_models, backend="onnx")
+    with pytest.raises(ScorerError, match="option model_name is for backend=open_clip"):
+        make("clip", tiny_models, model_name="ViT-B-32")
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("siglip:temperature=abc", "scorer 'siglip': option temperature=abc is not valid: expected a number > 0, or none"),
+    ("clip:batch_size=0", "scorer 'clip': option batch_size=0 is not valid: expected an integer >= 1"),
+    ("blip:head=both", "scorer 'blip': option head=both is not valid: expected one of itm, contrastive"),
+    ("blip:cost=match,frames=all", "scorer 'blip': option frames=all is not valid: expected one of last, mean"),
+])
+def test_a_bad_spec_value_is_one_error_before_any_model_loads(spec, message):
+    from navwm_cli.plugins import get_registry
+    from navwm_cli.scoring.spec import build_scorer
+
+    with pytest.raises(ScorerError) as err:  # no model_path: it would fail to load if it got that far
+        build_scorer(spec, "text", get_registry().scorers)
+    assert str(err.value) == message
+
+
+def test_the_options_are_typed_and_blip_adds_its_own():
+    from navwm_vlm.scorers import VLMOptions
+
+    assert issubclass(SigLIPScorer.Options, VLMOptions) and SigLIPScorer.Options is not CLIPScorer.Options
+    assert SigLIPScorer.Options.parse({"temperature": "0.5", "batch_size": "8"}).values()["temperature"] == 0.5
+    assert BLIPScorer.Options().head == "itm" and "head" not in CLIPScorer.Options().values()
 
 
 def test_wrong_goal_kind_is_refused(tiny_models):
