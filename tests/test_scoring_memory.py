@@ -153,8 +153,7 @@ def test_visit_memory_and_the_revisit_term_push_the_robot_on():
     (inner, w0, *_), (term, w1, *_) = scorer.terms
     assert isinstance(inner, LatentL2Scorer) and inner.pool == 8 and w0 == 1.0
     assert isinstance(term, Revisit) and term.options == Revisit.Options(radius=0.3) and w1 == 0.5
-    legacy = resolve_scorer("latent-l2:pool=8,revisit=0.5,revisit_radius=0.3", "image")  # the older form
-    assert legacy.scorer_id == scorer.scorer_id == "latent-l2:pool=8 + 0.5*revisit:radius=0.3"
+    assert scorer.scorer_id == "latent-l2:pool=8 + 0.5*revisit:radius=0.3"
     rng = np.random.default_rng(0)
     goal = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
     ends = np.array([[0.0, 0.0], [2.0, 0.0]])  # stay where it planned from / move on
@@ -167,8 +166,8 @@ def test_visit_memory_and_the_revisit_term_push_the_robot_on():
     np.testing.assert_allclose(scorer.score(im, state) - plain, [0.5, 0.5 * np.exp(-2.0**2 / 0.18)], atol=1e-12)
     scorer.reset()
     np.testing.assert_array_equal(scorer.score(im, state), plain)
-    with pytest.raises(ScorerError, match=r"a term weight on latent-l2 must be a finite number >= 0, got '-1'"):
-        resolve_scorer("latent-l2:revisit=-1", "image")
+    with pytest.raises(ScorerError, match=r"scorer 'latent-l2': revisit=0.5 is not an option of it"):
+        resolve_scorer("latent-l2:revisit=0.5", "image")  # a term is a part of its own
     with pytest.raises(ScorerError, match=r"term 'revisit': option radius=0 is not valid: expected a number > 0"):
         resolve_scorer("latent-l2 + revisit:radius=0", "image")
 

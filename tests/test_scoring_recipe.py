@@ -1,9 +1,10 @@
 """The weight-free image recipe's costs, pinned bit for bit.
 
-``tests/fixtures/weight_free_recipe_costs.json`` holds the costs that
-``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1`` gave on the scenario below
-with the string-option code (navwm 10638ae, before typed options), written as float hex. The
-spec (and the recipe ``WEIGHT_FREE_IMAGE_SCORER`` that ``navwm demo`` and the benchmarks use)
+``tests/fixtures/weight_free_recipe_costs.json`` holds the costs that the weight-free image
+recipe gave on the scenario below when navwm's scorers still took their options as strings
+(commit 10638ae, where the recipe was written ``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,
+avoid_seen=1``), as float hex. Its spec ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit +
+avoid-seen`` (the recipe ``WEIGHT_FREE_IMAGE_SCORER`` that ``navwm demo`` and the benchmarks use)
 must give exactly those numbers: the planner's choices, and so every closed-loop record, follow.
 """
 
@@ -18,7 +19,7 @@ from navwm_cli.scoring.base import Imagination
 from navwm_cli.sim.robot import RobotConfig
 
 FIXTURE = Path(__file__).parent / "fixtures" / "weight_free_recipe_costs.json"
-LEGACY_SPEC = "latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1"
+SPEC = "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"
 
 
 def recipe_costs(scorer) -> list[list[float]]:
@@ -52,8 +53,7 @@ def test_the_weight_free_recipe_gives_the_pinned_costs_bit_for_bit():
     from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 
     pinned = json.loads(FIXTURE.read_text())["costs"]
-    assert _hex(recipe_costs(resolve_scorer(LEGACY_SPEC, "image"))) == pinned
+    assert json.loads(FIXTURE.read_text())["spec"] == SPEC == str(WEIGHT_FREE_IMAGE_SCORER)
+    assert _hex(recipe_costs(resolve_scorer(SPEC, "image"))) == pinned
     assert _hex(recipe_costs(resolve_scorer(WEIGHT_FREE_IMAGE_SCORER, "image"))) == pinned
-    assert str(WEIGHT_FREE_IMAGE_SCORER) == "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"
-    assert _hex(recipe_costs(resolve_scorer(str(WEIGHT_FREE_IMAGE_SCORER), "image"))) == pinned
     assert len({v for row in pinned for v in row}) == 48  # the scenario exercises every term (no ties)

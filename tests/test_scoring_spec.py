@@ -9,7 +9,6 @@ import pytest
 from typer.testing import CliRunner
 
 from navwm_cli.scoring.base import ScorerError
-from navwm_cli.scoring.combine import WeightedScorer
 from navwm_cli.scoring.spec import ScorerSpec, TermSpec, build_scorer
 
 
@@ -63,15 +62,25 @@ def test_a_bad_spec_names_the_scorer_the_option_the_value_and_what_is_allowed(sp
         assert message in str(err.value)
 
 
-def test_the_older_form_means_the_same_terms():
-    new = build_scorer("latent-l2:pool=8 + 0.4*clearance:min_clearance=0.3 + 0.05*revisit:radius=0.5 + avoid-seen",
-                       "image", registry())
-    old = build_scorer("latent-l2:pool=8,avoid_seen=1,revisit_radius=0.5,min_clearance=0.3,revisit=0.05,"
-                       "obstacle_weight=0.4", "image", registry())
-    assert isinstance(old, WeightedScorer) and old.scorer_id == new.scorer_id
-    assert [(type(s), w, s.options) for s, w, *_ in old.terms] == [(type(s), w, s.options) for s, w, *_ in new.terms]
-    point = build_scorer("point:obstacle_weight=0.2,revisit=0.1", "point", registry())  # point's own option stays
-    assert point.terms[0][0].options.obstacle_weight == 0.2 and point.terms[1][0].scorer_id == "revisit"
+@pytest.mark.parametrize(("spec", "kind", "message"), [
+    ("latent-l2:pool=8,revisit=0.05", "image",
+     "scorer 'latent-l2': revisit=0.05 is not an option of it; episode terms are parts of the spec of their own: "
+     "write '+ 0.05*revisit' after the scorer"),
+    ("latent-l2:obstacle_weight=0.4", "image", "write '+ 0.4*clearance' after the scorer"),
+    ("distance:min_clearance=0.3", "image", "write '+ clearance:min_clearance=0.3' after the scorer"),
+    ("latent-l2:avoid_seen=1", "image", "scorer 'latent-l2': avoid_seen=1 is not an option of it"),
+    ("point:revisit_radius=0.5", "point", "write '+ revisit:radius=0.5' after the scorer"),
+])
+def test_an_episode_term_written_as_a_scorer_option_is_refused_naming_the_part_to_write(spec, kind, message):
+    with pytest.raises(ScorerError) as err:
+        build_scorer(spec, kind, registry())
+    assert message in str(err.value)
+
+
+def test_a_scorers_own_option_of_a_term_name_stays_its_own():
+    point = build_scorer("point:obstacle_weight=0.2,min_clearance=0.3 + 0.1*revisit", "point", registry())
+    assert point.terms[0][0].options.obstacle_weight == 0.2 and point.terms[0][0].options.min_clearance == 0.3
+    assert point.terms[1][0].scorer_id == "revisit" and point.terms[1][1] == 0.1 and len(point.terms) == 2
 
 
 def test_a_plugin_scorer_without_options_gets_json_keyword_arguments():
@@ -90,8 +99,16 @@ def test_a_plugin_scorer_without_options_gets_json_keyword_arguments():
     table = {**registry(), "plain": Plain}
     s = build_scorer("plain:bins=4,name=hist", "image", table)
     assert isinstance(s, Plain) and s.bins == 4 and s.name == "hist"
-    combo = build_scorer("plain:bins=4,revisit=0.5", "image", table)  # the older term options still apply
+    combo = build_scorer("plain:bins=4 + 0.5*revisit", "image", table)
     assert combo.terms[0][0].bins == 4 and combo.terms[1][1] == 0.5
+    with pytest.raises(ScorerError, match=r"scorer 'plain': revisit=0.5 is not an option of it.*'\+ 0.5\*revisit'"):
+        build_scorer("plain:bins=4,revisit=0.5", "image", table)  # not silently taken away from it
+
+    class Revisiting(Plain):  # its constructor names the option: it is its own
+        def __init__(self, revisit: float = 0.0) -> None:
+            self.revisit = revisit
+
+    assert build_scorer("plain:revisit=0.5", "image", {**table, "plain": Revisiting}).revisit == 0.5
     with pytest.raises(ScorerError, match=r"scorer 'plain': bad options \{'colour': 3\}"):
         build_scorer("plain:colour=3", "image", table)
 

@@ -11,17 +11,15 @@ one there (``1e+3`` is fine); values are everything up to the next ``,``.
 :meth:`ScorerSpec.parse` splits the text; :func:`build_scorer` turns each part into an instance:
 a class with an ``Options`` dataclass gets its values parsed as those types (a bad one is an
 error naming the scorer, the option, the value and what is allowed); a third-party class without
-one gets keyword arguments read as JSON (numbers, true/false) or strings, as before typed options.
-One part of weight 1 is that scorer itself; anything more is a
-:class:`~navwm_cli.scoring.combine.WeightedScorer` (the one way scorers combine).
+one gets keyword arguments read as JSON (numbers, true/false) or strings. One part of weight 1 is
+that scorer itself; anything more is a :class:`~navwm_cli.scoring.combine.WeightedScorer` (the
+one way scorers combine).
 
-The older form that put episode terms among a scorer's options is still read, and means the same
-costs, bit for bit: ``revisit=W`` and ``revisit_radius=R`` become ``+ W*revisit:radius=R``,
-``avoid_seen=W`` becomes ``+ W*avoid-seen``, and on a scorer that has no such options of its own
-(``latent-l2``, ``distance``) ``obstacle_weight=W`` and ``min_clearance=C`` become
-``+ W*clearance:min_clearance=C``; the terms follow the scorer in that order. So
-``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,avoid_seen=1`` is
-``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``.
+Episode terms are parts of their own, never options of a scorer: ``latent-l2:revisit=0.05`` is an
+error that gives the part to write instead (``+ 0.05*revisit``), for each of ``obstacle_weight``
+and ``min_clearance`` (``clearance``), ``revisit`` and ``revisit_radius`` (``revisit``) and
+``avoid_seen`` (``avoid-seen``) on a scorer that has no such option of its own (``point`` has
+``obstacle_weight`` and ``min_clearance``).
 """
 
 from __future__ import annotations
@@ -36,14 +34,12 @@ from typing import Any
 from navwm_cli.scoring.base import ScorerError
 from navwm_cli.scoring.options import format_value
 
-# older option -> (term id, the term's option or "weight")
-LEGACY_TERM_OPTIONS = {
+# option names that mean an episode term -> (the term, its option or "weight"): refused with a hint
+TERM_OPTIONS = {
     "obstacle_weight": ("clearance", "weight"), "min_clearance": ("clearance", "min_clearance"),
     "revisit": ("revisit", "weight"), "revisit_radius": ("revisit", "radius"),
     "avoid_seen": ("avoid-seen", "weight"),
 }
-_TERM_ORDER = ("clearance", "revisit", "avoid-seen")  # the nesting order the older form implied
-_ALWAYS_TERMS = ("revisit", "revisit_radius", "avoid_seen")  # read as terms even for a scorer without Options
 # a '+' that starts a new part: the next part begins with an id, or a weight and '*'
 _SPLIT = re.compile(r"\+(?=\s*(?:[0-9.]+(?:[eE][-+]?[0-9]+)?\s*\*\s*)?[A-Za-z])")
 _PART = re.compile(r"^\s*(?:(?P<weight>[^*:]+?)\s*\*\s*)?(?P<id>[A-Za-z][\w.-]*)\s*(?::(?P<options>.*))?$", re.S)
@@ -102,52 +98,38 @@ def _parse_part(spec: str, part: str) -> TermSpec:
     return TermSpec(m["id"], weight, options)
 
 
-def expand_legacy(spec: ScorerSpec, scorers: Mapping[str, type]) -> ScorerSpec:
-    """The spec with the older form's term options (module docstring) moved into terms of their own."""
-    out: list[TermSpec] = []
-    for term in spec.terms:
-        cls = scorers.get(term.scorer_id)
-        own = _option_names(cls) if cls is not None else None
-        moved: dict[str, dict[str, Any]] = {}
-        kept = {}
-        for key, value in term.options.items():
-            legacy = key in LEGACY_TERM_OPTIONS and (key in _ALWAYS_TERMS if own is None else key not in own)
-            if legacy and getattr(cls, "goal_kind", "any") != "any":
-                target, name = LEGACY_TERM_OPTIONS[key]
-                moved.setdefault(target, {})[name] = value
-            else:
-                kept[key] = value
-        out.append(TermSpec(term.scorer_id, term.weight, kept))
-        for target in _TERM_ORDER:
-            if target in moved:
-                opts = dict(moved[target])
-                weight = _legacy_weight(spec, term.scorer_id, opts.pop("weight", 0.0))
-                out.append(TermSpec(target, weight * term.weight, opts))
-    return ScorerSpec(tuple(out))
-
-
-def _legacy_weight(spec: ScorerSpec, owner: str, value: Any) -> float:
-    try:
-        weight = float(value)
-    except (TypeError, ValueError):
-        weight = math.nan
-    if isinstance(value, bool) or not math.isfinite(weight) or weight < 0:
-        raise ScorerError(f"--scorer {str(spec)!r}: a term weight on {owner} must be a finite number >= 0, "
-                          f"got {value!r}")
-    return weight
-
-
-def _option_names(cls: type) -> set[str] | None:
-    options = getattr(cls, "Options", None)
-    if options is None:
-        return None
+def _own_option_names(cls: type) -> set[str] | None:
+    """The names ``cls`` takes as options: its ``Options`` fields, its constructor's keyword names,
+    or None when its constructor takes any ``**options``."""
     import dataclasses
+    import inspect
 
-    return {f.name for f in dataclasses.fields(options)}
+    if getattr(cls, "Options", None) is not None:
+        return {f.name for f in dataclasses.fields(cls.Options)}
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return None
+    return {p.name for p in params}
+
+
+def _refuse_term_options(cls: type, options: Mapping[str, Any]) -> None:
+    """An episode term written as a scorer's option is an error giving the part to write instead."""
+    own = _own_option_names(cls)
+    for key, value in options.items():
+        if key in TERM_OPTIONS and (own is None or key not in own):
+            term, name = TERM_OPTIONS[key]
+            part = f"{format_value(value)}*{term}" if name == "weight" else f"{term}:{name}={format_value(value)}"
+            raise ScorerError(f"scorer {getattr(cls, 'scorer_id', cls.__name__)!r}: {key}={format_value(value)} is "
+                              f"not an option of it; episode terms are parts of the spec of their own: write "
+                              f"'+ {part}' after the scorer")
 
 
 def instantiate(cls: type, options: Mapping[str, Any]) -> Any:
     """``cls`` built from a part's options: parsed into ``cls.Options`` where it has one, else as JSON kwargs."""
+    _refuse_term_options(cls, options)
     if getattr(cls, "Options", None) is not None:
         return cls(**cls.Options.parse(dict(options)).values())
     values = {k: _json_or_text(v) for k, v in options.items()}
@@ -179,13 +161,12 @@ def build_scorer(spec: str | ScorerSpec, goal_kind: str, scorers: Mapping[str, t
     if all(scorers[t.scorer_id].goal_kind == "any" for t in parsed.terms):
         raise ScorerError(f"--scorer {str(parsed)!r} has only episode terms: add a scorer of {goal_kind} goals "
                           f"(e.g. {_example(goal_kind)} + {parsed})")
-    expanded = expand_legacy(parsed, scorers)
-    parts = [(instantiate(scorers[t.scorer_id], t.options), t.weight) for t in expanded.terms]
+    parts = [(instantiate(scorers[t.scorer_id], t.options), t.weight) for t in parsed.terms]
     if len(parts) == 1 and parts[0][1] == 1.0:
         return parts[0][0]
     from navwm_cli.scoring.combine import WeightedScorer
 
-    return WeightedScorer(parts, name=str(expanded))
+    return WeightedScorer(parts, name=str(parsed))
 
 
 def _example(goal_kind: str) -> str:
