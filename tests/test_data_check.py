@@ -65,7 +65,7 @@ def test_public_layout_without_yaml_or_splits(tiny_dataset):
 
 
 def _break(root, case):
-    """One of the ways a dataset went wrong that training accepted before (issue 14)."""
+    """One of the ways a dataset can go wrong that training must refuse before its first step."""
     train, test = "traj_00000", "traj_00002"  # tiny_dataset: traj 0-1 train, 2 test
     if case == "missing frame (train)":
         (root / train / "3.jpg").unlink()

@@ -101,7 +101,7 @@ def test_actions_to_poses_and_bad_inputs():
         focal_length(64, 180.0)
 
 
-# The straightforward implementation that reproject replaced (commit 4e17fb5), kept as the reference its
+# The straightforward implementation that reproject replaced (on 2026-12-16), kept as the reference its
 # output must equal: every sub-pixel over (B, L, P) at once, one elementwise pass per operation.
 def reference_reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
                         supersample: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -2,7 +2,7 @@
 
 ``tests/fixtures/weight_free_recipe_costs.json`` holds the costs that the weight-free image
 recipe gave on the scenario below when navwm's scorers still took their options as strings
-(commit 10638ae, where the recipe was written ``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,
+(navwm of 2026-12-16, where the recipe was written ``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,
 avoid_seen=1``), as float hex. Its spec ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit +
 avoid-seen`` (the recipe ``WEIGHT_FREE_IMAGE_SCORER`` that ``navwm demo`` and the benchmarks use)
 must give exactly those numbers: the planner's choices, and so every closed-loop record, follow.

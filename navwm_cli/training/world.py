@@ -8,8 +8,8 @@ once; ``autoregressive-frame`` models (cdit, NWM's baseline) learn one future fr
 offset from the real context (the runtime rolls them out frame by frame).
 
 With ``model.predict_delta`` the model's data are the change of each future latent from the
-current frame's latent (issue 3 found this closes the gap to copy-the-current-frame at early
-frames) or, with ``model.geometric_prior``, from the current frame reprojected into each future
+current frame's latent (measured on 2026-12-14: this closes the gap to copy-the-current-frame at
+early frames) or, with ``model.geometric_prior``, from the current frame reprojected into each future
 pose (``models/prior.py``).
 
 Every ``train.probe_every`` steps :meth:`WorldModelTask.probe` measures the EMA model on a fixed
