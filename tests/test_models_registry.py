@@ -48,6 +48,15 @@ def test_cpu_fast_preset_is_the_cpu_preset_narrowed_without_attention():
         "unet3d-cpu", in_channels=64, prior_channels=80) / 3
 
 
+def test_cpu_fast_preset_attends_only_in_its_mid_block():
+    """What its comment and model card say: no attention at any level, one layer in the mid block."""
+    with torch.device("meta"):
+        model = build_model("unet3d-cpu-fast", in_channels=64, prior_channels=80)
+    attending = sorted(name for name, m in model.named_modules() if getattr(m, "spatial", None) is not None)
+    assert attending == ["mid.0"]
+    assert model.mid[0].temporal is not None and hasattr(model.mid[0].spatial, "cross_attn")
+
+
 @pytest.mark.parametrize("size", ["tiny", "small", "paper"])
 def test_cdit_matches_unet3d_size(size):
     unet, cdit = params_on_meta(f"unet3d-{size}"), params_on_meta(f"cdit-{size}")

@@ -56,7 +56,7 @@ def test_an_untrained_prior_model_is_exactly_the_warp_baseline(sim_dataset):
 
 
 def test_per_frame_film_carries_actions_where_no_attention_is():
-    """With no attention anywhere, only per-frame FiLM can make the output depend on the actions."""
+    """With every cross-attention silenced, only per-frame FiLM can make the output depend on the actions."""
     torch.manual_seed(0)
     B = 2
     x, ctx = torch.randn(B, 64, 11, 8, 8), torch.randn(B, 64, 1, 8, 8)

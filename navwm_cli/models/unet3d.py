@@ -468,8 +468,10 @@ PRESETS: dict[str, UNet3DConfig] = {
         channels=(16, 32, 64), attention_levels=(False, False, True), layers_per_block=1, heads=4,
         cross_attention_dim=128, norm_groups=8, frame_film=True, in_kernel=1,
     ),
-    # A faster, weaker planning model: half as wide again and no attention at all, so the actions
-    # reach the network through per-frame FiLM and the geometric prior only (no cross-attention).
+    # A faster, weaker planning model: half as wide again and no attention at any down or up level.
+    # Its one attention layer is the mid block's (every preset has it: spatial + temporal attention
+    # and the cross-attention to the actions, at the coarsest 4 x 4 of a 16 x 16 input); elsewhere the
+    # actions reach the network through per-frame FiLM and the geometric prior.
     # One 33-candidate pass 0.25-0.27 s against unet3d-cpu's 0.80-0.88, a plan step 2.34 s against
     # 3.44 s on 2 CPU cores (docs/results.md, "A narrower planning model"); ships as
     # unet3d-cpu-fast-apartments.
