@@ -27,7 +27,8 @@ def _strings(value):
 
 
 def test_every_asset_is_checked():
-    assert NAMES == ["gnm-tiny-apartments", "unet3d-cpu-apartments", "unet3d-cpu-fast-apartments"]
+    assert NAMES == ["gnm-tiny-apartments", "textimage-tiny-apartments", "unet3d-cpu-apartments",
+                     "unet3d-cpu-fast-apartments"]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -44,7 +45,7 @@ def test_an_asset_records_no_absolute_path(name):
 def test_an_asset_says_which_scenes_command_and_step_made_it(name):
     config = json.loads((ASSETS / name / "config.json").read_text())
     card = (ASSETS / name / "MODEL_CARD.md").read_text()
-    assert config["collected_with"].startswith("navwm collect --scenes ")
+    assert config["collected_with"].startswith(("navwm collect --scenes ", "navwm language train --scenes "))
     assert config["exported_from"] == f"runs/{config['exported_from'].split('/')[1]}/checkpoints/step_{config['step']:08d}"
     assert f"step {config['step']} of the run `runs/" in card and "apartment-10 to apartment-29" in card
     assert "(not recorded)" not in card
@@ -58,3 +59,7 @@ def test_the_shipped_models_load():
         model = WorldModel.from_checkpoint(f"shipped:{name}").model
         assert sum(p.numel() for p in model.parameters()) == parameters, name
     assert GoalNetwork.from_checkpoint("shipped:gnm-tiny-apartments") is not None
+    from navwm_cli.world.textimage import TextImageEncoder
+
+    encoder = TextImageEncoder.from_checkpoint("shipped:textimage-tiny-apartments")
+    assert sum(p.numel() for p in encoder.model.parameters()) == 537_057
