@@ -101,7 +101,8 @@ def test_auth_refusals(client, env):
         ws.receive_text()
     assert closed.value.code == 1008
     info = client.get("/v1/info", headers=auth()).json()
-    assert info["model"] == "warp" and info["cem"]["samples"] == 8 and "text" in info["unavailable"]
+    assert info["model"] == "warp" and info["cem"]["samples"] == 8 and info["unavailable"] == {}
+    assert "textimage" in info["scorers"]["text"]  # language goals with the shipped encoder, no downloads
     assert info["cem"]["elites"] == 5  # min(5, samples) unless --elites
 
 
@@ -149,7 +150,7 @@ def _png_of_size(side: int) -> str:
 
 
 BAD = ["bad-jpeg", "bad-base64", "too-large", "depth-size", "nan-pose", "short-pose", "unknown-goal-kind",
-       "no-point", "no-text-scorer", "negative-seed", "bool-seed", "short-warm-start", "no-observation"]
+       "no-point", "unknown-words", "negative-seed", "bool-seed", "short-warm-start", "no-observation"]
 
 
 @pytest.mark.parametrize("change, status, field", [
@@ -161,7 +162,7 @@ BAD = ["bad-jpeg", "bad-base64", "too-large", "depth-size", "nan-pose", "short-p
     (lambda b: b["observation"].update(pose=[0.0, 1.0]), 422, "observation.pose"),
     (lambda b: b.update(goal={"kind": "smell", "point": [1, 2]}), 422, "goal.kind"),
     (lambda b: b.update(goal={"kind": "point"}), 422, "goal.point"),
-    (lambda b: b.update(goal={"kind": "text", "text": "the sofa"}), 422, "goal.kind"),  # no text scorer here
+    (lambda b: b.update(goal={"kind": "text", "text": "zzz qqq"}), 422, "goal.text"),  # no word the encoder knows
     (lambda b: b.update(seed=-3), 422, "seed"),
     (lambda b: b.update(seed=True), 422, "seed"),
     (lambda b: b.update(warm_start=[[0, 0]] * 3), 422, "warm_start"),
@@ -395,8 +396,18 @@ def test_the_old_session_kept_every_plans_batch():
 def test_a_scorer_named_by_the_user_that_cannot_be_built_stops_the_server(tmp_path):
     with pytest.raises(ServeError, match=r"the text scorer 'siglip:model_path=.*' cannot be built"):
         create_app(config(scorers={"text": f"siglip:model_path={tmp_path / 'missing'}"}))
-    planner = Planner(config())  # the default text scorer may be missing: that goal kind is unavailable
+    import navwm_cli.serve.app as serve_app
+
+    with pytest.MonkeyPatch.context() as mp:  # a default scorer that cannot be built: its goal kind is unavailable
+        mp.setitem(serve_app.DEFAULT_SERVE_SCORERS, "text", f"siglip:model_path={tmp_path / 'missing'}")
+        planner = Planner(config())
     assert "text" in planner.unavailable and "text" not in planner.scorers
+    from starlette.testclient import TestClient
+
+    with TestClient(create_app(config(), planner)) as c:
+        body = {"observation": {"image": encode_image(np.zeros((64, 64, 3), np.uint8))}, "goal": text_goal("a sofa")}
+        r = c.post("/v1/plan", json=body, headers=auth())
+    assert r.status_code == 422 and r.json()["error"]["field"] == "goal.kind"
 
 
 def test_sessions_share_the_scorers_networks_and_keep_their_own_memories():

@@ -42,6 +42,7 @@ def test_episodes_are_reproducible_and_valid(task: str) -> None:
             assert e.success_radius == 1.0
             assert obj.name in e.instruction
             assert goal_distance(e, e.goal_pose, spec) <= 0.75
+            assert goal_distance(e, e.start_pose, spec) > e.success_radius + 0.5  # never a success at the start
             assert spec.room_at(e.goal_pose).name == obj.room
             # The goal pose faces the target.
             to_obj = math.atan2(obj.center[1] - e.goal_pose[1], obj.center[0] - e.goal_pose[0])

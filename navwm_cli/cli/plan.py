@@ -19,7 +19,7 @@ def plan(
     goal_image: Annotated[Optional[Path], typer.Option("--goal-image", help="Goal frame.", show_default=False)] = None,
     goal_text: Annotated[Optional[str], typer.Option("--goal-text", help="Goal instruction, e.g. 'go to the red sofa'.", show_default=False)] = None,
     goal_point: Annotated[Optional[str], typer.Option("--goal-point", help="Goal 'x,y' metres from the robot (x forward, y left).", show_default=False)] = None,
-    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default: lpips / siglip / point by goal kind; navwm plugins lists the options).", show_default=False)] = None,
+    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default: lpips / the weight-free textimage recipe / point by goal kind; navwm plugins lists the options).", show_default=False)] = None,
     init: Annotated[str, typer.Option("--init", help="CEM initialisation: anchor or random.")] = "anchor",
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
     iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 5,

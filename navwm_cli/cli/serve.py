@@ -45,14 +45,14 @@ def serve(
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
                                                         "(default: the weight-free recipe).")] = None,
     scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "
-                                                       "siglip, where its weights are).")] = None,
+                                                       "the weight-free textimage recipe).")] = None,
     scorer_point: Annotated[Optional[str], typer.Option("--scorer-point", help="Point-goal scorer spec "
                                                         "(default: point).")] = None,
 ) -> None:
     """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info.
 
     A scorer named with --scorer-* must build, or the server does not start; an unnamed default
-    that cannot (SigLIP without weights) leaves its goal kind unavailable, as /v1/info says."""
+    that cannot leaves its goal kind unavailable, as /v1/info says."""
     from navwm_cli.serve.app import ServeConfig, ServeError
     from navwm_cli.serve.app import serve as run
 

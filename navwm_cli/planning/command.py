@@ -16,13 +16,20 @@ from navwm_cli.planning.plot import plan_picture
 from navwm_cli.scoring.base import GoalScorer
 from navwm_cli.scoring.spec import ScorerSpec, TermSpec, build_scorer
 
-DEFAULT_SCORERS = {"image": "lpips", "text": "siglip", "point": "point"}
 #: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the benchmarks): 8 x 8-pooled
 #: pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit + 1 x the share of waypoints
 #: driven into obstacles the real depth has shown. ``str()`` of it is the command line's form:
 #: ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``.
 WEIGHT_FREE_IMAGE_SCORER = ScorerSpec((TermSpec("latent-l2", options={"pool": 8}), TermSpec("clearance", 0.4),
                                        TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
+#: The language-goal recipe with no downloaded weights (the default for text goals): navwm's own
+#: text-image encoder on the imagined frame closest to the instruction, with the image recipe's
+#: episode terms: ``textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen``. Chosen on
+#: validation apartments 5, 6, 8, 9 over the last frame alone (docs/results.md).
+WEIGHT_FREE_TEXT_SCORER = ScorerSpec((TermSpec("textimage", options={"frames": "min"}), TermSpec("clearance", 0.4),
+                                      TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
+#: The scorer of each goal kind when none is named.
+DEFAULT_SCORERS = {"image": "lpips", "text": str(WEIGHT_FREE_TEXT_SCORER), "point": "point"}
 
 
 def resolve_scorer(spec: str | ScorerSpec | None, goal_kind: str) -> GoalScorer:

@@ -65,10 +65,10 @@ from navwm_cli.serve.protocol import (
 
 logger = logging.getLogger("navwm.serve")
 
-#: The scorer each goal kind gets when none is named: the weight-free recipe for images (no LPIPS
-#: weights needed), the point scorer, SigLIP for text (where its weights are; else unavailable).
+#: The scorer each goal kind gets when none is named: the weight-free recipes for images and text
+#: (no LPIPS or SigLIP weights needed: navwm's own text-image encoder ships) and the point scorer.
 #: A scorer named on the command line must build, or the server does not start.
-DEFAULT_SERVE_SCORERS: dict[str, Any] = {"image": None, "text": "siglip", "point": "point"}
+DEFAULT_SERVE_SCORERS: dict[str, Any] = {"image": None, "text": None, "point": "point"}
 
 
 class ServeError(NavwmError):
@@ -192,10 +192,11 @@ class Planner:
 
     def _build_scorer(self, kind: str) -> None:
         """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
-        from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+        from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER, resolve_scorer
 
         named = self.config.scorers.get(kind)
-        spec = named or DEFAULT_SERVE_SCORERS[kind] or WEIGHT_FREE_IMAGE_SCORER
+        spec = named or DEFAULT_SERVE_SCORERS[kind] or {"image": WEIGHT_FREE_IMAGE_SCORER,
+                                                        "text": WEIGHT_FREE_TEXT_SCORER}[kind]
         try:
             scorer = resolve_scorer(spec, kind)
             if kind in ("image", "text"):  # load the weights now: encode a goal once
@@ -239,7 +240,7 @@ class Planner:
     def session(self, goal: Goal, seed: int, route: list[np.ndarray] | None = None) -> Any:
         """A new robot session towards ``goal`` (its own episode memories, the prototype's networks)."""
         from navwm_cli.planning.session import PlanSession
-        from navwm_cli.scoring.base import episode_copy
+        from navwm_cli.scoring.base import ScorerError, episode_copy
 
         if goal.kind not in self.scorers:
             raise RequestError("goal.kind", f"no {goal.kind} scorer on this server "
@@ -255,7 +256,10 @@ class Planner:
         model = self.batcher.bind() if self.batcher is not None else self.model
         session = PlanSession(model, scorer, self.cem, None, self.robot, self.config.execute_steps,
                               warm_start=True, navigator=navigator, seed=seed)
-        session.set_goal(goal.value)
+        try:
+            session.set_goal(goal.value)
+        except ScorerError as e:  # a goal the scorer cannot read (a sentence with no word it knows)
+            raise RequestError(f"goal.{goal.kind}", str(e).splitlines()[0]) from None
         return session
 
     def plan(self, session: Any, observation: Any, world_pose: np.ndarray | None = None,

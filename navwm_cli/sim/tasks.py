@@ -144,6 +144,8 @@ def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesi
             continue
         if distance < min_geodesic or (max_geodesic is not None and distance > max_geodesic):
             continue
+        if target is not None and distance_to_object(target, start[:2]) <= SUCCESS_RADIUS["language"] + 0.5:
+            continue  # a language episode starts at least 0.5 m outside its success region
         instruction = ""
         if target is not None:
             template = INSTRUCTIONS[int(rng.integers(len(INSTRUCTIONS)))]
