@@ -239,3 +239,65 @@ def test_missing_weights_fail_before_the_first_episode(tmp_path):
               "--task", "image", "--episodes", "1", "--out", str(out), check=False)
     assert r.returncode == 1 and "nope" in r.stderr and "Traceback" not in r.stderr, r.stderr[-1500:]
     assert not (out / "records.jsonl").exists() or not (out / "records.jsonl").read_text().strip()
+
+
+# ------------------------------------------------------------------------- report statistics
+
+
+def _outcome_records(outcomes: list[tuple[bool, bool]], **extra) -> list[dict]:
+    """Records of a world model ``wm`` and the ``warp`` on the same episodes, one (wm, warp) outcome each."""
+    records = []
+    for i, pair in enumerate(outcomes):
+        for (name, kind), success in zip([("wm", "world-model"), ("warp", "warp")], pair, strict=True):
+            records.append({"method": name, "kind": kind, "scene": "apartment-5", "seed": 0, "task": "image",
+                            "episode_id": f"apartment-5-image-0-{i:04d}", "success": success, "spl": 0.8 * success,
+                            "collisions": 0, "path_length": 3.0, "steps": 20, "plan_steps": 5,
+                            "seconds_per_plan": 1.0, **extra})
+    return records
+
+
+def test_report_pairs_methods_with_intervals_through_the_cli(tmp_path):
+    """6 wins / 8 losses of the warp against the world model (and 6 both, 10 neither): the exact
+    McNemar p is 0.79, the world model's SR 14/30 has the Wilson interval [0.30, 0.64]."""
+    from navwm_cli.evaluation.records import write_compressed
+    from tests.helpers import navwm
+
+    outcomes = [(False, True)] * 6 + [(True, False)] * 8 + [(True, True)] * 6 + [(False, False)] * 10
+    shipped = write_compressed(_outcome_records(outcomes), tmp_path / "results" / "image.jsonl.gz")
+    r = navwm("evaluate", "report", str(shipped), "--out", str(tmp_path / "rep"), "--no-plots", "--json")
+    report = json.loads(r.stdout)
+    assert report["reference"] == "wm"  # the world-model row by default
+    p = report["paired"]["warp"]["image"]
+    assert (p["episodes"], p["wins"], p["losses"], p["both"], p["neither"]) == (30, 6, 8, 6, 10)
+    assert p["p_value"] == pytest.approx(0.7905, abs=1e-4) and p["sr_difference"] == pytest.approx(-2 / 30)
+    lo, hi = p["sr_difference_interval"]
+    assert lo < -2 / 30 < hi and lo < 0 < hi
+    s = report["summary"]["wm"]["image"]
+    assert s["success_rate"] == pytest.approx(14 / 30)
+    assert s["sr_interval"] == pytest.approx([0.3023, 0.6379], abs=1e-3)
+    assert s["spl_interval"][0] < s["spl"] < s["spl_interval"][1]
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Paired against wm" in md and "| image | warp | 30 | 6 / 8 | -0.07 [" in md and "| 0.791 |" in md
+    assert "| wm | 0.47 [0.30, 0.64] |" in md
+    # the other way round, with --reference
+    r = navwm("evaluate", "report", str(shipped), "--out", str(tmp_path / "rep2"), "--no-plots", "--json",
+              "--reference", "warp")
+    p = json.loads(r.stdout)["paired"]["wm"]["image"]
+    assert (p["wins"], p["losses"]) == (8, 6)
+    r = navwm("evaluate", "report", str(shipped), "--out", str(tmp_path / "rep3"), "--reference", "nwm", check=False)
+    assert r.returncode == 1 and "--reference 'nwm'" in r.stderr and "Traceback" not in r.stderr
+    r = navwm("evaluate", "report", str(shipped), check=False)
+    assert r.returncode == 1 and "is a records file" in r.stderr and "--out" in r.stderr
+
+
+def test_report_refuses_to_mix_protocol_splits(tmp_path):
+    from navwm_cli.evaluation.records import write_compressed
+
+    val = write_compressed(_outcome_records([(True, False)], protocol="apartments-v1", split="validation", tier="easy"),
+                           tmp_path / "val.jsonl.gz")
+    test = write_compressed(_outcome_records([(True, False)], protocol="apartments-v1", split="test", tier="easy"),
+                            tmp_path / "test.jsonl.gz")
+    with pytest.raises(DataError, match="apartments-v1 validation, apartments-v1 test: report each"):
+        build_report(tmp_path / "rep", plots=False, sources=[val, test])
+    report = build_report(tmp_path / "rep", plots=False, sources=[val])
+    assert report["protocol"] == ["apartments-v1 validation"] and "image-easy" in report["summary"]["wm"]

@@ -74,24 +74,38 @@ def navigation(
 
 
 def report_table(result: dict) -> Table:
-    """The report's Table 2 (rows methods; per task SR, SPL, seconds per plan step) for the terminal."""
-    from navwm_cli.sim.tasks import TASKS
-
+    """The report's Table 2 (rows methods; per cell SR and SPL with 95% intervals, seconds per plan
+    step) for the terminal."""
     summary = result["summary"]
-    tasks = [t for t in TASKS if any(t in by for by in summary.values())]
-    table = Table(title="closed-loop navigation")
+    cells = list(dict.fromkeys(k for by in summary.values() for k in by if "/" not in k))
+    table = Table(title="closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else ""))
     table.add_column("method", no_wrap=True)
-    for t in tasks:
-        for col in ("SR", "SPL", "s/step"):
-            table.add_column(f"{t} {col}", justify="right")
+    for c in cells:
+        for col in ("SR [95%]", "SPL [95%]", "s/step"):
+            table.add_column(f"{c} {col}", justify="right")
     for m in result["methods"]:
-        cells = []
-        for t in tasks:
-            s = summary[m].get(t)
-            cells += ["-"] * 3 if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}", f"{s['seconds_per_plan']:.2f}"]
-        table.add_row(m, *cells)
-    n = {t: int(max((by[t]["episodes"] for by in summary.values() if t in by), default=0)) for t in tasks}
-    table.caption = "episodes: " + ", ".join(f"{t} {k}" for t, k in n.items())
+        row = []
+        for c in cells:
+            s = summary[m].get(c)
+            row += ["-"] * 3 if s is None else [
+                f"{s['success_rate']:.2f} [{s['sr_interval'][0]:.2f}, {s['sr_interval'][1]:.2f}]",
+                f"{s['spl']:.2f} [{s['spl_interval'][0]:.2f}, {s['spl_interval'][1]:.2f}]", f"{s['seconds_per_plan']:.2f}"]
+        table.add_row(m, *row)
+    n = {c: int(max((by[c]["episodes"] for by in summary.values() if c in by), default=0)) for c in cells}
+    table.caption = "episodes: " + ", ".join(f"{c} {k}" for c, k in n.items())
+    return table
+
+
+def paired_rich_table(result: dict) -> Table:
+    """Every method against the reference, per cell: wins / losses, SR difference [95%], McNemar p."""
+    table = Table(title=f"paired against {result['reference']}")
+    for col in ("cell", "method", "episodes", "wins / losses", "SR diff [95%]", "McNemar p"):
+        table.add_column(col, justify="left" if col in ("cell", "method") else "right")
+    for m, by in result["paired"].items():
+        for c, p in by.items():
+            lo, hi = p["sr_difference_interval"]
+            table.add_row(c, m, str(p["episodes"]), f"{p['wins']} / {p['losses']}",
+                          f"{p['sr_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]", f"{p['p_value']:.3f}")
     return table
 
 
@@ -101,20 +115,25 @@ def show_report(result: dict, out_dir: Path, json_: bool) -> None:
         print_json(result)
     else:
         out.print(report_table(result))
+        if result.get("paired"):
+            out.print(paired_rich_table(result))
         out.print(f"report: {out_dir / 'report.md'}  plots: {out_dir / 'plots'}")
 
 
-def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output directories (all shards' records in each).")],
+def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output directories (all shards' records in each) or records files (.jsonl, .jsonl.gz, e.g. benchmarks/results/*).")],
            out_dir: Annotated[Optional[Path], typer.Option("-o", "--out", help="Where the merged report goes (default: the only directory given).", show_default=False)] = None,
            plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write a top-down plot per episode.")] = True,
+           reference: Annotated[Optional[str], typer.Option("--reference", help="The method every other is paired against (default: the first world-model row).", show_default=False)] = None,
            json_: JsonOpt = False) -> None:
-    """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene) and
-    write report.md, report.json and plots/."""
+    """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene; or
+    records files named directly) and write report.md, report.json and plots/: SR and SPL with 95%
+    intervals, and every method paired against --reference (wins, losses, exact McNemar p)."""
     from navwm_cli.errors import ConfigError
     from navwm_cli.evaluation.report import build_report
 
     if out_dir is None:
-        if len(dirs) > 1:
-            raise ConfigError(f"{len(dirs)} directories given: say where the merged report goes with --out")
+        if len(dirs) > 1 or dirs[0].is_file():
+            what = f"{len(dirs)} sources given" if len(dirs) > 1 else f"{dirs[0]} is a records file"
+            raise ConfigError(f"{what}: say where the report goes with --out")
         out_dir = dirs[0]
-    show_report(build_report(out_dir, plots=plots, sources=list(dirs)), out_dir, json_)
+    show_report(build_report(out_dir, plots=plots, sources=list(dirs), reference=reference), out_dir, json_)

@@ -3,11 +3,15 @@
 ``records.jsonl`` in the output directory (``records-<i>of<n>.jsonl`` for shard i of n) is
 append-only: each line is written whole and fsynced as its episode ends
 (:func:`navwm_cli.jsonl.append_json_line`), and a half-written last line (a kill mid-write) is
-cut off before the next append. ``load_records`` merges every shard's file.
+cut off before the next append. ``load_records`` merges every shard's file; it also reads a
+gzip-compressed records file (``*.jsonl.gz``, as shipped under ``benchmarks/results/``) named
+directly, or found in a directory, and ``write_compressed`` writes one.
 """
 
 from __future__ import annotations
 
+import gzip
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -16,6 +20,7 @@ from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.jsonl import append_json_line, json_lines
 
 RECORDS_GLOB = "records*.jsonl"
+COMPRESSED_GLOB = "*.jsonl.gz"
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -72,13 +77,38 @@ def read_records(path: Path, text: str | None = None) -> list[dict[str, Any]]:
     return records
 
 
-def load_records(out_dir: Path) -> list[dict[str, Any]]:
-    """Every record in ``out_dir``'s records files (all shards), one per (method, episode)."""
-    files = sorted(Path(out_dir).glob(RECORDS_GLOB))
+def _read_any(path: Path) -> list[dict[str, Any]]:
+    if path.name.endswith(".gz"):
+        try:
+            text = gzip.decompress(path.read_bytes()).decode("utf-8")
+        except (OSError, EOFError, UnicodeDecodeError) as e:
+            raise DataError(f"{path}: not a gzip-compressed JSON-lines file ({e})") from None
+        return read_records(path, text)
+    return read_records(path)
+
+
+def load_records(source: Path) -> list[dict[str, Any]]:
+    """Every record in ``source``: a records file (``.jsonl`` or ``.jsonl.gz``), or a directory's
+    records files (all shards, and any ``*.jsonl.gz``); one record per (method, episode)."""
+    source = Path(source)
+    files = [source] if source.is_file() else sorted(source.glob(RECORDS_GLOB)) + sorted(source.glob(COMPRESSED_GLOB))
     if not files:
-        raise DataError(f"{out_dir}: no {RECORDS_GLOB} files to report on (run navwm evaluate navigation first)")
+        raise DataError(f"{source}: no {RECORDS_GLOB} or {COMPRESSED_GLOB} files to report on "
+                        "(run navwm evaluate navigation first)")
     merged: dict[tuple[str, str], dict[str, Any]] = {}
     for f in files:
-        for r in read_records(f):
+        for r in _read_any(f):
             merged.setdefault((r["method"], r["episode_id"]), r)
     return list(merged.values())
+
+
+def write_compressed(records: list[dict[str, Any]], path: Path) -> Path:
+    """Write ``records`` as gzip-compressed JSON lines, byte-identical for the same records (no
+    timestamp in the header), atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_bytes(gzip.compress(text.encode("utf-8"), compresslevel=9, mtime=0))
+    os.replace(tmp, path)
+    return path

@@ -1,5 +1,18 @@
-"""The navigation report: ``report.md`` (the paper's Table 2 shape, then per scene), ``report.json``
-and one top-down plot per episode, from the merged records of one or more evaluations."""
+"""The navigation report: ``report.md`` (the paper's Table 2 shape with 95% intervals, the paired
+comparison of every method with a reference, then per scene), ``report.json`` and one top-down plot
+per episode, from the merged records of one or more evaluations.
+
+Statistics (:mod:`navwm_cli.metrics.stats`): SR carries its Wilson 95% interval, SPL a seeded
+percentile-bootstrap 95% interval (2000 resamples). Against the reference method (``reference``,
+by default the first world-model row), every method is paired episode by episode over the
+episodes both ran (same task, tier, scene, seed and episode): wins (it succeeded, the reference
+did not), losses, the SR difference with Newcombe's paired 95% interval, and the exact two-sided
+McNemar p-value of wins against losses.
+
+A table cell is a task, or ``task-tier`` for records of a protocol (``point-hard``); the tables are
+built by :func:`summary_markdown` and :func:`paired_markdown`, which the docs' generated tables
+also use (:mod:`navwm_cli.evaluation.tables`).
+"""
 
 from __future__ import annotations
 
@@ -9,67 +22,186 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.records import load_records
 from navwm_cli.metrics.navigation import summarize
+from navwm_cli.metrics.stats import bootstrap_mean_interval, mcnemar_exact, paired_difference_interval, wilson_interval
 from navwm_cli.sim.tasks import TASKS
 
 
-def summary_table(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-    """{method: {task: summary}} and {method: {scene/task: summary}} merged under keys ``task`` and
-    ``scene/task`` (see :func:`~navwm_cli.metrics.navigation.summarize`)."""
+def cell_of(record: dict[str, Any]) -> str:
+    """The table column a record belongs to: its task, or ``task-tier`` when it ran a protocol tier."""
+    return f"{record['task']}-{record['tier']}" if record.get("tier") else record["task"]
+
+
+def _cells(records: list[dict[str, Any]]) -> list[str]:
+    """The cells present, in task order then tier order of first appearance."""
+    present = list(dict.fromkeys(cell_of(r) for r in records))
+    return sorted(present, key=lambda c: (TASKS.index(c.split("-")[0]), present.index(c)))
+
+
+def summarize_with_intervals(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """:func:`~navwm_cli.metrics.navigation.summarize` plus ``sr_interval`` (Wilson 95%) and
+    ``spl_interval`` (percentile bootstrap 95%)."""
+    s: dict[str, Any] = summarize(records)
+    s["sr_interval"] = list(wilson_interval(sum(bool(r["success"]) for r in records), len(records)))
+    s["spl_interval"] = list(bootstrap_mean_interval([float(r["spl"]) for r in records]))
+    return s
+
+
+def summary_table(records: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """{method: {cell: summary, scene/cell: summary}} (see :func:`summarize_with_intervals`)."""
     groups: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for r in records:
         by = groups.setdefault(r["method"], {})
-        by.setdefault(r["task"], []).append(r)
-        by.setdefault(f"{r['scene']}/{r['task']}", []).append(r)
-    return {m: {k: summarize(v) for k, v in sorted(by.items())} for m, by in groups.items()}
+        by.setdefault(cell_of(r), []).append(r)
+        by.setdefault(f"{r['scene']}/{cell_of(r)}", []).append(r)
+    return {m: {k: summarize_with_intervals(v) for k, v in sorted(by.items())} for m, by in groups.items()}
 
 
 def _method_order(records: list[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys(r["method"] for r in records))
 
 
-def report_markdown(records: list[dict[str, Any]]) -> str:
-    """The paper's Table 2 shape (rows methods; per task SR, SPL, s / plan step), then per scene."""
-    table = summary_table(records)
-    methods = _method_order(records)
-    tasks = [t for t in TASKS if any(r["task"] == t for r in records)]
-    head = "| method | " + " | ".join(f"{t} SR | {t} SPL | {t} s/step" for t in tasks) + " |"
-    lines = ["# Closed-loop navigation", "", head, "|---|" + "---|" * (3 * len(tasks))]
-    for m in methods:
-        cells = []
-        for t in tasks:
-            s = table[m].get(t)
-            cells += ["-", "-", "-"] if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}",
-                                                        f"{s['seconds_per_plan']:.2f}"]
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    n = {t: len({r["episode_id"] for r in records if r["task"] == t}) for t in tasks}
-    lines += ["", "Episodes per task: " + ", ".join(f"{t} {n[t]}" for t in tasks)
-              + ". SR = success rate, SPL = success weighted by path length (Habitat), "
-              "s/step = mean wall time of one plan step.", "", "## Per scene", "",
-              "| scene | task | method | episodes | SR | SPL | collisions | path m | steps |", "|---|---|---|---|---|---|---|---|---|"]
-    keys = sorted({k for m in methods for k in table[m] if "/" in k})
-    for k in keys:
-        scene, task = k.split("/")
+def default_reference(records: list[dict[str, Any]]) -> str:
+    """The row every other is paired against: the first world-model method, else the first method."""
+    return next((r["method"] for r in records if r.get("kind") == "world-model"), records[0]["method"])
+
+
+def _pair_key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return cell_of(r), r["scene"], r.get("seed"), r["episode_id"]
+
+
+def paired_table(records: list[dict[str, Any]], reference: str) -> dict[str, dict[str, dict[str, Any]]]:
+    """{method: {cell: paired comparison with ``reference``}} over the episodes both ran.
+
+    Each comparison: ``episodes`` (paired), ``wins`` (the method succeeded and the reference did not),
+    ``losses``, ``both``, ``neither``, ``sr_difference`` (method minus reference) with its Newcombe
+    95% ``sr_difference_interval``, and ``p_value``, exact two-sided McNemar.
+    """
+    ref = {_pair_key(r): bool(r["success"]) for r in records if r["method"] == reference}
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for method in _method_order(records):
+        if method == reference:
+            continue
+        counts: dict[str, list[int]] = {}
+        for r in records:
+            key = _pair_key(r)
+            if r["method"] != method or key not in ref:
+                continue
+            c = counts.setdefault(key[0], [0, 0, 0, 0])  # both, wins, losses, neither
+            c[{(True, True): 0, (True, False): 1, (False, True): 2, (False, False): 3}[(bool(r["success"]), ref[key])]] += 1
+        out[method] = {}
+        for cell in _cells(records):
+            if cell not in counts:
+                continue
+            both, wins, losses, neither = counts[cell]
+            n = both + wins + losses + neither
+            out[method][cell] = {"episodes": n, "wins": wins, "losses": losses, "both": both, "neither": neither,
+                                 "sr_difference": (wins - losses) / n,
+                                 "sr_difference_interval": list(paired_difference_interval(both, wins, losses, neither)),
+                                 "p_value": mcnemar_exact(wins, losses)}
+    return out
+
+
+def _interval(value: float, interval: list[float]) -> str:
+    return f"{value:.2f} [{interval[0]:.2f}, {interval[1]:.2f}]"
+
+
+def summary_markdown(records: list[dict[str, Any]]) -> str:
+    """The paper's Table 2 shape: rows methods; per cell SR [95%], SPL [95%], s / plan step, episodes."""
+    table, cells = summary_table(records), _cells(records)
+    head = "| method | " + " | ".join(f"{c} SR | {c} SPL | {c} s/step" for c in cells) + " |"
+    lines = [head, "|---|" + "---|" * (3 * len(cells))]
+    for m in _method_order(records):
+        row = []
+        for c in cells:
+            s = table[m].get(c)
+            row += ["-", "-", "-"] if s is None else [_interval(s["success_rate"], s["sr_interval"]),
+                                                      _interval(s["spl"], s["spl_interval"]),
+                                                      f"{s['seconds_per_plan']:.2f}"]
+        lines.append(f"| {m} | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def paired_markdown(records: list[dict[str, Any]], reference: str) -> str:
+    """Every method against ``reference``, per cell: paired episodes, wins / losses, SR difference [95%], p."""
+    lines = [f"| cell | method | episodes | wins / losses vs {reference} | SR difference [95%] | McNemar p |",
+             "|---|---|---|---|---|---|"]
+    paired = paired_table(records, reference)
+    for c in _cells(records):
+        for m, by in paired.items():
+            p = by.get(c)
+            if p is not None:
+                lines.append(f"| {c} | {m} | {p['episodes']} | {p['wins']} / {p['losses']} | "
+                             f"{p['sr_difference']:+.2f} [{p['sr_difference_interval'][0]:+.2f}, "
+                             f"{p['sr_difference_interval'][1]:+.2f}] | {p['p_value']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _runs(records: list[dict[str, Any]]) -> list[str]:
+    """The protocol runs the records come from (``apartments-v1 test``), or [] for ad-hoc evaluations."""
+    return list(dict.fromkeys(f"{r['protocol']} {r.get('split')}" for r in records if r.get("protocol")))
+
+
+def check_one_run(records: list[dict[str, Any]]) -> None:
+    """Refuse records of several protocol versions or splits (or of a protocol and ad hoc) in one table."""
+    runs = _runs(records)
+    ad_hoc = any(not r.get("protocol") for r in records)
+    if len(runs) + ad_hoc > 1:
+        raise DataError("the records mix " + ", ".join(runs + ["ad-hoc evaluations"] * ad_hoc)
+                        + ": report each protocol version and split on its own")
+
+
+def report_markdown(records: list[dict[str, Any]], reference: str | None = None) -> str:
+    """The whole report.md: Table 2 with intervals, the paired comparison, then per scene."""
+    reference = reference or default_reference(records)
+    table, methods, cells = summary_table(records), _method_order(records), _cells(records)
+    runs = _runs(records)
+    n = {c: len({r["episode_id"] for r in records if cell_of(r) == c}) for c in cells}
+    lines = ["# Closed-loop navigation", ""] + ([f"Protocol: {', '.join(runs)}.", ""] if runs else [])
+    lines += [summary_markdown(records).rstrip("\n"), "",
+              "Episodes per cell: " + ", ".join(f"{c} {n[c]}" for c in cells)
+              + ". SR = success rate [Wilson 95% interval], SPL = success weighted by path length (Habitat) "
+              "[percentile-bootstrap 95% interval], s/step = mean wall time of one plan step.", ""]
+    if len(methods) > 1:
+        lines += [f"## Paired against {reference}", "", paired_markdown(records, reference).rstrip("\n"), "",
+                  f"Over the episodes both ran: wins = the method succeeded and {reference} did not, losses the "
+                  "reverse; SR difference = method minus reference with Newcombe's paired 95% interval; McNemar p "
+                  "= exact two-sided binomial test of wins against losses.", ""]
+    lines += ["## Per scene", "",
+              "| scene | cell | method | episodes | SR | SPL | collisions | path m | steps |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for k in sorted({k for m in methods for k in table[m] if "/" in k}):
+        scene, cell = k.split("/")
         for m in methods:
             s = table[m].get(k)
             if s is not None:
-                lines.append(f"| {scene} | {task} | {m} | {int(s['episodes'])} | {s['success_rate']:.2f} | "
+                lines.append(f"| {scene} | {cell} | {m} | {int(s['episodes'])} | {s['success_rate']:.2f} | "
                              f"{s['spl']:.2f} | {s['collisions']:.1f} | {s['path_length']:.2f} | {s['steps']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
-def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Path] | None = None) -> dict[str, Any]:
-    """Merge ``out_dir``'s records (or those of every directory in ``sources``, e.g. one evaluation
-    per scene) and write report.md, report.json and plots/<episode>.png into ``out_dir``."""
+def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Path] | None = None,
+                 reference: str | None = None) -> dict[str, Any]:
+    """Merge ``out_dir``'s records (or those of every directory or records file in ``sources``, e.g.
+    one evaluation per scene, or shipped ``*.jsonl.gz``) and write report.md, report.json and
+    plots/<episode>.png into ``out_dir``. ``reference``: the method every other is paired against."""
     out_dir = Path(out_dir)
     records: list[dict[str, Any]] = []
     for source in sources or [out_dir]:
         records += load_records(Path(source))
+    check_one_run(records)
+    methods = _method_order(records)
+    if reference is not None and reference not in methods:
+        raise ConfigError(f"--reference {reference!r}: no such method in the records (they have {', '.join(methods)})")
+    reference = reference or default_reference(records)
     out_dir.mkdir(parents=True, exist_ok=True)
-    report = {"methods": _method_order(records), "summary": summary_table(records), "episodes": len(records)}
+    report = {"methods": methods, "protocol": _runs(records), "reference": reference,
+              "summary": summary_table(records), "paired": paired_table(records, reference),
+              "episodes": len(records)}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out_dir / "report.md").write_text(report_markdown(records))
+    (out_dir / "report.md").write_text(report_markdown(records, reference))
     if plots:
         _plot_episodes(out_dir / "plots", records, report["methods"])
     return report
