@@ -11,8 +11,14 @@ from rich.table import Table
 from navwm_cli.cli.options import JsonOpt, OutOpt
 from navwm_cli.cli.render import out, print_json, progress_bar
 
+# Settings a protocol fixes: with --protocol, giving any of them is an error, not silently ignored.
+PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_scorer", "samples", "elites",
+                  "iterations", "execute", "max_steps", "min_distance", "max_distance", "topomap_distance",
+                  "wm_steps", "wm_mean")
+
 
 def navigation(
+    ctx: typer.Context,
     method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a checkpoint as PATH or NAME=PATH, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
     out_dir: OutOpt = Path("out/navigation"),
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
@@ -34,6 +40,9 @@ def navigation(
     wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
     wm_mean: Annotated[bool, typer.Option("--wm-mean", help="World models imagine their posterior mean (one pass, t = 0) instead of a sample.")] = False,
     gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
+    protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it.", show_default=False)] = None,
+    split: Annotated[str, typer.Option("--split", help="The protocol's split: validation (tune here) or test (report here).")] = "validation",
+    tier: Annotated[Optional[list[str]], typer.Option("--tier", help="With --protocol: easy or hard (repeatable; default all).", show_default=False)] = None,
     shard: Annotated[Optional[str], typer.Option("--shard", help="Run only shard i/n of the episodes (default: torchrun's RANK/WORLD_SIZE, else all).", show_default=False)] = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -42,18 +51,24 @@ def navigation(
     A rerun skips finished episodes. Unsharded, the report (report.md, report.json, plots/) is
     written at the end; sharded, run [bold]navwm evaluate report OUT[/bold] once all shards finish.
     """
+    from navwm_cli.errors import ConfigError
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method, run_navigation
     from navwm_cli.evaluation.records import parse_shard
     from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.mpc import MPCConfig
 
-    cfg = NavigationEval(
-        methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
-        seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
-        cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
-        mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
-        max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
+    if protocol is not None:
+        cfg = _protocol_eval(ctx, protocol, split, [parse_method(m) for m in method], tier)
+    else:
+        if tier:
+            raise ConfigError("--tier needs --protocol (tiers are defined by a protocol)")
+        cfg = NavigationEval(
+            methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
+            seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
+            cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
+            mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
+            max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
     part = parse_shard(shard)
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=None, info="")
@@ -73,26 +88,39 @@ def navigation(
     show_report(build_report(out_dir), out_dir, json_)
 
 
+def _protocol_eval(ctx: typer.Context, name: str, split: str, methods: list, tiers: list[str] | None):
+    """The evaluation of protocol ``name`` on ``split``, sliced by whichever of --task, --scenes and
+    --episodes were given; any setting the protocol fixes that was given is an error naming it."""
+    from navwm_cli.errors import ConfigError
+    from navwm_cli.evaluation.protocol import get_protocol
+
+    given = {k for k in ctx.params if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
+    fixed = [f"--{k.replace('_', '-')}" for k in PROTOCOL_FIXED if k in given]
+    if fixed:
+        raise ConfigError(f"{', '.join(fixed)}: fixed by --protocol {name}; drop it, or run without --protocol")
+    p = ctx.params
+    return get_protocol(name).evaluation(
+        split, methods, tasks=p["task"] if "task" in given else None, tiers=tiers,
+        scenes=p["scenes"] if "scenes" in given else None, episodes=p["episodes"] if "episodes" in given else None,
+        gifs=p["gifs"] if "gifs" in given else 0)
+
+
 def report_table(result: dict) -> Table:
-    """The report's Table 2 (rows methods; per cell SR and SPL with 95% intervals, seconds per plan
-    step) for the terminal."""
+    """The report's Table 2 for the terminal: a row per method and cell (task, or task-tier), with
+    SR and SPL and their 95% intervals and seconds per plan step."""
     summary = result["summary"]
     cells = list(dict.fromkeys(k for by in summary.values() for k in by if "/" not in k))
     table = Table(title="closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else ""))
-    table.add_column("method", no_wrap=True)
+    for col in ("cell", "method", "episodes", "SR [95%]", "SPL [95%]", "s/step"):
+        table.add_column(col, justify="left" if col in ("cell", "method") else "right", no_wrap=True)
     for c in cells:
-        for col in ("SR [95%]", "SPL [95%]", "s/step"):
-            table.add_column(f"{c} {col}", justify="right")
-    for m in result["methods"]:
-        row = []
-        for c in cells:
+        for m in result["methods"]:
             s = summary[m].get(c)
-            row += ["-"] * 3 if s is None else [
-                f"{s['success_rate']:.2f} [{s['sr_interval'][0]:.2f}, {s['sr_interval'][1]:.2f}]",
-                f"{s['spl']:.2f} [{s['spl_interval'][0]:.2f}, {s['spl_interval'][1]:.2f}]", f"{s['seconds_per_plan']:.2f}"]
-        table.add_row(m, *row)
-    n = {c: int(max((by[c]["episodes"] for by in summary.values() if c in by), default=0)) for c in cells}
-    table.caption = "episodes: " + ", ".join(f"{c} {k}" for c, k in n.items())
+            if s is not None:
+                table.add_row(c, m, str(int(s["episodes"])),
+                              f"{s['success_rate']:.2f} [{s['sr_interval'][0]:.2f}, {s['sr_interval'][1]:.2f}]",
+                              f"{s['spl']:.2f} [{s['spl_interval'][0]:.2f}, {s['spl_interval'][1]:.2f}]",
+                              f"{s['seconds_per_plan']:.2f}")
     return table
 
 

@@ -22,6 +22,11 @@ its long routes localise in the topological memory by its own distance head). Ep
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
 the goal image last), as NoMaD and NWM evaluate long image-goal routes.
+
+``tiers`` (a protocol's, :mod:`~navwm_cli.evaluation.protocol`) replace the single distance range:
+each tier has its own geodesic range, step budget and episode generator
+(:mod:`navwm_cli.sim.tiers`), and every record then says its ``tier``, and its ``protocol`` and
+``split`` when a protocol set them.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import os
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +102,16 @@ def parse_method(text: str) -> Method:
     return Method(name, kind, path)
 
 
+@dataclass(frozen=True)
+class TierSettings:
+    """One tier of a protocol: its episodes' geodesic range (metres) and step budget."""
+
+    name: str  # easy | hard (navwm_cli.sim.tiers.TIERS)
+    min_distance: float
+    max_distance: float
+    max_steps: int  # control steps per episode (4 = 1 s)
+
+
 @dataclass
 class NavigationEval:
     """What to evaluate; the defaults are the README's."""
@@ -118,6 +133,9 @@ class NavigationEval:
     wm_steps: int = 1  # shortcut sampling steps of world-model methods
     wm_mean: bool = False  # world models imagine their posterior mean instead of a sample
     gifs: int = 0  # episodes per method and task recorded as GIFs (real view | imagined best future)
+    tiers: list[TierSettings] = field(default_factory=list)  # empty: one range, min/max_distance and mpc.max_steps
+    protocol: str | None = None  # the benchmark protocol these settings are (e.g. apartments-v1), recorded per episode
+    split: str | None = None  # its validation or test split
 
     def __post_init__(self) -> None:
         bad = [t for t in self.tasks if t not in TASKS]
@@ -134,10 +152,19 @@ class NavigationEval:
             raise ConfigError(f"--planner {self.init!r}: expected anchor or random")
         self.cem.init = self.init
         self.cem.validate()
+        from navwm_cli.sim.tiers import TIERS
+
+        bad = [t.name for t in self.tiers if t.name not in TIERS]
+        if bad:
+            raise ConfigError(f"--tier {', '.join(bad)}: expected some of {', '.join(TIERS)}")
+
+    def max_steps(self, episode: Episode) -> int:
+        """The step budget of ``episode``: its tier's, else ``mpc.max_steps``."""
+        return next((t.max_steps for t in self.tiers if t.name == episode.tier), self.mpc.max_steps)
 
 
 def episode_list(cfg: NavigationEval) -> list[Episode]:
-    """Every episode of the evaluation, scene-major then task, in a fixed order."""
+    """Every episode of the evaluation, scene-major then task, then tier, in a fixed order."""
     from navwm_cli.plugins import make_env
 
     episodes: list[Episode] = []
@@ -145,9 +172,10 @@ def episode_list(cfg: NavigationEval) -> list[Episode]:
         env = make_env(scene, image_size=cfg.image_size)
         try:
             for task in cfg.tasks:
-                eps = make_episodes(env.spec, task, cfg.episodes, cfg.seed, min_geodesic=cfg.min_distance,
-                                    max_geodesic=cfg.max_distance)
-                episodes += align_to_path(env.spec, eps, cfg.seed) if task == "image" else eps
+                for tier in cfg.tiers or [TierSettings("easy", cfg.min_distance, cfg.max_distance, cfg.mpc.max_steps)]:
+                    eps = make_episodes(env.spec, task, cfg.episodes, cfg.seed, min_geodesic=tier.min_distance,
+                                        max_geodesic=tier.max_distance, tier=tier.name)
+                    episodes += align_to_path(env.spec, eps, cfg.seed) if task == "image" else eps
         finally:
             env.close()
     return episodes
@@ -211,8 +239,6 @@ class _Runner:
 
     def setup(self, method: Method, env: Any, task: str) -> tuple[Any, Any, Any, MPCConfig]:
         """(model, scorer, planner, mpc config) for one method on one task in ``env``."""
-        from dataclasses import replace
-
         from navwm_cli.planning.baselines import BASELINES
         from navwm_cli.planning.oracle import OracleModel
 
@@ -274,6 +300,7 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
                 envs[key] = make_env(episode.scene, image_size=key[1])
             env = envs[key]
             model, scorer, planner, mpc = runner.setup(method, env, episode.task)
+            mpc = replace(mpc, max_steps=cfg.max_steps(episode))
             navigator = runner.navigator(method, env, episode, scorer)
             frames: list[np.ndarray] = []
             want_gif = (method.kind != "baseline"
@@ -291,6 +318,10 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
                     **record.to_dict(), "topomap": navigator is not None, "init": cfg.init,
                     "seconds": time.perf_counter() - t0,
                     "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
+            if cfg.tiers:
+                line["tier"] = episode.tier
+            if cfg.protocol:
+                line.update(protocol=cfg.protocol, split=cfg.split)
             if want_gif and frames:
                 gif_counts[(method.name, episode.task)] = gif_counts.get((method.name, episode.task), 0) + 1
                 line["gif"] = str(_write_gif(out_dir / "gifs" / method.name / f"{episode.episode_id}.gif", frames)
@@ -313,7 +344,7 @@ def _describe(cfg: NavigationEval) -> dict[str, Any]:
 
 # Settings that change what an episode's record says: a resumed evaluation must keep them.
 OUTCOME_SETTINGS = ("seed", "init", "cem", "mpc", "min_distance", "max_distance", "topomap_distance",
-                    "topomap_every", "image_size", "wm_steps", "wm_mean")
+                    "topomap_every", "image_size", "wm_steps", "wm_mean", "protocol", "split")
 
 
 def _resume_description(out_dir: Path, cfg: NavigationEval) -> dict[str, Any]:
@@ -335,6 +366,9 @@ def _resume_description(out_dir: Path, cfg: NavigationEval) -> dict[str, Any]:
     old_scorers = previous.get("scorers", {})
     diff += [f"the {t} scorer ({old_scorers[t]!r} there, {cfg.scorers[t]!r} now)" for t in cfg.tasks
              if t in old_scorers and old_scorers[t] != cfg.scorers.get(t)]
+    old_tiers = {t["name"]: t for t in previous.get("tiers", [])}
+    diff += [f"--tier {t['name']} ({old_tiers[t['name']]} there, {t} now)" for t in current["tiers"]
+             if t["name"] in old_tiers and old_tiers[t["name"]] != t]
     old_methods = {m["name"]: m for m in previous.get("methods", [])}
     diff += [f"--method {m['name']} ({old_methods[m['name']]} there, {m} now)" for m in current["methods"]
              if m["name"] in old_methods and old_methods[m["name"]] != m]
@@ -345,6 +379,7 @@ def _resume_description(out_dir: Path, cfg: NavigationEval) -> dict[str, Any]:
     merged["methods"] = [*old_methods.values(), *(m for m in current["methods"] if m["name"] not in old_methods)]
     merged["tasks"] = list(dict.fromkeys([*previous.get("tasks", []), *cfg.tasks]))
     merged["scenes"] = list(dict.fromkeys([*previous.get("scenes", []), *cfg.scenes]))
+    merged["tiers"] = [*old_tiers.values(), *(t for t in current["tiers"] if t["name"] not in old_tiers)]
     merged["episodes"] = max(int(previous.get("episodes", 0)), cfg.episodes)
     merged["scorers"] = {**old_scorers, **{t: cfg.scorers[t] for t in cfg.tasks if t in cfg.scorers}}
     return merged
@@ -359,4 +394,4 @@ def _write_gif(path: Path, frames: list[np.ndarray], ms: int = 400) -> Path:
     return path
 
 
-__all__ = ["METHOD_KINDS", "Method", "NavigationEval", "episode_list", "parse_method", "run_navigation"]
+__all__ = ["METHOD_KINDS", "Method", "NavigationEval", "TierSettings", "episode_list", "parse_method", "run_navigation"]

@@ -6,6 +6,10 @@ Success rules (used by evaluation through ``goal_distance``):
   goal pose's xy.
 - ``language``: the robot's centre comes within ``success_radius`` = 1.0 m of the target
   object's nearest footprint point (the distance to its axis-aligned floor box, 0 inside).
+
+Tiers (:mod:`navwm_cli.sim.tiers`): ``make_episodes(..., tier="hard")`` keeps only start-goal
+pairs 4-8 m apart in different rooms, through a doorway, with the straight line blocked and an
+obstacle on the route hidden from the start; its episodes are ``<scene>-<task>-hard-<seed>-<k>``.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ class Episode:
     instruction: str  # the sentence for language episodes, else ""
     geodesic_distance: float  # shortest-path length start -> goal pose, metres
     success_radius: float  # metres; 0.5 (image, point) or 1.0 (language)
+    tier: str = "easy"  # easy | hard (navwm_cli.sim.tiers)
 
 
 def to_start_frame(start_pose: Any, xy: Any) -> np.ndarray:
@@ -110,23 +115,33 @@ def _pose_near(spec: ApartmentSpec, obj: SceneObject, rng: np.random.Generator) 
 
 
 def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesic: float = 1.0,
-                  max_geodesic: float | None = None) -> list[Episode]:
-    """``n`` episodes of ``task`` in ``spec``; the same (scene, task, seed) gives the same list."""
+                  max_geodesic: float | None = None, tier: str = "easy") -> list[Episode]:
+    """``n`` episodes of ``task`` in ``spec``; the same (scene, task, seed, tier) gives the same list.
+
+    ``tier="hard"`` keeps only pairs that :func:`~navwm_cli.sim.tiers.is_hard` accepts (in
+    ``[min_geodesic, max_geodesic]``, 4-8 m in the benchmark protocol), from a seed stream of its own.
+    """
+    from navwm_cli.sim.tiers import TIERS, is_hard, route_facts
+
     if task not in TASKS:
         raise SimError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
+    if tier not in TIERS:
+        raise SimError(f"unknown tier {tier!r}: expected one of {', '.join(TIERS)}")
     if n < 0:
         raise SimError(f"number of episodes must be >= 0, got {n}")
     if max_geodesic is not None and max_geodesic < min_geodesic:
         raise SimError(f"max_geodesic {max_geodesic} is below min_geodesic {min_geodesic}")
-    rng = np.random.default_rng([spec.seed, TASKS.index(task), int(seed)])
+    hard = tier == "hard"
+    rng = np.random.default_rng([spec.seed, TASKS.index(task), int(seed), *([1] if hard else [])])
     clearance = RobotConfig().radius + 0.12
     episodes: list[Episode] = []
     attempts = 0
+    limit = (400 * max(n, 1) + 400) if hard else (50 * max(n, 1) + 100)  # hard pairs are rarer
     while len(episodes) < n:
         attempts += 1
-        if attempts > 50 * max(n, 1) + 100:
+        if attempts > limit:
             raise SimError(
-                f"could only make {len(episodes)} of {n} {task} episodes in {spec.name} with "
+                f"could only make {len(episodes)} of {n} {tier} {task} episodes in {spec.name} with "
                 f"geodesic distance in [{min_geodesic}, {max_geodesic}] m"
             )
         start = _free_pose(spec, rng, clearance)
@@ -138,8 +153,17 @@ def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesi
                 continue
         else:
             goal = _free_pose(spec, rng, clearance)
+        if hard and (spec.room_at(start) == spec.room_at(goal)
+                     or (max_geodesic is not None and math.dist(start[:2], goal[:2]) > max_geodesic)):
+            continue  # cheap rejections before the shortest path
         try:
-            distance = geodesic_distance(spec, start[:2], goal[:2])
+            if hard:
+                facts = route_facts(spec, start, goal)
+                if not is_hard(facts, min_geodesic, math.inf if max_geodesic is None else max_geodesic):
+                    continue
+                distance = facts.geodesic
+            else:
+                distance = geodesic_distance(spec, start[:2], goal[:2])
         except SimError:
             continue
         if distance < min_geodesic or (max_geodesic is not None and distance > max_geodesic):
@@ -149,7 +173,7 @@ def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesi
             template = INSTRUCTIONS[int(rng.integers(len(INSTRUCTIONS)))]
             instruction = template.format(name=target.name, room=target.room)
         episodes.append(Episode(
-            episode_id=f"{spec.name}-{task}-{seed}-{len(episodes):04d}",
+            episode_id=f"{spec.name}-{task}-{'hard-' if hard else ''}{seed}-{len(episodes):04d}",
             scene=spec.name,
             task=task,
             seed=int(seed),
@@ -160,6 +184,7 @@ def make_episodes(spec: ApartmentSpec, task: str, n: int, seed: int, min_geodesi
             instruction=instruction,
             geodesic_distance=float(distance),
             success_radius=SUCCESS_RADIUS[task],
+            tier=tier,
         ))
     return episodes
 
@@ -210,7 +235,7 @@ def load_episodes(path: str | Path) -> list[Episode]:
     names = {f.name for f in fields(Episode)}
     episodes = []
     for number, record in json_lines(path):
-        if not isinstance(record, dict) or set(record) != names:
+        if not isinstance(record, dict) or not names - {"tier"} <= set(record) <= names:  # files before tiers lack it
             got = sorted(record) if isinstance(record, dict) else type(record).__name__
             raise DataError(f"{path}:{number}: expected episode fields {sorted(names)}, got {got}")
         if record["task"] not in TASKS:

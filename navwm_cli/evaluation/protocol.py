@@ -1,0 +1,129 @@
+"""Named, versioned benchmark protocols: the one way navwm reports closed-loop results.
+
+A protocol fixes everything an episode's outcome depends on except the method: the validation and
+test apartments (disjoint from each other and from every apartment a shipped model trained on),
+the tasks, the tiers (distance range, what makes a route hard, step budget), the episodes per
+scene, task and tier, the episode seed, and the planner (CEM, MPC, scorers, posterior means).
+Settings are tuned on ``validation``; tables are computed on ``test``. A change to any of these is
+a new version (``apartments-v2``), never an edit of ``apartments-v1``: records say which protocol
+and split they ran, and the report refuses to mix them.
+
+``apartments-v1`` (decided 2026-12-18; docs/decisions.md, "The benchmark protocol"):
+
+- **training** (never evaluated on): apartments 10-29, the data of every shipped model
+  (``navwm_cli/assets/*/README.md``: ``navwm collect --scenes 10-29``); also apartment-7, on which the
+  first world models were trained and which ``navwm demo`` fine-tunes on, and apartments 101-105,
+  the fine-tuning scenes of ``benchmarks/nav_protocol.py``'s ablations.
+- **validation**: apartments 0-6, 8 and 9. None was trained on, but all were looked at: the 16 x 2
+  search and the weight-free image recipe were chosen on 0-4, the shipped checkpoint on 5-6, and the
+  iCEM trial ran on 5, 6, 8 and 9. That is what a validation split is for.
+- **test**: apartments 40-49, which no training, tuning or published figure has used (30-39 are left
+  out as a margin: nothing records whether exploratory runs looked at them).
+- tasks image and point (language joins once its scorer works offline); tiers ``easy`` (1-4 m, 60
+  steps: the tier of every earlier table) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
+  room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
+  160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
+  CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
+  image recipe, the ``point`` scorer, posterior means, one shortcut step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from navwm_cli.errors import ConfigError
+from navwm_cli.evaluation.navigation import Method, NavigationEval, TierSettings
+from navwm_cli.planning.cem import CEMConfig
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
+from navwm_cli.planning.mpc import MPCConfig
+
+SPLITS = ("validation", "test")
+
+
+def _apartments(*numbers: int) -> tuple[str, ...]:
+    return tuple(f"apartment-{k}" for k in numbers)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One versioned benchmark definition (see the module doc for ``apartments-v1``)."""
+
+    name: str  # e.g. "apartments-v1"
+    validation: tuple[str, ...]  # scenes settings may be tuned on
+    test: tuple[str, ...]  # scenes tables are computed on
+    excluded: tuple[str, ...]  # scenes some model trained or fine-tuned on: never evaluated on
+    tasks: tuple[str, ...]
+    tiers: tuple[TierSettings, ...]
+    episodes: dict[str, int]  # per scene, task and tier, by split
+    seed: int  # the episode lists' seed
+    cem: CEMConfig
+    execute_steps: int  # commands driven per plan step
+    scorers: dict[str, str] = field(default_factory=dict)  # task -> scorer spec
+    wm_mean: bool = True  # world models plan on their posterior means
+    wm_steps: int = 1
+    topomap_distance: float = 2.5
+    topomap_every: int = 4
+    image_size: int = 64
+
+    def scenes(self, split: str) -> tuple[str, ...]:
+        if split not in SPLITS:
+            raise ConfigError(f"--split {split!r}: expected {' or '.join(SPLITS)}")
+        return self.validation if split == "validation" else self.test
+
+    def tier(self, name: str) -> TierSettings:
+        for t in self.tiers:
+            if t.name == name:
+                return t
+        raise ConfigError(f"--tier {name!r}: {self.name} has {', '.join(t.name for t in self.tiers)}")
+
+    def evaluation(self, split: str, methods: list[Method], tasks: list[str] | None = None,
+                   tiers: list[str] | None = None, scenes: list[str] | None = None, episodes: int | None = None,
+                   gifs: int = 0) -> NavigationEval:
+        """The evaluation of ``methods`` on ``split``, or on a slice of it: some of its tasks, tiers
+        and scenes, and the first ``episodes`` of each list (the lists are prefix-stable)."""
+        all_scenes = self.scenes(split)
+        bad = [t for t in tasks or [] if t not in self.tasks]
+        if bad:
+            raise ConfigError(f"--task {', '.join(bad)}: {self.name} has {', '.join(self.tasks)}")
+        bad = [s for s in scenes or [] if s not in all_scenes]
+        if bad:
+            raise ConfigError(f"--scenes {', '.join(bad)}: not in {self.name}'s {split} split "
+                              f"({', '.join(all_scenes)})")
+        n = self.episodes[split]
+        if episodes is not None and not 1 <= episodes <= n:
+            raise ConfigError(f"--episodes {episodes}: {self.name} has {n} per scene, task and tier on {split}")
+        return NavigationEval(
+            methods=methods, tasks=list(tasks or self.tasks), scenes=list(scenes or all_scenes),
+            episodes=episodes or n, seed=self.seed, init=self.cem.init, scorers=dict(self.scorers),
+            cem=CEMConfig(**{k: getattr(self.cem, k) for k in CEMConfig.__dataclass_fields__}),
+            mpc=MPCConfig(execute_steps=self.execute_steps, max_steps=max(t.max_steps for t in self.tiers)),
+            tiers=[self.tier(t) for t in dict.fromkeys(tiers or [t.name for t in self.tiers])],
+            topomap_distance=self.topomap_distance, topomap_every=self.topomap_every, image_size=self.image_size,
+            wm_steps=self.wm_steps, wm_mean=self.wm_mean, gifs=gifs, protocol=self.name, split=split)
+
+
+APARTMENTS_V1 = Protocol(
+    name="apartments-v1",
+    validation=_apartments(0, 1, 2, 3, 4, 5, 6, 8, 9),
+    test=_apartments(*range(40, 50)),
+    excluded=_apartments(*range(10, 30), 7, *range(101, 106)),
+    tasks=("image", "point"),
+    tiers=(TierSettings("easy", 1.0, 4.0, 60), TierSettings("hard", 4.0, 8.0, 160)),
+    episodes={"validation": 3, "test": 5},
+    seed=0,
+    cem=CEMConfig(samples=16, elites=4, iterations=2, init="anchor"),
+    execute_steps=4,
+    scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point"},
+)
+
+PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (APARTMENTS_V1,)}
+
+
+def get_protocol(name: str) -> Protocol:
+    """The protocol called ``name``; a ConfigError lists the known ones."""
+    if name not in PROTOCOLS:
+        raise ConfigError(f"--protocol {name!r}: expected one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name]
+
+
+__all__ = ["APARTMENTS_V1", "PROTOCOLS", "SPLITS", "Protocol", "get_protocol"]
