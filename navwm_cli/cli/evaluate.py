@@ -11,4 +11,5 @@ app = typer.Typer(no_args_is_help=True, help="Generation metrics and closed-loop
 app.command("generation")(evaluate_generation.generation)
 app.command("navigation")(evaluate_navigation.navigation)
 app.command("report")(evaluate_navigation.report)
+app.command("tables")(evaluate_navigation.tables)
 app.command("distance")(policy.distance)

@@ -152,6 +152,7 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output di
            out_dir: Annotated[Optional[Path], typer.Option("-o", "--out", help="Where the merged report goes (default: the only directory given).", show_default=False)] = None,
            plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write a top-down plot per episode.")] = True,
            reference: Annotated[Optional[str], typer.Option("--reference", help="The method every other is paired against (default: the first world-model row).", show_default=False)] = None,
+           save_records: Annotated[Optional[Path], typer.Option("--save-records", help="Also write the merged records, gzip-compressed and sorted, to this .jsonl.gz (to ship under benchmarks/results/).", show_default=False)] = None,
            json_: JsonOpt = False) -> None:
     """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene; or
     records files named directly) and write report.md, report.json and plots/: SR and SPL with 95%
@@ -164,4 +165,33 @@ def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output di
             what = f"{len(dirs)} sources given" if len(dirs) > 1 else f"{dirs[0]} is a records file"
             raise ConfigError(f"{what}: say where the report goes with --out")
         out_dir = dirs[0]
-    show_report(build_report(out_dir, plots=plots, sources=list(dirs), reference=reference), out_dir, json_)
+    result = build_report(out_dir, plots=plots, sources=list(dirs), reference=reference)
+    if save_records is not None:
+        from navwm_cli.evaluation.records import load_records, write_compressed
+        from navwm_cli.evaluation.report import shippable
+
+        if not save_records.name.endswith(".jsonl.gz"):
+            raise ConfigError(f"--save-records {save_records}: name it FILE.jsonl.gz")
+        write_compressed(shippable([r for d in dirs for r in load_records(d)]), save_records)
+    show_report(result, out_dir, json_)
+
+
+def tables(docs: Annotated[list[Path], typer.Argument(help="Markdown files with generated tables (<!-- navwm-table: RECORDS KIND --> ... <!-- /navwm-table -->).")],
+           check: Annotated[bool, typer.Option("--check", help="Change nothing; exit 1 naming every table that differs from its records.")] = False) -> None:
+    """Rewrite every generated table in DOCS from the records file it names (benchmarks/results/)."""
+    from navwm_cli.errors import DataError
+    from navwm_cli.evaluation.tables import regenerate
+
+    stale = []
+    for doc in docs:
+        if not doc.is_file():
+            raise DataError(f"{doc}: no such document")
+        text, changed = regenerate(doc)
+        stale += [f"{doc}: {label}" for label in changed]
+        if changed and not check:
+            doc.write_text(text, encoding="utf-8")
+    if check and stale:
+        raise DataError("tables differ from their records: " + "; ".join(stale)
+                        + " (run navwm evaluate tables without --check)")
+    out.print(f"{'stale' if check and stale else 'rewritten' if stale else 'up to date'}: "
+              + (", ".join(stale) if stale else ", ".join(str(d) for d in docs)))

@@ -182,6 +182,14 @@ def report_markdown(records: list[dict[str, Any]], reference: str | None = None)
     return "\n".join(lines) + "\n"
 
 
+def shippable(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``records`` as they ship under benchmarks/results/: sorted by (cell, scene, episode, method),
+    without the paths of GIFs that stay behind in the run directory."""
+    order = {m: i for i, m in enumerate(_method_order(records))}
+    rows = [{k: v for k, v in r.items() if k != "gif"} for r in records]
+    return sorted(rows, key=lambda r: (cell_of(r), r["scene"], r["episode_id"], order[r["method"]]))
+
+
 def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Path] | None = None,
                  reference: str | None = None) -> dict[str, Any]:
     """Merge ``out_dir``'s records (or those of every directory or records file in ``sources``, e.g.

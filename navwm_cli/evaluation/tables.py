@@ -1,0 +1,90 @@
+"""Tables in the docs that are generated from shipped records, so no published figure drifts from
+the episodes behind it.
+
+A generated table sits between two markers; the opening one names its records file (relative to
+the document, as a Markdown link would) and the table kind::
+
+    <!-- navwm-table: ../benchmarks/results/apartments-v1-validation-hard.jsonl.gz summary -->
+    | method | ... |
+    <!-- /navwm-table -->
+
+Kinds: ``summary`` (:func:`~navwm_cli.evaluation.report.summary_markdown`: SR and SPL with their
+95% intervals per cell) and ``paired`` or ``paired reference=NAME``
+(:func:`~navwm_cli.evaluation.report.paired_markdown`). :func:`regenerate` rewrites every marked
+table of a document from its records; ``navwm evaluate tables DOC`` writes it, and with ``--check``
+(as the test suite runs it on docs/results.md) only says which tables differ.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from navwm_cli.errors import DataError
+from navwm_cli.evaluation.records import load_records
+from navwm_cli.evaluation.report import check_one_run, default_reference, paired_markdown, summary_markdown
+
+_BLOCK = re.compile(r"(<!-- navwm-table: (?P<spec>[^>]*?) -->\n)(?P<body>.*?)(<!-- /navwm-table -->)", re.DOTALL)
+
+
+@dataclass(frozen=True)
+class MarkedTable:
+    """One generated table of a document: where its records are, its kind, and what it says now."""
+
+    records: Path
+    kind: str  # summary | paired
+    options: dict[str, str]
+    body: str  # the table as the document has it
+
+    @property
+    def label(self) -> str:
+        return f"{self.records.name} {self.kind}"
+
+
+def _parse(spec: str, doc: Path) -> tuple[Path, str, dict[str, str]]:
+    parts = spec.split()
+    if len(parts) < 2 or parts[1] not in ("summary", "paired"):
+        raise DataError(f"{doc}: table marker {spec!r}: expected 'RECORDS summary' or 'RECORDS paired [reference=NAME]'")
+    options = dict(p.split("=", 1) for p in parts[2:] if "=" in p)
+    unknown = (set(options) - {"reference"}) | {p for p in parts[2:] if "=" not in p}
+    if unknown:
+        raise DataError(f"{doc}: table marker {spec!r}: unknown option(s) {', '.join(sorted(unknown))}")
+    return (doc.parent / parts[0]).resolve(), parts[1], options
+
+
+def marked_tables(doc: Path) -> list[MarkedTable]:
+    """Every generated table of ``doc``, in order."""
+    text = Path(doc).read_text(encoding="utf-8")
+    return [MarkedTable(*_parse(m["spec"], Path(doc)), body=m["body"]) for m in _BLOCK.finditer(text)]
+
+
+def render(table: MarkedTable) -> str:
+    """What ``table`` must say, from its records."""
+    if not table.records.is_file():
+        raise DataError(f"{table.records}: the records file a generated table names does not exist")
+    records = load_records(table.records)
+    check_one_run(records)
+    if table.kind == "summary":
+        return summary_markdown(records)
+    return paired_markdown(records, table.options.get("reference") or default_reference(records))
+
+
+def regenerate(doc: Path) -> tuple[str, list[str]]:
+    """``doc``'s text with every marked table rewritten from its records, and the labels of the
+    tables that changed."""
+    doc = Path(doc)
+    text = doc.read_text(encoding="utf-8")
+    changed: list[str] = []
+
+    def fill(m: re.Match) -> str:
+        table = MarkedTable(*_parse(m["spec"], doc), body=m["body"])
+        body = render(table)
+        if body != table.body:
+            changed.append(table.label)
+        return m.group(1) + body + m.group(4)
+
+    return _BLOCK.sub(fill, text), changed
+
+
+__all__ = ["MarkedTable", "marked_tables", "regenerate", "render"]

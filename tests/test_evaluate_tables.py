@@ -1,0 +1,65 @@
+"""The docs' generated tables equal what their shipped records give, and a stale one is caught."""
+
+from __future__ import annotations
+
+import json
+import re
+
+from navwm_cli.evaluation.records import load_records, write_compressed
+from navwm_cli.evaluation.report import summary_markdown
+from tests.helpers import navwm
+
+
+def _records(n_wins: int) -> list[dict]:
+    rows = []
+    for i in range(4):
+        for name, kind, success in (("wm", "world-model", i < 3), ("warp", "warp", i < n_wins)):
+            rows.append({"method": name, "kind": kind, "scene": "apartment-5", "seed": 0, "task": "point",
+                         "tier": "hard", "protocol": "apartments-v1", "split": "validation",
+                         "episode_id": f"apartment-5-point-hard-0-{i:04d}", "success": success, "spl": 0.9 * success,
+                         "collisions": 0, "path_length": 5.0, "steps": 50, "plan_steps": 12, "seconds_per_plan": 1.0})
+    return rows
+
+
+def test_a_stale_table_is_caught_and_rewritten(tmp_path):
+    results = tmp_path / "benchmarks" / "results"
+    write_compressed(_records(1), results / "slice.jsonl.gz")
+    doc = tmp_path / "docs" / "results.md"
+    doc.parent.mkdir()
+    doc.write_text("# Results\n\n<!-- navwm-table: ../benchmarks/results/slice.jsonl.gz summary -->\n| old |\n"
+                   "<!-- /navwm-table -->\n\ntext after\n\n"
+                   "<!-- navwm-table: ../benchmarks/results/slice.jsonl.gz paired reference=wm -->\n"
+                   "<!-- /navwm-table -->\n")
+    r = navwm("evaluate", "tables", str(doc), "--check", check=False)
+    assert r.returncode == 1 and "slice.jsonl.gz summary" in r.stderr and "slice.jsonl.gz paired" in r.stderr
+    assert "| old |" in doc.read_text()  # --check changes nothing
+    navwm("evaluate", "tables", str(doc))
+    text = doc.read_text()
+    assert summary_markdown(load_records(results / "slice.jsonl.gz")) in text and "text after" in text
+    assert re.search(r"\| point-hard \| warp \| 4 \| 0 / 2 \| -0\.50 \[", text)
+    assert "up to date" in navwm("evaluate", "tables", str(doc), "--check").stdout
+    # new records: the check fails again until the table is regenerated
+    write_compressed(_records(3), results / "slice.jsonl.gz")
+    assert navwm("evaluate", "tables", str(doc), "--check", check=False).returncode == 1
+    # a bad marker and a missing records file are one clear error each
+    doc.write_text("<!-- navwm-table: ../benchmarks/results/slice.jsonl.gz mean -->\n<!-- /navwm-table -->\n")
+    r = navwm("evaluate", "tables", str(doc), "--check", check=False)
+    assert r.returncode == 1 and "expected 'RECORDS summary'" in r.stderr and "Traceback" not in r.stderr
+    doc.write_text("<!-- navwm-table: ../benchmarks/results/nope.jsonl.gz summary -->\n<!-- /navwm-table -->\n")
+    r = navwm("evaluate", "tables", str(doc), "--check", check=False)
+    assert r.returncode == 1 and "nope.jsonl.gz" in r.stderr and "does not exist" in r.stderr
+
+
+def test_report_saves_shippable_records(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "records.jsonl").write_text("".join(json.dumps({**r, "gif": "gifs/x.gif"}) + "\n" for r in _records(2)))
+    shipped = tmp_path / "out.jsonl.gz"
+    navwm("evaluate", "report", str(run), "--no-plots", "--save-records", str(shipped))
+    again = tmp_path / "again.jsonl.gz"
+    navwm("evaluate", "report", str(run), "--no-plots", "--save-records", str(again))
+    assert shipped.read_bytes() == again.read_bytes()  # deterministic: no timestamp, sorted
+    records = load_records(shipped)
+    assert len(records) == 8 and not any("gif" in r for r in records)
+    r = navwm("evaluate", "report", str(run), "--no-plots", "--save-records", str(tmp_path / "x.json"), check=False)
+    assert r.returncode == 1 and "FILE.jsonl.gz" in r.stderr
