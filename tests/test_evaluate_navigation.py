@@ -277,7 +277,7 @@ def test_report_pairs_methods_with_intervals_through_the_cli(tmp_path):
     assert s["sr_interval"] == pytest.approx([0.3023, 0.6379], abs=1e-3)
     assert s["spl_interval"][0] < s["spl"] < s["spl_interval"][1]
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "## Paired against wm" in md and "| image | warp | 30 | 6 / 8 | -0.07 [" in md and "| 0.791 |" in md
+    assert "## Paired against wm" in md and "| image | warp | 30 | 6 / 8 | -0.07 [" in md and "| 0.79 |" in md
     assert "| wm | 0.47 [0.30, 0.64] |" in md
     # the other way round, with --reference
     r = navwm("evaluate", "report", str(shipped), "--out", str(tmp_path / "rep2"), "--no-plots", "--json",

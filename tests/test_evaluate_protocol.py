@@ -17,17 +17,32 @@ from tests.helpers import navwm
 ASSETS = Path(__file__).resolve().parents[1] / "navwm_cli" / "assets"
 
 
+def _scene_numbers(text: str) -> set[int]:
+    """``10-29``, ``5,6`` or ``7`` -> the apartment numbers."""
+    out: set[int] = set()
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out |= set(range(int(a), int(b or a) + 1))
+    return out
+
+
 def _trained_apartments() -> set[str]:
-    """Every apartment a shipped model names as its training data: the model cards' data lines, and
-    the READMEs' "apartments (A-B)" and "navwm collect --scenes A-B ... --out data/train" (the
-    held-out collections of the READMEs go elsewhere)."""
+    """Every apartment a shipped model names as its training data: the model cards' data lines,
+    the READMEs' "apartments (A-B)", and the ``--scenes`` of their training commands (``navwm ...
+    train``, ``pretrain``, and ``collect`` into ``data/train``; held-out collections and
+    evaluations go elsewhere)."""
     found: set[str] = set()
     for folder in ASSETS.iterdir():
         for name in ("MODEL_CARD.md", "README.md"):
             text = (folder / name).read_text()
-            found |= set(re.findall(r"apartment-\d+", "\n".join(line for line in text.splitlines()
-                                                                 if line.startswith("- data:"))))
-            for a, b in re.findall(r"navwm collect --scenes (\d+)-(\d+)[^\n]*--out data/train\b", text) + re.findall(r"apartments \((\d+)-(\d+)\)", text):
+            for line in text.splitlines():
+                if line.startswith("- data:"):
+                    found |= set(re.findall(r"apartment-\d+", line))
+                training = re.search(r"navwm (?:\w+ )?(?:train|pretrain)\b", line) or (
+                    "navwm collect" in line and "data/train" in line)
+                for scenes in re.findall(r"--scenes ([\d,-]+)", line) if training else []:
+                    found |= {f"apartment-{k}" for k in _scene_numbers(scenes)}
+            for a, b in re.findall(r"apartments\s+\((\d+)-(\d+)\)", text):
                 found |= {f"apartment-{k}" for k in range(int(a), int(b) + 1)}
     return found
 

@@ -4,10 +4,33 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 from navwm_cli.evaluation.records import load_records, write_compressed
 from navwm_cli.evaluation.report import summary_markdown
+from navwm_cli.evaluation.tables import marked_tables, render
 from tests.helpers import navwm
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def test_every_generated_table_in_the_docs_equals_its_records():
+    tables = [t for doc in DOCS for t in marked_tables(doc)]
+    assert any(t.records.parent == ROOT / "benchmarks" / "results" for t in tables), "no generated table in the docs"
+    for t in tables:
+        assert t.body == render(t), f"{t.label}: the docs' table differs from its records"
+    r = navwm("evaluate", "tables", *map(str, DOCS), "--check")
+    assert "up to date" in r.stdout
+
+
+def test_shipped_records_are_small_and_say_their_protocol():
+    files = sorted((ROOT / "benchmarks" / "results").glob("*.jsonl.gz"))
+    assert files
+    for f in files:
+        assert f.stat().st_size < 512 * 1024, f"{f.name}: keep shipped records small"
+        records = load_records(f)
+        assert all(r.get("protocol") and r.get("split") and r.get("tier") for r in records), f.name
 
 
 def _records(n_wins: int) -> list[dict]:

@@ -133,7 +133,7 @@ def paired_rich_table(result: dict) -> Table:
         for c, p in by.items():
             lo, hi = p["sr_difference_interval"]
             table.add_row(c, m, str(p["episodes"]), f"{p['wins']} / {p['losses']}",
-                          f"{p['sr_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]", f"{p['p_value']:.3f}")
+                          f"{p['sr_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]", f"{p['p_value']:.2g}")
     return table
 
 

@@ -135,7 +135,7 @@ def paired_markdown(records: list[dict[str, Any]], reference: str) -> str:
             if p is not None:
                 lines.append(f"| {c} | {m} | {p['episodes']} | {p['wins']} / {p['losses']} | "
                              f"{p['sr_difference']:+.2f} [{p['sr_difference_interval'][0]:+.2f}, "
-                             f"{p['sr_difference_interval'][1]:+.2f}] | {p['p_value']:.3f} |")
+                             f"{p['sr_difference_interval'][1]:+.2f}] | {p['p_value']:.2g} |")
     return "\n".join(lines) + "\n"
 
 
