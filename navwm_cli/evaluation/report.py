@@ -27,6 +27,7 @@ from navwm_cli.evaluation.records import load_records
 from navwm_cli.metrics.navigation import summarize
 from navwm_cli.metrics.stats import bootstrap_mean_interval, mcnemar_exact, paired_difference_interval, wilson_interval
 from navwm_cli.sim.tasks import TASKS
+from navwm_cli.sim.tiers import TIERS
 
 
 def cell_of(record: dict[str, Any]) -> str:
@@ -35,9 +36,10 @@ def cell_of(record: dict[str, Any]) -> str:
 
 
 def _cells(records: list[dict[str, Any]]) -> list[str]:
-    """The cells present, in task order then tier order of first appearance."""
-    present = list(dict.fromkeys(cell_of(r) for r in records))
-    return sorted(present, key=lambda c: (TASKS.index(c.split("-")[0]), present.index(c)))
+    """The cells present, in task order, then tier order (easy before hard)."""
+    cells = {cell_of(r): (TASKS.index(r["task"]), TIERS.index(r["tier"]) if r.get("tier") in TIERS else -1)
+             for r in records}
+    return sorted(cells, key=cells.__getitem__)
 
 
 def summarize_with_intervals(records: list[dict[str, Any]]) -> dict[str, Any]:
