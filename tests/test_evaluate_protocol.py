@@ -104,3 +104,6 @@ def test_one_command_runs_a_protocol_slice_sharded(tmp_path):
     r = navwm("evaluate", "navigation", "--method", "baseline", "--tier", "hard", "--out", str(tmp_path / "x"),
               check=False)
     assert r.returncode == 1 and "--tier needs --protocol" in r.stderr
+    r = navwm("evaluate", "navigation", "--method", "baseline", "--split", "test", "--out", str(tmp_path / "x"),
+              check=False)
+    assert r.returncode == 1 and "--split needs --protocol" in r.stderr

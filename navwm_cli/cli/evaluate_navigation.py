@@ -61,8 +61,8 @@ def navigation(
     if protocol is not None:
         cfg = _protocol_eval(ctx, protocol, split, [parse_method(m) for m in method], tier)
     else:
-        if tier:
-            raise ConfigError("--tier needs --protocol (tiers are defined by a protocol)")
+        if tier or getattr(ctx.get_parameter_source("split"), "name", "") == "COMMANDLINE":
+            raise ConfigError(f"--{'tier' if tier else 'split'} needs --protocol (tiers and splits are a protocol's)")
         cfg = NavigationEval(
             methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
             seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
