@@ -11,8 +11,14 @@ from rich.table import Table
 from navwm_cli.cli.options import JsonOpt, OutOpt
 from navwm_cli.cli.render import out, print_json, progress_bar
 
+# Settings a protocol fixes: with --protocol, giving any of them is an error, not silently ignored.
+PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_scorer", "samples", "elites",
+                  "iterations", "execute", "max_steps", "min_distance", "max_distance", "topomap_distance",
+                  "wm_steps", "wm_mean")
+
 
 def navigation(
+    ctx: typer.Context,
     method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a checkpoint as PATH or NAME=PATH, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
     out_dir: OutOpt = Path("out/navigation"),
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
@@ -34,6 +40,9 @@ def navigation(
     wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
     wm_mean: Annotated[bool, typer.Option("--wm-mean", help="World models imagine their posterior mean (one pass, t = 0) instead of a sample.")] = False,
     gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
+    protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it.", show_default=False)] = None,
+    split: Annotated[str, typer.Option("--split", help="The protocol's split: validation (tune here) or test (report here).")] = "validation",
+    tier: Annotated[Optional[list[str]], typer.Option("--tier", help="With --protocol: easy or hard (repeatable; default all).", show_default=False)] = None,
     shard: Annotated[Optional[str], typer.Option("--shard", help="Run only shard i/n of the episodes (default: torchrun's RANK/WORLD_SIZE, else all).", show_default=False)] = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -42,18 +51,24 @@ def navigation(
     A rerun skips finished episodes. Unsharded, the report (report.md, report.json, plots/) is
     written at the end; sharded, run [bold]navwm evaluate report OUT[/bold] once all shards finish.
     """
+    from navwm_cli.errors import ConfigError
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method, run_navigation
     from navwm_cli.evaluation.records import parse_shard
     from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.mpc import MPCConfig
 
-    cfg = NavigationEval(
-        methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
-        seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
-        cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
-        mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
-        max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
+    if protocol is not None:
+        cfg = _protocol_eval(ctx, protocol, split, [parse_method(m) for m in method], tier)
+    else:
+        if tier or getattr(ctx.get_parameter_source("split"), "name", "") == "COMMANDLINE":
+            raise ConfigError(f"--{'tier' if tier else 'split'} needs --protocol (tiers and splits are a protocol's)")
+        cfg = NavigationEval(
+            methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
+            seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
+            cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
+            mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
+            max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
     part = parse_shard(shard)
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=None, info="")
@@ -73,25 +88,52 @@ def navigation(
     show_report(build_report(out_dir), out_dir, json_)
 
 
-def report_table(result: dict) -> Table:
-    """The report's Table 2 (rows methods; per task SR, SPL, seconds per plan step) for the terminal."""
-    from navwm_cli.sim.tasks import TASKS
+def _protocol_eval(ctx: typer.Context, name: str, split: str, methods: list, tiers: list[str] | None):
+    """The evaluation of protocol ``name`` on ``split``, sliced by whichever of --task, --scenes and
+    --episodes were given; any setting the protocol fixes that was given is an error naming it."""
+    from navwm_cli.errors import ConfigError
+    from navwm_cli.evaluation.protocol import get_protocol
 
+    given = {k for k in ctx.params if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
+    fixed = [f"--{k.replace('_', '-')}" for k in PROTOCOL_FIXED if k in given]
+    if fixed:
+        raise ConfigError(f"{', '.join(fixed)}: fixed by --protocol {name}; drop it, or run without --protocol")
+    p = ctx.params
+    return get_protocol(name).evaluation(
+        split, methods, tasks=p["task"] if "task" in given else None, tiers=tiers,
+        scenes=p["scenes"] if "scenes" in given else None, episodes=p["episodes"] if "episodes" in given else None,
+        gifs=p["gifs"] if "gifs" in given else 0)
+
+
+def report_table(result: dict) -> Table:
+    """The report's Table 2 for the terminal: a row per method and cell (task, or task-tier), with
+    SR and SPL and their 95% intervals and seconds per plan step."""
     summary = result["summary"]
-    tasks = [t for t in TASKS if any(t in by for by in summary.values())]
-    table = Table(title="closed-loop navigation")
-    table.add_column("method", no_wrap=True)
-    for t in tasks:
-        for col in ("SR", "SPL", "s/step"):
-            table.add_column(f"{t} {col}", justify="right")
-    for m in result["methods"]:
-        cells = []
-        for t in tasks:
-            s = summary[m].get(t)
-            cells += ["-"] * 3 if s is None else [f"{s['success_rate']:.2f}", f"{s['spl']:.2f}", f"{s['seconds_per_plan']:.2f}"]
-        table.add_row(m, *cells)
-    n = {t: int(max((by[t]["episodes"] for by in summary.values() if t in by), default=0)) for t in tasks}
-    table.caption = "episodes: " + ", ".join(f"{t} {k}" for t, k in n.items())
+    cells = list(dict.fromkeys(k for by in summary.values() for k in by if "/" not in k))
+    table = Table(title="closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else ""))
+    for col in ("cell", "method", "episodes", "SR [95%]", "SPL [95%]", "s/step"):
+        table.add_column(col, justify="left" if col in ("cell", "method") else "right", no_wrap=True)
+    for c in cells:
+        for m in result["methods"]:
+            s = summary[m].get(c)
+            if s is not None:
+                table.add_row(c, m, str(int(s["episodes"])),
+                              f"{s['success_rate']:.2f} [{s['sr_interval'][0]:.2f}, {s['sr_interval'][1]:.2f}]",
+                              f"{s['spl']:.2f} [{s['spl_interval'][0]:.2f}, {s['spl_interval'][1]:.2f}]",
+                              f"{s['seconds_per_plan']:.2f}")
+    return table
+
+
+def paired_rich_table(result: dict) -> Table:
+    """Every method against the reference, per cell: wins / losses, SR difference [95%], McNemar p."""
+    table = Table(title=f"paired against {result['reference']}")
+    for col in ("cell", "method", "episodes", "wins / losses", "SR diff [95%]", "McNemar p"):
+        table.add_column(col, justify="left" if col in ("cell", "method") else "right")
+    for m, by in result["paired"].items():
+        for c, p in by.items():
+            lo, hi = p["sr_difference_interval"]
+            table.add_row(c, m, str(p["episodes"]), f"{p['wins']} / {p['losses']}",
+                          f"{p['sr_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]", f"{p['p_value']:.2g}")
     return table
 
 
@@ -101,20 +143,55 @@ def show_report(result: dict, out_dir: Path, json_: bool) -> None:
         print_json(result)
     else:
         out.print(report_table(result))
+        if result.get("paired"):
+            out.print(paired_rich_table(result))
         out.print(f"report: {out_dir / 'report.md'}  plots: {out_dir / 'plots'}")
 
 
-def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output directories (all shards' records in each).")],
+def report(dirs: Annotated[list[Path], typer.Argument(help="Evaluation output directories (all shards' records in each) or records files (.jsonl, .jsonl.gz, e.g. benchmarks/results/*).")],
            out_dir: Annotated[Optional[Path], typer.Option("-o", "--out", help="Where the merged report goes (default: the only directory given).", show_default=False)] = None,
            plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write a top-down plot per episode.")] = True,
+           reference: Annotated[Optional[str], typer.Option("--reference", help="The method every other is paired against (default: the first world-model row).", show_default=False)] = None,
+           save_records: Annotated[Optional[Path], typer.Option("--save-records", help="Also write the merged records, gzip-compressed and sorted, to this .jsonl.gz (to ship under benchmarks/results/).", show_default=False)] = None,
            json_: JsonOpt = False) -> None:
-    """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene) and
-    write report.md, report.json and plots/."""
+    """Merge every records*.jsonl in DIRS (all shards; several evaluations, e.g. one per scene; or
+    records files named directly) and write report.md, report.json and plots/: SR and SPL with 95%
+    intervals, and every method paired against --reference (wins, losses, exact McNemar p)."""
     from navwm_cli.errors import ConfigError
     from navwm_cli.evaluation.report import build_report
 
     if out_dir is None:
-        if len(dirs) > 1:
-            raise ConfigError(f"{len(dirs)} directories given: say where the merged report goes with --out")
+        if len(dirs) > 1 or dirs[0].is_file():
+            what = f"{len(dirs)} sources given" if len(dirs) > 1 else f"{dirs[0]} is a records file"
+            raise ConfigError(f"{what}: say where the report goes with --out")
         out_dir = dirs[0]
-    show_report(build_report(out_dir, plots=plots, sources=list(dirs)), out_dir, json_)
+    result = build_report(out_dir, plots=plots, sources=list(dirs), reference=reference)
+    if save_records is not None:
+        from navwm_cli.evaluation.records import load_records, write_compressed
+        from navwm_cli.evaluation.report import shippable
+
+        if not save_records.name.endswith(".jsonl.gz"):
+            raise ConfigError(f"--save-records {save_records}: name it FILE.jsonl.gz")
+        write_compressed(shippable([r for d in dirs for r in load_records(d)]), save_records)
+    show_report(result, out_dir, json_)
+
+
+def tables(docs: Annotated[list[Path], typer.Argument(help="Markdown files with generated tables (<!-- navwm-table: RECORDS KIND --> ... <!-- /navwm-table -->).")],
+           check: Annotated[bool, typer.Option("--check", help="Change nothing; exit 1 naming every table that differs from its records.")] = False) -> None:
+    """Rewrite every generated table in DOCS from the records file it names (benchmarks/results/)."""
+    from navwm_cli.errors import DataError
+    from navwm_cli.evaluation.tables import regenerate
+
+    stale = []
+    for doc in docs:
+        if not doc.is_file():
+            raise DataError(f"{doc}: no such document")
+        text, changed = regenerate(doc)
+        stale += [f"{doc}: {label}" for label in changed]
+        if changed and not check:
+            doc.write_text(text, encoding="utf-8")
+    if check and stale:
+        raise DataError("tables differ from their records: " + "; ".join(stale)
+                        + " (run navwm evaluate tables without --check)")
+    out.print(f"{'stale' if check and stale else 'rewritten' if stale else 'up to date'}: "
+              + (", ".join(stale) if stale else ", ".join(str(d) for d in docs)))
