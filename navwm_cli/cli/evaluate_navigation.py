@@ -28,7 +28,7 @@ def navigation(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
     image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options).")] = "lpips",
     point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer).")] = "point",
-    language_scorer: Annotated[str, typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer).")] = "siglip",
+    language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer; default: the weight-free textimage recipe).", show_default=False)] = None,
     samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
     elites: Annotated[int, typer.Option("--elites", help="CEM elites.")] = 5,
     iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = 5,
@@ -56,6 +56,7 @@ def navigation(
     from navwm_cli.evaluation.records import parse_shard
     from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.cem import CEMConfig
+    from navwm_cli.planning.command import WEIGHT_FREE_TEXT_SCORER
     from navwm_cli.planning.mpc import MPCConfig
 
     if protocol is not None:
@@ -65,7 +66,8 @@ def navigation(
             raise ConfigError(f"--{'tier' if tier else 'split'} needs --protocol (tiers and splits are a protocol's)")
         cfg = NavigationEval(
             methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
-            seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer, "language": language_scorer},
+            seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer,
+                                              "language": language_scorer or str(WEIGHT_FREE_TEXT_SCORER)},
             cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
             mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
             max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)

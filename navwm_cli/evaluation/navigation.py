@@ -44,7 +44,9 @@ import numpy as np
 
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
+from navwm_cli.evaluation.gif import gif_frame, goal_for_gif
 from navwm_cli.planning.cem import CEM, CEMConfig
+from navwm_cli.planning.command import WEIGHT_FREE_TEXT_SCORER
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
@@ -122,7 +124,8 @@ class NavigationEval:
     episodes: int = 10  # per scene and task
     seed: int = 0  # the episode lists' seed
     init: str = "anchor"  # CEM initialisation
-    scorers: dict[str, str] = field(default_factory=lambda: {"image": "lpips", "point": "point", "language": "siglip"})
+    scorers: dict[str, str] = field(default_factory=lambda: {"image": "lpips", "point": "point",
+                                                             "language": str(WEIGHT_FREE_TEXT_SCORER)})
     cem: CEMConfig = field(default_factory=CEMConfig)
     mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=4, max_steps=60))
     min_distance: float = 1.0  # geodesic start-goal distance range, metres
@@ -306,9 +309,10 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
             want_gif = (method.kind != "baseline"
                         and gif_counts.get((method.name, episode.task), 0) < cfg.gifs)
 
-            def on_plan(plan: Any, frame: np.ndarray, frames: list[np.ndarray] = frames) -> None:
+            def on_plan(plan: Any, frame: np.ndarray, frames: list[np.ndarray] = frames,
+                        goal: Any = goal_for_gif(episode, env) if want_gif else None) -> None:
                 if len(plan.rgb):
-                    frames.append(np.concatenate([frame, plan.rgb[-1]], axis=1))
+                    frames.append(gif_frame(frame, plan.rgb[-1], goal, step=len(frames) + 1, cost=plan.cost))
 
             t0 = time.perf_counter()
             seed = cfg.seed * 7919 + int(episode.episode_id.rsplit("-", 1)[-1])

@@ -19,7 +19,8 @@ and split they ran, and the report refuses to mix them.
   iCEM trial ran on 5, 6, 8 and 9. That is what a validation split is for.
 - **test**: apartments 40-49, which no training, tuning or published figure has used (30-39 are left
   out as a margin: nothing records whether exploratory runs looked at them).
-- tasks image and point (language joins once its scorer works offline); tiers ``easy`` (1-4 m, 60
+- tasks image, point and language (the weight-free text recipe: the shipped text-image encoder,
+  chosen on validation apartments 5, 6, 8, 9); tiers ``easy`` (1-4 m, 60
   steps: the tier of every earlier table) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
   room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field
 from navwm_cli.errors import ConfigError
 from navwm_cli.evaluation.navigation import Method, NavigationEval, TierSettings
 from navwm_cli.planning.cem import CEMConfig
-from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
+from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
 from navwm_cli.planning.mpc import MPCConfig
 
 SPLITS = ("validation", "test")
@@ -107,13 +108,13 @@ APARTMENTS_V1 = Protocol(
     validation=_apartments(0, 1, 2, 3, 4, 5, 6, 8, 9),
     test=_apartments(*range(40, 50)),
     excluded=_apartments(*range(10, 30), 7, *range(101, 106)),
-    tasks=("image", "point"),
+    tasks=("image", "point", "language"),
     tiers=(TierSettings("easy", 1.0, 4.0, 60), TierSettings("hard", 4.0, 8.0, 160)),
     episodes={"validation": 3, "test": 5},
     seed=0,
     cem=CEMConfig(samples=16, elites=4, iterations=2, init="anchor"),
     execute_steps=4,
-    scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point"},
+    scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
 )
 
 PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (APARTMENTS_V1,)}

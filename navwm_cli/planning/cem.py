@@ -183,7 +183,7 @@ class CEM:
             records.append(IterationRecord(candidates.copy(), waypoints, costs))
             i = int(np.argmin(costs))
             if best is None or costs[i] < best[0] or relative:  # relative costs: the latest batch decides
-                frames = {key: np.array(out[key][i]) for key in PER_CANDIDATE if out.get(key) is not None}  # copies
+                frames = {key: np.asarray(out[key][i]).copy() for key in PER_CANDIDATE if out.get(key) is not None}
                 best = (float(costs[i]), candidates[i].copy(), waypoints[i].copy(), frames)
         assert best is not None  # iterations >= 1
         cost, commands, waypoints_best, frames = best
