@@ -2,8 +2,8 @@
 
 Stages: (1) :func:`collect_scene`: expert trajectories in the default scene, checked; (2)
 :func:`finetune_shipped`: the shipped world model fine-tuned on them; (3) :func:`evaluation`:
-image- and point-goal episodes for the fine-tuned model, its blind control, the warp model, the
-oracle, the shipped goal-network policy (image goals) and the no-model baseline, run by
+image-, point- and language-goal episodes for the fine-tuned model, its blind control, the warp
+model, the oracle, the shipped goal-network policy (image goals) and the no-model baseline, run by
 ``evaluation.navigation.run_navigation``; (4) the report (``evaluation.report.build_report``).
 Each stage resumes where an interrupted demo left it. Like the CLI, this module sits on top of
 training and evaluation and may use both.
@@ -19,7 +19,7 @@ from typing import Any
 #: (full, --quick) sizes of each stage.
 SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
-    "samples": (32, 8), "iterations": (3, 2), "max_steps": (48, 8), "gifs": (1, 0),
+    "samples": (16, 8), "iterations": (2, 2), "elites": (4, 4), "max_steps": (48, 8), "gifs": (1, 0),
 }
 METHODS = ("finetuned={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
 
@@ -82,19 +82,21 @@ def finetune_shipped(demo: Demo, progress: Callable[[int, int, dict[str, float]]
 
 
 def evaluation(demo: Demo) -> Any:
-    """The closed-loop evaluation of stage 3 (a ``NavigationEval``): every method of ``METHODS``,
-    image goals with the weight-free recipe, point goals with ``point``."""
+    """The closed-loop evaluation of stage 3 (a ``NavigationEval``): every method of ``METHODS``, the
+    benchmark protocol's planner (CEM 16 x 2, 4 elites, posterior means) and its scorers: the
+    weight-free image and text recipes, ``point``."""
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method
     from navwm_cli.planning.cem import CEMConfig
-    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
+    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
     from navwm_cli.planning.mpc import MPCConfig
 
     size = demo.size
     return NavigationEval(
-        methods=[parse_method(m.format(run=demo.run_dir)) for m in METHODS], tasks=["image", "point"],
+        methods=[parse_method(m.format(run=demo.run_dir)) for m in METHODS], tasks=["image", "point", "language"],
         scenes=[demo.scene], episodes=size["episodes"], seed=1000,
-        scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point"}, wm_mean=True, gifs=size["gifs"],
-        cem=CEMConfig(samples=size["samples"], iterations=size["iterations"]),
+        scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
+        wm_mean=True, gifs=size["gifs"],
+        cem=CEMConfig(samples=size["samples"], iterations=size["iterations"], elites=size["elites"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 

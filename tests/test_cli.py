@@ -195,11 +195,11 @@ def test_demo_quick(tmp_path):
     assert (demo / "finetune" / "checkpoints" / "latest").exists()
     records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
     assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
-        [(m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point")]
+        [(m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point", "language")]
         + [("policy", "image")])  # the goal-network policy has image goals only
     report = json.loads((demo / "navigation" / "report.json").read_text())
     assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "policy", "baseline"]
-    assert "closed-loop navigation" in r.stdout and "finetuned" in r.stdout
+    assert "closed-loop navigation" in r.stdout and "finetun" in r.stdout and "langua" in r.stdout  # cut to fit
 
 
 def test_an_out_that_is_a_file_gets_one_line_not_a_traceback(tmp_path):

@@ -20,7 +20,7 @@ def demo(
     """Collect a scene, fine-tune the shipped world model on it, and evaluate closed-loop navigation.
 
     Stages: (1) collect expert trajectories in the default scene (apartment-7) and check them;
-    (2) fine-tune the shipped pre-trained world model on them; (3) image-goal and point-goal
+    (2) fine-tune the shipped pre-trained world model on them; (3) image-, point- and language-goal
     episodes for the fine-tuned world model, its blind control (every candidate imagined
     standing still), the weight-free warp model, the oracle, the shipped goal network driving alone
     (image goals) and the no-model baseline; (4) the
@@ -49,7 +49,7 @@ def demo(
 
     nav = evaluation(d)
     total = episode_count(nav)
-    out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image and point goals; "
+    out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image, point and language goals; "
               "world model, its blind control, warp, oracle, the shipped goal-network policy on image goals, "
               "no-model baseline)")
     with progress_bar(info=True) as bar:
