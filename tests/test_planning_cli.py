@@ -74,20 +74,25 @@ def test_plan_errors_are_one_line(tmp_path, capsys):
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    """A random-weights unet3d trained for one step on a 32 px synthetic dataset."""
+def tiny_dataset(root, spacing: float = 0.1):
+    """One 16-frame 32 px RGB-D trajectory at ``root``, ``metric_waypoint_spacing`` = ``spacing``."""
     from navwm_cli.data import format as fmt
 
-    root = tmp_path_factory.mktemp("plan-ckpt")
     rng = np.random.default_rng(0)
     T = 16
     poses = np.stack([np.arange(T) * 0.1, np.zeros(T), np.zeros(T)], axis=1)
     fmt.write_trajectory(root / "ds", "traj_0", rng.integers(0, 255, (T, 32, 32, 3), dtype=np.uint8), poses,
                          rng.uniform(0.5, 3, (T, 32, 32)).astype(np.float32))
-    fmt.DatasetInfo(fps=4.0, metric_waypoint_spacing=0.1, image_size=[32, 32], source="test").write(root / "ds")
+    fmt.DatasetInfo(fps=4.0, metric_waypoint_spacing=spacing, image_size=[32, 32], source="test").write(root / "ds")
     fmt.write_splits(root / "ds", {"train": ["traj_0"], "test": []})
-    train_tiny(root / "ds", root / "run", "train.ckpt_every=1")
+    return root / "ds"
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A random-weights unet3d trained for one step on a 32 px synthetic dataset."""
+    root = tmp_path_factory.mktemp("plan-ckpt")
+    train_tiny(tiny_dataset(root), root / "run", "train.ckpt_every=1")
     return root
 
 
@@ -103,10 +108,58 @@ def test_plan_with_a_tiny_checkpoint_and_an_image_goal(tiny_checkpoint, tmp_path
     code, out_again, _ = navwm_plan([*args, "--json"], capsys)
     again = json.loads(out_again)
     assert again["iterations"] == 2 and len(again["iteration_best_costs"]) == 2
-    assert again["elites"] == 5  # min(5, samples) unless --elites
+    assert again["elites"] == 4  # min(4, samples) unless --elites
+    assert again["mean"] is True  # posterior means by default; --wm-sample samples
     code, out_elites, _ = navwm_plan([*args, "--elites", "2", "--json"], capsys)
     assert code == 0 and json.loads(out_elites)["elites"] == 2
     code, _, err = navwm_plan([*args, "--elites", "7"], capsys)
     assert code != 0 and "elites must be between 1 and samples (6), got 7" in err
     code, out_repeat, _ = navwm_plan([*args, "--json"], capsys)
     assert json.loads(out_repeat)["velocities"] == again["velocities"]  # seeded: the same plan
+
+
+def test_a_model_trained_on_normalised_actions_plans_in_metres(tmp_path, capsys):
+    """data.normalize=true: the checkpoint records its data's metric_waypoint_spacing, load_world_model
+    reads it, and the model is given the planned waypoints divided by it."""
+    from navwm_cli.planning.actions import waypoints_to_actions
+    from navwm_cli.planning.cem import CEM, CEMConfig
+    from navwm_cli.planning.models import load_world_model
+
+    run = train_tiny(tiny_dataset(tmp_path, spacing=0.25), tmp_path / "run", "train.ckpt_every=1",
+                     "data.normalize=true")
+    adapter = load_world_model(run)
+    assert adapter.action_scale == 0.25
+    seen = []
+    imagine = adapter.world_model.imagine
+    adapter.world_model.imagine = lambda context, actions, **kw: seen.append(actions) or imagine(context, actions, **kw)
+    result = CEM(CEMConfig(samples=4, iterations=1)).plan(adapter, np.zeros((32, 32, 3), np.uint8),
+                                                          np.zeros((32, 32, 3), np.float32), LastFrameL2())
+    best = int(np.argmin(result.iterations[0].costs))
+    expected = waypoints_to_actions(result.iterations[0].waypoints[best:best + 1], scale=0.25)[0]  # (L, 4)
+    np.testing.assert_allclose(seen[0][best], expected, atol=1e-5)
+    assert np.abs(seen[0][..., :2]).max() > 1.5 * np.abs(result.iterations[0].waypoints[..., :2]).max()
+    now = tmp_path / "now.png"
+    Image.fromarray(np.full((32, 32, 3), 90, np.uint8)).save(now)
+    code, out, err = navwm_plan(["--checkpoint", str(run), "--image", str(now), "--goal-image", str(now),
+                                 "--scorer", "test-l2", "--samples", "4", "--iterations", "1",
+                                 "--out", str(tmp_path / "o"), "--json"], capsys)
+    assert code == 0 and len(json.loads(out)["waypoints"]) == 11, err
+
+
+def test_plan_with_the_shipped_model_out_of_the_box(tmp_path, capsys):
+    """The README's command: the shipped RGB-D model, an image goal, the default scorer (no weights to
+    download) and search; without --depth, one line saying to pass it."""
+    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER
+
+    now, goal, depth = tmp_path / "now.png", tmp_path / "goal.png", tmp_path / "now.npy"
+    Image.fromarray(np.full((64, 64, 3), 90, np.uint8)).save(now)
+    Image.fromarray(np.full((64, 64, 3), 160, np.uint8)).save(goal)
+    np.save(depth, np.full((64, 64), 2.0, np.float32))
+    args = ["--checkpoint", "shipped", "--image", str(now), "--goal-image", str(goal), "--out", str(tmp_path / "o")]
+    code, _, err = navwm_plan(args, capsys)
+    assert code == 1 and "pass --depth FILE" in err and len(err.strip().splitlines()) == 1, err
+    code, out, err = navwm_plan([*args, "--depth", str(depth), "--json"], capsys)
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["scorer"] == str(WEIGHT_FREE_IMAGE_SCORER)
+    assert (result["samples"], result["iterations"], result["elites"], result["mean"]) == (16, 2, 4, True)

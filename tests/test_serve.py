@@ -48,7 +48,7 @@ def frame(env, size=64) -> np.ndarray:
 def test_an_episode_through_the_server_equals_the_in_process_evaluation(env, task):
     episode = make_episodes(env.spec, task, 1, seed=2, min_geodesic=1.5, max_geodesic=3.0)[0]
     scorer = resolve_scorer(WEIGHT_FREE_IMAGE_SCORER if task == "image" else "point", task)
-    cem = CEM(CEMConfig(samples=8, elites=5, iterations=2))
+    cem = CEM(CEMConfig(samples=8, elites=4, iterations=2))  # the server: min(4, samples) elites
     record, trajectory = run_episode(env, episode, geometric_model("warp", env.robot), scorer, cem,
                                      MPCConfig(execute_steps=4, max_steps=12), seed=5)
     with running_server(config()) as url:
@@ -103,7 +103,8 @@ def test_auth_refusals(client, env):
     info = client.get("/v1/info", headers=auth()).json()
     assert info["model"] == "warp" and info["cem"]["samples"] == 8 and info["unavailable"] == {}
     assert "textimage" in info["scorers"]["text"]  # language goals with the shipped encoder, no downloads
-    assert info["cem"]["elites"] == 5  # min(5, samples) unless --elites
+    assert info["cem"]["elites"] == 4  # min(4, samples) unless --elites (the planner's defaults)
+    assert ServeConfig().samples == 16 and ServeConfig().iterations == 2  # the measured 16 x 2
 
 
 def test_a_good_plan(client, env):
@@ -396,10 +397,10 @@ def test_the_old_session_kept_every_plans_batch():
 def test_a_scorer_named_by_the_user_that_cannot_be_built_stops_the_server(tmp_path):
     with pytest.raises(ServeError, match=r"the text scorer 'siglip:model_path=.*' cannot be built"):
         create_app(config(scorers={"text": f"siglip:model_path={tmp_path / 'missing'}"}))
-    import navwm_cli.serve.app as serve_app
+    import navwm_cli.planning.command as command
 
     with pytest.MonkeyPatch.context() as mp:  # a default scorer that cannot be built: its goal kind is unavailable
-        mp.setitem(serve_app.DEFAULT_SERVE_SCORERS, "text", f"siglip:model_path={tmp_path / 'missing'}")
+        mp.setitem(command.DEFAULT_SCORERS, "text", f"siglip:model_path={tmp_path / 'missing'}")
         planner = Planner(config())
     assert "text" in planner.unavailable and "text" not in planner.scorers
     from starlette.testclient import TestClient

@@ -10,6 +10,8 @@ from rich.table import Table
 
 from navwm_cli.cli.options import JsonOpt, OutOpt
 from navwm_cli.cli.render import out, print_json, progress_bar
+from navwm_cli.planning.command import DEFAULT_SCORERS
+from navwm_cli.planning.defaults import PLANNER
 
 # Settings a protocol fixes: with --protocol, giving any of them is an error, not silently ignored.
 PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_scorer", "samples", "elites",
@@ -26,19 +28,19 @@ def navigation(
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per scene and task.")] = 10,
     planner: Annotated[str, typer.Option("--planner", help="CEM initialisation: anchor or random.")] = "anchor",
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
-    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options).")] = "lpips",
-    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer).")] = "point",
+    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options; default: the weight-free recipe).")] = DEFAULT_SCORERS["image"],
+    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer).")] = DEFAULT_SCORERS["point"],
     language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer; default: the weight-free textimage recipe).", show_default=False)] = None,
-    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
-    elites: Annotated[int, typer.Option("--elites", help="CEM elites.")] = 5,
-    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = 5,
-    execute: Annotated[int, typer.Option("--execute", help="Commands driven per plan step before re-planning.")] = 4,
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = PLANNER.samples,
+    elites: Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min({PLANNER.elites}, samples)).", show_default=False)] = None,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = PLANNER.iterations,
+    execute: Annotated[int, typer.Option("--execute", help="Commands driven per plan step before re-planning.")] = PLANNER.execute_steps,
     max_steps: Annotated[int, typer.Option("--max-steps", help="Step budget per episode (4 steps = 1 s).")] = 60,
     min_distance: Annotated[float, typer.Option("--min-distance", help="Shortest geodesic start-goal distance, m.")] = 1.0,
     max_distance: Annotated[float, typer.Option("--max-distance", help="Longest geodesic start-goal distance, m.")] = 4.0,
     topomap_distance: Annotated[float, typer.Option("--topomap-distance", help="Image routes longer than this (m) use a topological memory.")] = 2.5,
     wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
-    wm_mean: Annotated[bool, typer.Option("--wm-mean", help="World models imagine their posterior mean (one pass, t = 0) instead of a sample.")] = False,
+    wm_mean: Annotated[bool, typer.Option("--wm-mean/--wm-sample", help="World models imagine their posterior mean (one pass, t = 0) or a sample.")] = PLANNER.wm_mean,
     gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
     protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it.", show_default=False)] = None,
     split: Annotated[str, typer.Option("--split", help="The protocol's split: validation (tune here) or test (report here).")] = "validation",
@@ -55,8 +57,6 @@ def navigation(
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method, run_navigation
     from navwm_cli.evaluation.records import parse_shard
     from navwm_cli.evaluation.report import build_report
-    from navwm_cli.planning.cem import CEMConfig
-    from navwm_cli.planning.command import WEIGHT_FREE_TEXT_SCORER
     from navwm_cli.planning.mpc import MPCConfig
 
     if protocol is not None:
@@ -67,8 +67,8 @@ def navigation(
         cfg = NavigationEval(
             methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
             seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer,
-                                              "language": language_scorer or str(WEIGHT_FREE_TEXT_SCORER)},
-            cem=CEMConfig(samples=samples, elites=elites, iterations=iterations, init=planner),
+                                              "language": language_scorer or DEFAULT_SCORERS["text"]},
+            cem=PLANNER.cem(samples, iterations, elites, init=planner),
             mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
             max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
     part = parse_shard(shard)

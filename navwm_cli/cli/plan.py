@@ -9,6 +9,7 @@ import typer
 
 from navwm_cli.cli.options import JsonOpt, OutOpt
 from navwm_cli.cli.render import err, out, print_json
+from navwm_cli.planning.defaults import PLANNER
 
 
 def plan(
@@ -19,11 +20,12 @@ def plan(
     goal_image: Annotated[Optional[Path], typer.Option("--goal-image", help="Goal frame.", show_default=False)] = None,
     goal_text: Annotated[Optional[str], typer.Option("--goal-text", help="Goal instruction, e.g. 'go to the red sofa'.", show_default=False)] = None,
     goal_point: Annotated[Optional[str], typer.Option("--goal-point", help="Goal 'x,y' metres from the robot (x forward, y left).", show_default=False)] = None,
-    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default: lpips / the weight-free textimage recipe / point by goal kind; navwm plugins lists the options).", show_default=False)] = None,
+    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default by goal kind: the weight-free image recipe 'latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen', the weight-free textimage recipe, point; navwm plugins lists the options).", show_default=False)] = None,
     init: Annotated[str, typer.Option("--init", help="CEM initialisation: anchor or random.")] = "anchor",
-    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
-    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 5,
-    elites: Annotated[Optional[int], typer.Option("--elites", help="CEM elites (default: min(5, samples)).", show_default=False)] = None,
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = PLANNER.samples,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = PLANNER.iterations,
+    elites: Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min({PLANNER.elites}, samples)).", show_default=False)] = None,
+    wm_mean: Annotated[bool, typer.Option("--wm-mean/--wm-sample", help="The world model imagines its posterior mean (one pass) or a sample.")] = PLANNER.wm_mean,
     scene: Annotated[Optional[str], typer.Option("--scene", help="With --checkpoint oracle: the scene, e.g. apartment-7.", show_default=False)] = None,
     pose: Annotated[Optional[str], typer.Option("--pose", help="With --checkpoint oracle: the robot's pose 'x,y,yaw'.", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed")] = 0,
@@ -35,7 +37,7 @@ def plan(
     with err.status(f"navwm plan: loading {checkpoint} and planning (CEM {samples} x {iterations})..."):
         result = plan_from_files(checkpoint, out_dir, image=image, goal_image=goal_image, goal_text=goal_text,
                                  goal_point=goal_point, scorer_id=scorer, seed=seed, init=init, scene=scene, pose=pose,
-                                 samples=samples, iterations=iterations, elites=elites, depth_file=depth)
+                                 samples=samples, iterations=iterations, elites=elites, depth_file=depth, mean=wm_mean)
     if json_:
         print_json(result)
         return

@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from navwm_cli.cli.render import out
+from navwm_cli.planning.defaults import PLANNER
 
 
 def serve(
@@ -36,12 +37,12 @@ def serve(
                                                 "body (408 after).")] = 30.0,
     micro_batch: Annotated[bool, typer.Option("--micro-batch", help="Merge concurrent plans' world-model calls "
                                               "into one batch (with --workers > 1).")] = False,
-    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = 32,
-    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = 3,
-    elites: Annotated[Optional[int], typer.Option("--elites", help="CEM elites (default: min(5, samples)).",
-                                                  show_default=False)] = None,
+    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = PLANNER.samples,
+    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = PLANNER.iterations,
+    elites: Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min({PLANNER.elites}, "
+                                                  "samples)).", show_default=False)] = None,
     execute_steps: Annotated[int, typer.Option("--execute-steps", help="Commands a robot drives per plan "
-                                               "(the warm start shifts by this).")] = 4,
+                                               "(the warm start shifts by this).")] = PLANNER.execute_steps,
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
                                                         "(default: the weight-free recipe).")] = None,
     scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "

@@ -43,10 +43,11 @@ from typing import Any
 import numpy as np
 
 from navwm_cli.errors import ConfigError, DataError
-from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
 from navwm_cli.evaluation.gif import gif_frame, goal_for_gif
+from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
 from navwm_cli.planning.cem import CEM, CEMConfig
-from navwm_cli.planning.command import WEIGHT_FREE_TEXT_SCORER
+from navwm_cli.planning.command import DEFAULT_SCORERS
+from navwm_cli.planning.defaults import PLANNER
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
@@ -124,17 +125,17 @@ class NavigationEval:
     episodes: int = 10  # per scene and task
     seed: int = 0  # the episode lists' seed
     init: str = "anchor"  # CEM initialisation
-    scorers: dict[str, str] = field(default_factory=lambda: {"image": "lpips", "point": "point",
-                                                             "language": str(WEIGHT_FREE_TEXT_SCORER)})
-    cem: CEMConfig = field(default_factory=CEMConfig)
-    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=4, max_steps=60))
+    scorers: dict[str, str] = field(default_factory=lambda: {"image": DEFAULT_SCORERS["image"], "point": "point",
+                                                             "language": DEFAULT_SCORERS["text"]})
+    cem: CEMConfig = field(default_factory=PLANNER.cem)
+    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=PLANNER.execute_steps, max_steps=60))
     min_distance: float = 1.0  # geodesic start-goal distance range, metres
     max_distance: float = 4.0
     topomap_distance: float = 2.5  # image routes longer than this use a topological memory
     topomap_every: int = 4  # traversal frames per map node
     image_size: int = 64  # frames rendered for the oracle and baselines (world models bring their own)
     wm_steps: int = 1  # shortcut sampling steps of world-model methods
-    wm_mean: bool = False  # world models imagine their posterior mean instead of a sample
+    wm_mean: bool = PLANNER.wm_mean  # world models imagine their posterior mean instead of a sample
     gifs: int = 0  # episodes per method and task recorded as GIFs (real view | imagined best future)
     tiers: list[TierSettings] = field(default_factory=list)  # empty: one range, min/max_distance and mpc.max_steps
     protocol: str | None = None  # the benchmark protocol these settings are (e.g. apartments-v1), recorded per episode

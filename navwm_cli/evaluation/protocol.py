@@ -25,7 +25,8 @@ and split they ran, and the report refuses to mix them.
   room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
-  image recipe, the ``point`` scorer, posterior means, one shortcut step.
+  image recipe, the ``point`` scorer, posterior means, one shortcut step: the planner's defaults
+  (:data:`navwm_cli.planning.defaults.PLANNER`, and the default scorers), which a test pins here.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ from dataclasses import dataclass, field
 from navwm_cli.errors import ConfigError
 from navwm_cli.evaluation.navigation import Method, NavigationEval, TierSettings
 from navwm_cli.planning.cem import CEMConfig
-from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
+from navwm_cli.planning.command import DEFAULT_SCORERS
+from navwm_cli.planning.defaults import PLANNER
 from navwm_cli.planning.mpc import MPCConfig
 
 SPLITS = ("validation", "test")
@@ -112,9 +114,10 @@ APARTMENTS_V1 = Protocol(
     tiers=(TierSettings("easy", 1.0, 4.0, 60), TierSettings("hard", 4.0, 8.0, 160)),
     episodes={"validation": 3, "test": 5},
     seed=0,
-    cem=CEMConfig(samples=16, elites=4, iterations=2, init="anchor"),
-    execute_steps=4,
-    scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
+    cem=PLANNER.cem(init="anchor"),  # 16 x 2, 4 elites (navwm_cli/planning/defaults.py; pinned by a test)
+    execute_steps=PLANNER.execute_steps,
+    scorers={"image": DEFAULT_SCORERS["image"], "point": DEFAULT_SCORERS["point"], "language": DEFAULT_SCORERS["text"]},
+    wm_mean=PLANNER.wm_mean,
 )
 
 PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (APARTMENTS_V1,)}

@@ -11,7 +11,8 @@ from PIL import Image
 
 from navwm_cli.data import format as fmt
 from navwm_cli.planning.actions import PlanningError
-from navwm_cli.planning.cem import CEM, CEMConfig
+from navwm_cli.planning.cem import CEM
+from navwm_cli.planning.defaults import PLANNER
 from navwm_cli.planning.plot import plan_picture
 from navwm_cli.scoring.base import GoalScorer
 from navwm_cli.scoring.spec import ScorerSpec, TermSpec, build_scorer
@@ -28,8 +29,9 @@ WEIGHT_FREE_IMAGE_SCORER = ScorerSpec((TermSpec("latent-l2", options={"pool": 8}
 #: validation apartments 5, 6, 8, 9 over the last frame alone (docs/results.md).
 WEIGHT_FREE_TEXT_SCORER = ScorerSpec((TermSpec("textimage", options={"frames": "min"}), TermSpec("clearance", 0.4),
                                       TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
-#: The scorer of each goal kind when none is named.
-DEFAULT_SCORERS = {"image": "lpips", "text": str(WEIGHT_FREE_TEXT_SCORER), "point": "point"}
+#: The scorer of each goal kind when none is named (plan, evaluate navigation, serve): the weight-free
+#: recipes, so every goal kind plans with what navwm ships (``lpips`` needs weights it does not ship).
+DEFAULT_SCORERS = {"image": str(WEIGHT_FREE_IMAGE_SCORER), "text": str(WEIGHT_FREE_TEXT_SCORER), "point": "point"}
 
 
 def resolve_scorer(spec: str | ScorerSpec | None, goal_kind: str) -> GoalScorer:
@@ -62,11 +64,13 @@ def load_image(path: Path, size: int, option: str) -> np.ndarray:
 def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,
                     goal_text: str | None = None, goal_point: str | None = None, scorer_id: str | None = None,
                     seed: int = 0, init: str = "anchor", scene: str | None = None, pose: str | None = None,
-                    samples: int = 32, iterations: int = 5, depth_file: Path | None = None,
-                    elites: int | None = None) -> dict[str, Any]:
+                    samples: int = PLANNER.samples, iterations: int = PLANNER.iterations,
+                    depth_file: Path | None = None, elites: int | None = None,
+                    mean: bool = PLANNER.wm_mean) -> dict[str, Any]:
     """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``.
 
-    ``elites`` defaults to min(5, samples).
+    ``elites`` defaults to min(4, samples) (:data:`~navwm_cli.planning.defaults.PLANNER`); ``mean``
+    plans on the world model's posterior mean.
     """
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
@@ -95,19 +99,23 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
 
         if image is None:
             raise PlanningError("give --image (the current frame) with a world-model --checkpoint")
-        model = load_world_model(checkpoint)
+        model = load_world_model(checkpoint, mean=mean)
+        if depth_file is None and getattr(model.world_model, "geometric_prior", False):
+            raise PlanningError(f"--checkpoint {checkpoint}: this model reprojects the current frame through its "
+                                "depth; pass --depth FILE (the frame's depth in metres, .npy or .npz)")
         current = load_image(image, model.image_size, "--image")
         if depth_file is not None:
             depth = fmt.load_depth_file(depth_file, model.image_size, "--depth ")
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
-    cem = CEM(CEMConfig(samples=samples, elites=elites, iterations=iterations, init=init, seed=seed))  # type: ignore[arg-type]
+    cem = CEM(PLANNER.cem(samples, iterations, elites, init=init, seed=seed))
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
     Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)
     info = {**result.to_dict(), "scorer": scorer.scorer_id, "goal_kind": kind, "init": init, "seed": seed,
-            "samples": samples, "elites": cem.config.elites, "iterations": iterations, "picture": str(picture)}
+            "samples": samples, "elites": cem.config.elites, "iterations": iterations, "mean": mean,
+            "picture": str(picture)}
     (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
     return info

@@ -62,8 +62,11 @@ class WorldModelAdapter:
     def __init__(self, world_model: Any, steps: int = 1, action_scale: float | None = None, mean: bool = False) -> None:
         cfg = world_model.cfg
         if cfg.data.normalize and action_scale is None:
-            raise PlanningError("this world model was trained with data.normalize=true; give action_scale "
-                                "(the training data's metric_waypoint_spacing) so planned waypoints match")
+            raise PlanningError("this world model was trained with data.normalize=true and records no action_scale "
+                                "(its datasets' metric_waypoint_spacing differ, or it predates recording it); "
+                                "give action_scale, the metres per action unit, so planned waypoints match")
+        if action_scale is not None and not action_scale > 0:
+            raise PlanningError(f"action_scale must be > 0 metres per action unit, got {action_scale}")
         # Random-offset models are queried at offsets 1..L, i.e. one frame per control step.
         stride = cfg.data.stride if cfg.data.sampling == "uniform" else 1
         self.world_model = world_model
@@ -110,12 +113,16 @@ def load_world_model(checkpoint: Any, device: str = "cpu", steps: int = 1,
                      action_scale: float | None = None, mean: bool = False, blind: bool = False) -> WorldModelAdapter:
     """A checkpoint (or run directory, or ``shipped``) loaded and wrapped for planning.
 
-    ``blind`` gives its blind control (:class:`~navwm_cli.world.controls.BlindWorldModel`).
+    ``action_scale`` defaults to the one the checkpoint records (a model trained with
+    ``data.normalize``: its data's ``metric_waypoint_spacing``). ``blind`` gives its blind control
+    (:class:`~navwm_cli.world.controls.BlindWorldModel`).
     """
     from navwm_cli.world.controls import BlindWorldModel
     from navwm_cli.world.model import WorldModel
 
     wm: Any = WorldModel.from_checkpoint(checkpoint, device=device)
+    if action_scale is None:
+        action_scale = wm.action_scale
     if blind:
         wm = BlindWorldModel(wm)
     return WorldModelAdapter(wm, steps=steps, action_scale=action_scale, mean=mean)

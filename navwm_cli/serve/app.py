@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from navwm_cli.errors import NavwmError
+from navwm_cli.planning.defaults import PLANNER
 from navwm_cli.serve.protocol import (
     GOAL_KINDS,
     MAX_MESSAGE_PIXELS,
@@ -65,10 +66,6 @@ from navwm_cli.serve.protocol import (
 
 logger = logging.getLogger("navwm.serve")
 
-#: The scorer each goal kind gets when none is named: the weight-free recipes for images and text
-#: (no LPIPS or SigLIP weights needed: navwm's own text-image encoder ships) and the point scorer.
-#: A scorer named on the command line must build, or the server does not start.
-DEFAULT_SERVE_SCORERS: dict[str, Any] = {"image": None, "text": None, "point": "point"}
 
 
 class ServeError(NavwmError):
@@ -80,10 +77,10 @@ class ServeConfig:
     checkpoint: str = "shipped"  # a checkpoint, exported directory, "warp", or "oracle" (with scene)
     scene: str | None = None  # the embedded scene the oracle renders
     scorers: dict[str, str | None] = field(default_factory=dict)  # a spec per goal kind the user named
-    samples: int = 32
-    iterations: int = 3
-    elites: int | None = None  # None: min(5, samples)
-    execute_steps: int = 4
+    samples: int = PLANNER.samples  # the planner's defaults (navwm_cli/planning/defaults.py)
+    iterations: int = PLANNER.iterations
+    elites: int | None = None  # None: min(PLANNER.elites, samples)
+    execute_steps: int = PLANNER.execute_steps
     workers: int = 1  # plans running at once (threads)
     queue: int = 8  # plans waiting beyond the running ones before 429
     timeout_s: float = 30.0  # a plan slower than this answers 503
@@ -149,13 +146,12 @@ class Planner:
     """The loaded model and scorer prototypes (the objects that hold weights), and the work of every request."""
 
     def __init__(self, config: ServeConfig) -> None:
-        from navwm_cli.planning.cem import CEM, CEMConfig
+        from navwm_cli.planning.cem import CEM
 
         self.config = config
         self.env: Any = None
         self.model = self._load_model(config)
-        self.cem_config = CEMConfig(samples=config.samples, elites=config.elites,
-                                    iterations=config.iterations)
+        self.cem_config = PLANNER.cem(config.samples, config.iterations, config.elites)
         self.cem = CEM(self.cem_config)
         self.batcher = None
         if config.micro_batch and self._learned:
@@ -192,11 +188,12 @@ class Planner:
 
     def _build_scorer(self, kind: str) -> None:
         """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
-        from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER, resolve_scorer
+        from navwm_cli.planning.command import DEFAULT_SCORERS, resolve_scorer
 
+        # The default scorer of a goal kind (the weight-free recipes, point) may fail to build (a
+        # plugin's missing weights); a scorer named on the command line must build, or no start.
         named = self.config.scorers.get(kind)
-        spec = named or DEFAULT_SERVE_SCORERS[kind] or {"image": WEIGHT_FREE_IMAGE_SCORER,
-                                                        "text": WEIGHT_FREE_TEXT_SCORER}[kind]
+        spec = named or DEFAULT_SCORERS[kind]
         try:
             scorer = resolve_scorer(spec, kind)
             if kind in ("image", "text"):  # load the weights now: encode a goal once

@@ -288,9 +288,18 @@ class WorldModelTask:
             out["probe_warp_psnr"] = batch["warp_psnr"]
         return out
 
+    def action_scale(self) -> float | None:
+        """Metres per action unit, for the planner: with ``data.normalize`` the training datasets'
+        ``metric_waypoint_spacing`` (positions were divided by it), else None (metres). None too when
+        the datasets disagree on it: then no one scale turns planned metres into the model's units."""
+        if not self.cfg.data.normalize:
+            return None
+        spacings = {float(fmt.DatasetInfo.read(r).metric_waypoint_spacing) for r in self.roots}
+        return spacings.pop() if len(spacings) == 1 else None
+
     def checkpoint_config(self) -> dict[str, Any]:
         return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict(),
-                "datasets": [str(r) for r in self.roots]}
+                "datasets": [str(r) for r in self.roots], "action_scale": self.action_scale()}
 
 
 def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,

@@ -63,8 +63,12 @@ def _noise(shape: tuple[int, ...], generator: Noise, device: torch.device) -> to
 class WorldModel:
     """A trained world model: ``imagine(context frames, actions) -> future frames``."""
 
-    def __init__(self, model: torch.nn.Module, codec: Codec, cfg: Config, device: torch.device | str = "cpu") -> None:
+    def __init__(self, model: torch.nn.Module, codec: Codec, cfg: Config, device: torch.device | str = "cpu",
+                 action_scale: float | None = None) -> None:
         self.device = torch.device(device)
+        # Metres per action unit when trained with data.normalize (the data's metric_waypoint_spacing;
+        # checkpoint config "action_scale"); None: actions in metres, or not recorded.
+        self.action_scale = action_scale
         self.model = model.to(self.device).eval()
         self.codec = codec.to(self.device)
         self.cfg = cfg
@@ -90,10 +94,10 @@ class WorldModel:
         if ck.config.get("graph"):  # an exported TorchScript / ONNX graph of the network (world/graph.py)
             from navwm_cli.world.graph import load_graph
 
-            return cls(load_graph(ck.path, ck.config), codec, cfg, device)
+            return cls(load_graph(ck.path, ck.config), codec, cfg, device, ck.config.get("action_scale"))
         model = build_model(ck.config["model"])
         load_weights_into(model, ck.weights(ema=ema), ck.path)
-        return cls(model, codec, cfg, device)
+        return cls(model, codec, cfg, device, ck.config.get("action_scale"))
 
     @property
     def image_size(self) -> int:
