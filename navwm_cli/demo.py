@@ -19,7 +19,7 @@ from typing import Any
 #: (full, --quick) sizes of each stage.
 SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
-    "samples": (16, 8), "iterations": (2, 2), "elites": (4, 4), "max_steps": (48, 8), "gifs": (1, 0),
+    "samples": (None, 8), "iterations": (None, 2), "max_steps": (48, 8), "gifs": (1, 0),  # None: PLANNER's
 }
 METHODS = ("finetuned={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
 
@@ -83,11 +83,11 @@ def finetune_shipped(demo: Demo, progress: Callable[[int, int, dict[str, float]]
 
 def evaluation(demo: Demo) -> Any:
     """The closed-loop evaluation of stage 3 (a ``NavigationEval``): every method of ``METHODS``, the
-    benchmark protocol's planner (CEM 16 x 2, 4 elites, posterior means) and its scorers: the
+    default planner (``planning.defaults.PLANNER``: CEM 16 x 2, 4 elites, posterior means) and the protocol's scorers: the
     weight-free image and text recipes, ``point``."""
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method
-    from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
+    from navwm_cli.planning.defaults import PLANNER
     from navwm_cli.planning.mpc import MPCConfig
 
     size = demo.size
@@ -96,7 +96,7 @@ def evaluation(demo: Demo) -> Any:
         scenes=[demo.scene], episodes=size["episodes"], seed=1000,
         scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
         wm_mean=True, gifs=size["gifs"],
-        cem=CEMConfig(samples=size["samples"], iterations=size["iterations"], elites=size["elites"]),
+        cem=PLANNER.cem(samples=size["samples"], iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 

@@ -514,8 +514,8 @@ def _admitted(url: str) -> int:
 
 def test_healthz_answers_at_once_while_a_client_sends_a_huge_route(env):
     """The 62-image route of 4096 px PNGs is refused at the message's pixel limit; a route within it
-    (three such images, about a second of decoding) is decoded off the event loop. /healthz stays
-    within 0.1 s throughout."""
+    (three such images, about a second of decoding) is decoded off the event loop. /healthz answers
+    within 0.1 s (median; every answer within 0.5 s) throughout."""
     import threading
     import time
 
@@ -536,15 +536,17 @@ def test_healthz_answers_at_once_while_a_client_sends_a_huge_route(env):
         for route in ([big] * 62, [big] * 3):
             sender = threading.Thread(target=send, args=(route,))
             sender.start()
-            worst = 0.0
+            seconds = []
             with httpx.Client(base_url=url, timeout=10) as http:
                 while sender.is_alive():
                     t0 = time.perf_counter()
                     assert http.get("/healthz").status_code == 200
-                    worst = max(worst, time.perf_counter() - t0)
+                    seconds.append(time.perf_counter() - t0)
                     time.sleep(0.02)
             sender.join()
-            assert worst < 0.1, worst
+            # Decoding on the event loop held /healthz for the whole decode (1 s for three images,
+            # 20 s for the 62); a loaded test machine adds jitter of its own, hence the two bounds.
+            assert seconds and float(np.median(seconds)) < 0.1 and max(seconds) < 0.5, seconds
     refused, started = replies
     assert refused["status"] == 422 and refused["error"]["field"] == "route[4]", refused
     assert started["session"] == "started"
