@@ -15,8 +15,8 @@ from tests.helpers import imagination
 
 
 def test_scorers_export():
-    assert [c.scorer_id for c in SCORERS] == ["lpips", "latent-l2", "distance", "point"]
-    assert [c.goal_kind for c in SCORERS] == ["image", "image", "image", "point"]
+    assert [c.scorer_id for c in SCORERS] == ["lpips", "latent-l2", "distance", "point", "textimage"]
+    assert [c.goal_kind for c in SCORERS] == ["image", "image", "image", "point", "text"]
 
 
 # ---------------------------------------------------------------- latent-l2
