@@ -599,3 +599,8 @@ def test_a_client_that_disconnects_mid_body_is_one_log_line(caplog):
         assert httpx.get(url + "/healthz", timeout=5).status_code == 200
     assert not [r for r in caplog.records if r.levelno >= logging.ERROR], caplog.text
     assert sum("disconnected" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_served_world_model_plans_on_its_posterior_mean_by_default():
+    assert Planner(config(checkpoint="shipped")).info()["wm_mean"] is True
+    assert Planner(config(checkpoint="shipped", wm_mean=False)).info()["wm_mean"] is False

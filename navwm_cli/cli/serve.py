@@ -43,6 +43,8 @@ def serve(
                                                   "samples)).", show_default=False)] = None,
     execute_steps: Annotated[int, typer.Option("--execute-steps", help="Commands a robot drives per plan "
                                                "(the warm start shifts by this).")] = PLANNER.execute_steps,
+    wm_mean: Annotated[bool, typer.Option("--wm-mean/--wm-sample", help="A learned world model imagines its "
+                                          "posterior mean (one pass) or a sample.")] = PLANNER.wm_mean,
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
                                                         "(default: the weight-free recipe).")] = None,
     scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "
@@ -73,6 +75,7 @@ def serve(
                          max_message_pixels=max_message_pixels, header_timeout_s=header_timeout,
                          body_timeout_s=body_timeout,
                          micro_batch=micro_batch, samples=samples, iterations=iterations, elites=elites, execute_steps=execute_steps,
+                         wm_mean=wm_mean,
                          scorers={k: v for k, v in (("image", scorer_image), ("text", scorer_text),
                                                      ("point", scorer_point)) if v})
     config.check()

@@ -81,6 +81,7 @@ class ServeConfig:
     iterations: int = PLANNER.iterations
     elites: int | None = None  # None: min(PLANNER.elites, samples)
     execute_steps: int = PLANNER.execute_steps
+    wm_mean: bool = PLANNER.wm_mean  # a learned world model imagines its posterior mean (else a sample)
     workers: int = 1  # plans running at once (threads)
     queue: int = 8  # plans waiting beyond the running ones before 429
     timeout_s: float = 30.0  # a plan slower than this answers 503
@@ -184,7 +185,7 @@ class Planner:
             from navwm_cli.config import RobotSection as RobotConfig
 
             return geometric_model(config.checkpoint, RobotConfig())
-        return load_world_model(config.checkpoint)
+        return load_world_model(config.checkpoint, mean=config.wm_mean)
 
     def _build_scorer(self, kind: str) -> None:
         """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
@@ -230,6 +231,7 @@ class Planner:
                 "scorers": dict(self.specs),
                 "unavailable": self.unavailable, "cem": asdict(self.cem_config),
                 "execute_steps": self.config.execute_steps, "micro_batch": self.batcher is not None,
+                "wm_mean": bool(getattr(self.model, "mean", False)),
                 "limits": self.config.limits,
                 "versions": {"navwm": getattr(navwm_cli, "__version__", "?"), "torch": torch.__version__,
                              "numpy": np.__version__}}
