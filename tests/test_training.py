@@ -249,6 +249,7 @@ dist.all_gather(both, flat)
 # Each rank writes its own file: two processes printing to one pipe can lose or merge lines under load.
 with open(f"{RUN}/result-{dist.get_rank()}.txt", "w") as f:
     f.write(f"RESULT {dist.get_rank()} {seen[0][0]} {seen[0][1]} {float((both[0] - both[1]).abs().max())} {res['steps']}")
+dist.barrier()  # both ranks are done before either tears gloo down (a rank leaving early can abort the other)
 dist.destroy_process_group()
 """
 
