@@ -63,8 +63,7 @@ def train(
     with err.status("navwm language: collecting views (once per run)..."):
         check = probe([goal_views(s, seed=seed) for s in probes]) if probes else None
         task = prepare(run_dir, names, probes, per_scene, seed, world_model or None, imagined if world_model else 0,
-                       model, imagine=imagine, probe=check)
-    task.batch_size = cfg.train.batch_size
+                       model, cfg.train.batch_size, imagine=imagine, probe=check)
     train_with_progress(task, run_dir, cfg, json_)
 
 

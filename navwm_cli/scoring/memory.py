@@ -227,7 +227,7 @@ class VisitMemory:
     def density(self, xy: Any) -> np.ndarray:
         """(N,) sum over remembered visits of exp(-d^2 / (2 radius^2)) at points ``xy`` (N, 2)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        visits = self.visits
+        visits = self._xy[: min(self._added, self.capacity)]  # the sum does not need them in order
         if not len(visits):
             return np.zeros(len(xy))
         d2 = ((xy[:, None, :] - visits[None]) ** 2).sum(axis=-1)  # (N, V)

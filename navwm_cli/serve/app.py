@@ -295,7 +295,7 @@ class Planner:
 
     def plan_request(self, raw: bytes, waited: Timer) -> dict[str, Any]:
         """``POST /v1/plan``: a body -> the plan's reply."""
-        waited.stop()
+        waited.mark_started()
         body = self._message(raw, "body")
         size, budget = self.image_size, PixelBudget(self.config.max_message_pixels)
         observation = decode_observation(body.get("observation"), size, budget=budget)
@@ -308,7 +308,7 @@ class Planner:
 
     def session_message(self, robot: RobotSession, text: str, waited: Timer) -> dict[str, Any]:
         """One WebSocket message of ``robot``'s session -> its reply (the session started, or a plan)."""
-        waited.stop()
+        waited.mark_started()
         message = self._message(text, "message")
         size, budget = self.image_size, PixelBudget(self.config.max_message_pixels)
         with robot.lock:  # a timed-out plan of this robot may still be running
@@ -331,7 +331,8 @@ class Timer:
     def __init__(self) -> None:
         self.start, self.started = time.perf_counter(), None
 
-    def stop(self) -> None:
+    def mark_started(self) -> None:
+        """The request's worker starts on it."""
         self.started = time.perf_counter()
 
     def seconds(self) -> dict[str, float]:

@@ -28,6 +28,7 @@ import numpy as np
 
 from navwm_cli.errors import SimError
 from navwm_cli.sim.scene import FURNITURE, PALETTE, ROOM_ORDER, ApartmentSpec
+from navwm_cli.sim.tasks import INSTRUCTIONS
 
 #: Nearer than this (median depth of its pixels, metres) an object is "near": within reach of a
 #: language goal's 1 m success radius once the robot drives up to it.
@@ -96,12 +97,8 @@ class Query:
 
 
 # Templates: {name} is "colour class" (or the class alone, or the colour + "thing"), {room} the room.
-GOAL_TEMPLATES = (  # instructions: the goal is the object near and large in view
-    "go to the {name} in the {room}", "find the {name}", "navigate to the {name}",
-    "walk over to the {name} in the {room}", "head to the {room} and stop by the {name}",
-    "the {name} is in the {room}. go there", "take me to the {name}", "go to the {name}",
-    "drive up to the {name}", "stop next to the {name}",
-)
+# Instructions: the goal is the object near and large in view; the episodes' own first.
+GOAL_TEMPLATES = (*INSTRUCTIONS, "go to the {name}", "drive up to the {name}", "stop next to the {name}")
 NEAR_TEMPLATES = ("a {name} close by", "right in front of the {name}", "the {name} up close",
                   "the {name} nearby in the {room}")
 FAR_TEMPLATES = ("a {name} in the distance", "the {name} far away", "the {name} across the {room}")
@@ -156,18 +153,6 @@ def instruction(template: str, colour: str, cls: str, room: str) -> str:
 def tokens(text: str) -> list[str]:
     """Lower-case words, punctuation dropped (the text tower's input)."""
     return "".join(c if c.isalnum() or c == " " else " " for c in text.lower()).split()
-
-
-def object_instructions(spec: ApartmentSpec, templates: tuple[str, ...] = GOAL_TEMPLATES,
-                        rng: np.random.Generator | None = None) -> list[dict[str, Any]]:
-    """One instruction per object of the apartment (a template drawn per object)."""
-    rng = rng or np.random.default_rng(0)
-    out = []
-    for i, obj in enumerate(spec.objects):
-        t = templates[int(rng.integers(len(templates)))]
-        out.append({"index": i, "text": instruction(t, obj.colour, obj.cls, obj.room),
-                    "held_out": (obj.colour, obj.cls) in HELD_OUT_PAIRS})
-    return out
 
 
 # Views: frames and what each shows, collected from the embedded apartments.

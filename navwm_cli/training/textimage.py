@@ -75,6 +75,7 @@ class TextImageTask:
         self.views, self.keep = views, np.array(keep)
         self.batch_size, self.seed = int(batch_size), int(seed)
         self._probe = probe
+        self._model_config = self.build_model().config.to_dict()
 
     def build_model(self) -> torch.nn.Module:
         return build_textimage(self.settings["model"], list(VOCABULARY))
@@ -105,8 +106,6 @@ class TextImageTask:
         return (loss_i + loss_t) / 2, {"batch_top1": float(right), "logit_scale": float(inner.logit_scale.detach().exp())}
 
     def checkpoint_config(self) -> dict[str, Any]:
-        if not hasattr(self, "_model_config"):
-            self._model_config = self.build_model().config.to_dict()
         return {"model": self._model_config, "textimage": self.settings}
 
     def probe(self, ema: torch.nn.Module) -> dict[str, float]:
@@ -114,7 +113,8 @@ class TextImageTask:
 
 
 def prepare(run_dir: str | Path, scenes: list[str], probe_scenes: list[str], per_scene: int, seed: int,
-            world_model: str | None, imagined_per_scene: int, model: str, imagine: Callable[[str], Views] | None = None,
+            world_model: str | None, imagined_per_scene: int, model: str, batch_size: int,
+            imagine: Callable[[str], Views] | None = None,
             probe: Callable[[torch.nn.Module], dict[str, float]] | None = None, progress: Any = None) -> TextImageTask:
     """The task of ``navwm language train``: the run's views (collected once, then read back) and its
     probe. ``world_model`` and ``imagined_per_scene`` are recorded; ``imagine`` makes those views."""
@@ -133,4 +133,4 @@ def prepare(run_dir: str | Path, scenes: list[str], probe_scenes: list[str], per
         meta.write_text(json.dumps(settings, indent=1))
         views = collect_views(scenes, per_scene, seed, imagine, progress)
         views.save(path)
-    return TextImageTask(views, settings, batch_size=0, seed=seed, probe=probe)
+    return TextImageTask(views, settings, batch_size=batch_size, seed=seed, probe=probe)
