@@ -68,9 +68,15 @@ def to_start_frame(start_pose: Any, xy: Any) -> np.ndarray:
     return np.array([c * dx + s * dy, -s * dx + c * dy])
 
 
-def distance_to_object(obj: SceneObject, xy: Any) -> float:
-    """Distance from ``xy`` to the object's floor footprint (0 inside it)."""
+def distance_to_object(obj: SceneObject, xy: Any) -> Any:
+    """Distance from a point ``xy`` (2,) to the object's floor footprint (0 inside it); for points
+    (M, 2), the (M,) distances."""
     hx, hy = obj.half_xy
+    points = np.asarray(xy, dtype=np.float64)
+    if points.ndim == 2:
+        dx = np.maximum(np.abs(points[:, 0] - obj.center[0]) - hx, 0.0)
+        dy = np.maximum(np.abs(points[:, 1] - obj.center[1]) - hy, 0.0)
+        return np.sqrt(dx * dx + dy * dy)
     dx = max(abs(float(xy[0]) - obj.center[0]) - hx, 0.0)
     dy = max(abs(float(xy[1]) - obj.center[1]) - hy, 0.0)
     return math.hypot(dx, dy)

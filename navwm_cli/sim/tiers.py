@@ -30,6 +30,7 @@ import numpy as np
 from navwm_cli.sim.expert import line_of_sight, plan_path
 from navwm_cli.sim.occupancy import OccupancyGrid
 from navwm_cli.sim.scene import WALL_HALF_THICKNESS, ApartmentSpec, Door, SceneObject
+from navwm_cli.sim.tasks import distance_to_object
 
 TIERS = ("easy", "hard")
 #: Geodesic start-goal distance range of each tier, metres.
@@ -76,14 +77,6 @@ def _through(door: Door, points: np.ndarray) -> bool:
     inside = ((np.abs(points[:, along] - door.center[along]) <= door.width / 2)
               & (np.abs(points[:, across] - door.center[across]) <= 2 * WALL_HALF_THICKNESS))
     return bool(inside.any())
-
-
-def _footprint_distance(obj: SceneObject, points: np.ndarray) -> float:
-    """The smallest distance from ``points`` (M, 2) to the object's footprint."""
-    hx, hy = obj.half_xy
-    dx = np.maximum(np.abs(points[:, 0] - obj.center[0]) - hx, 0.0)
-    dy = np.maximum(np.abs(points[:, 1] - obj.center[1]) - hy, 0.0)
-    return float(np.sqrt(dx * dx + dy * dy).min())
 
 
 def footprint_outline(obj: SceneObject, margin: float = 0.08) -> np.ndarray:
@@ -134,7 +127,7 @@ def route_facts(spec: ApartmentSpec, start_xy: Any, goal_xy: Any) -> RouteFacts:
     points = _densify(path)  # (M, 2)
     geodesic = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
     rooms = [spec.room_at(p) for p in (start, goal)]
-    on_route = tuple(o.name for o in spec.objects if _footprint_distance(o, points) <= NEAR_ROUTE)
+    on_route = tuple(o.name for o in spec.objects if distance_to_object(o, points).min() <= NEAR_ROUTE)
     hidden = tuple(n for n in on_route if not visible_from(spec, start, spec.object_named(n)))
     return RouteFacts(geodesic=geodesic, start_room=rooms[0].name if rooms[0] else None,
                       goal_room=rooms[1].name if rooms[1] else None,
