@@ -63,6 +63,8 @@ class ModelSection:
     codec_options: dict[str, Any] = field(default_factory=lambda: {"factor": 4, "with_depth": True})
     predict_delta: bool = True  # the model's data are the change from the current frame's latent (or its warp)
     geometric_prior: bool = False  # unet3d reads the current RGB-D frame reprojected into each future pose (models/prior.py)
+    prior_fill: str = "current"  # the geometric prior's holes: "current" (the current frame's pixel) or "nearest" (nearest valid pixel of the row)
+    prior_composite: bool = False  # with geometric_prior and predict_delta: the output is the warp wherever it is valid, the network only fills its holes (pixel codec)
 
 
 @dataclass
@@ -329,6 +331,10 @@ def check_config(config: Config) -> None:
     _require(0 <= p.min_action_distance < p.max_action_distance, "policy.min_action_distance", p.min_action_distance,
              f"0 or more and below policy.max_action_distance={p.max_action_distance}")
     _require(0.0 <= p.alpha <= 1.0, "policy.alpha", p.alpha, "in [0, 1]")
+    m = config.model
+    _require(m.prior_fill in ("current", "nearest"), "model.prior_fill", m.prior_fill, "'current' or 'nearest'")
+    _require(not m.prior_composite or (m.geometric_prior and m.predict_delta), "model.prior_composite",
+             m.prior_composite, "false, or true with model.geometric_prior=true and model.predict_delta=true")
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
 

@@ -188,3 +188,22 @@ def _reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_
                 src += torch.arange(0, n * (HW + 1), HW + 1, device=dev).view(n, 1, 1)  # frame b's row in flat_rgb
             warped[bs, ls] = flat_rgb.index_select(1, src.view(-1)).view(C, n, -1, HW).permute(1, 2, 0, 3)
     return warped.view(B, L, C, H, W), new_depth.view(B, L, H, W), valid.view(B, L, H, W)
+
+
+def fill_nearest_in_row(frames: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Every invalid pixel of ``frames`` (..., C, H, W) takes the value of the nearest valid pixel of
+    its own row (``valid`` (..., H, W)); ties go left, and a row with no valid pixel is left as it is.
+
+    The hole-filling baseline beside the warp: what a trivial inpainting gets in the warp's holes."""
+    if valid.shape != (*frames.shape[:-3], *frames.shape[-2:]):
+        raise GeometryError(f"valid must be {(*frames.shape[:-3], *frames.shape[-2:])} to match frames "
+                            f"{tuple(frames.shape)}, got {tuple(valid.shape)}")
+    W = frames.shape[-1]
+    col = torch.arange(W, device=frames.device).expand_as(valid)
+    left = torch.where(valid, col, torch.full_like(col, -1)).cummax(dim=-1).values  # last valid at or left of j
+    right = torch.where(valid, col, torch.full_like(col, W)).flip(-1).cummin(dim=-1).values.flip(-1)
+    use_left = (left >= 0) & ((right >= W) | (col - left <= right - col))
+    src = torch.where(use_left, left, right)
+    src = torch.where((src < 0) | (src >= W), col, src)  # no valid pixel in the row: keep the pixel
+    index = src.unsqueeze(-3).expand_as(frames)  # (..., C, H, W): the source column per pixel and channel
+    return torch.gather(frames, -1, index)

@@ -208,3 +208,15 @@ def test_non_finite_poses_give_invalid_frames_as_before():
         got, want = new(rgb, depth, poses, 90.0, 2), ref(rgb, depth, poses, 90.0, 2)
         assert differing(got, want)[0] == 0
         assert not got[2][0, 2].any() and not got[2][1, 3].any() and not got[2][1, 1].any()
+
+
+def test_nearest_in_row_fill_takes_the_closest_valid_pixel_of_the_row():
+    from navwm_cli.geometry import fill_nearest_in_row
+
+    frames = torch.arange(6.0).view(1, 1, 1, 6).repeat(1, 2, 1, 1)  # (B, C, H, W): 2 channels, one row
+    valid = torch.tensor([[[False, True, False, False, True, False]]])
+    assert fill_nearest_in_row(frames, valid)[0, :, 0].tolist() == [[1, 1, 1, 4, 4, 4]] * 2  # ties go left
+    empty = torch.zeros(1, 1, 6, dtype=torch.bool)
+    assert torch.equal(fill_nearest_in_row(frames, empty), frames)  # no valid pixel: the row stays
+    with pytest.raises(GeometryError, match="valid must be"):
+        fill_nearest_in_row(frames, valid[..., :5])

@@ -149,3 +149,21 @@ def test_dreamsim_adapter_refuses_downloads(tmp_path, monkeypatch, capsys):
     a = np.random.default_rng(0).integers(0, 256, (1, 3, 40, 40, 3)).astype(np.uint8)
     d = metric(a, np.concatenate([a[:, :1], 255 - a[:, 1:]], axis=1))
     assert d.shape == (1, 3) and d[0, 0] == pytest.approx(0.0, abs=1e-5) and (d[0, 1:] > 0.05).all()
+
+
+def test_region_error_pools_each_region_on_its_own():
+    from navwm_cli.metrics.image import RegionError
+
+    truth = np.zeros((2, 4, 4, 3), np.uint8)
+    pred = truth.copy()
+    valid = np.zeros((2, 4, 4), bool)
+    valid[:, :, :2] = True
+    pred[~valid] = 10  # error only in the holes
+    r = RegionError()
+    r.add(pred, truth, valid)
+    out = r.psnr()
+    assert out["hole_fraction"] == 0.5
+    assert out["valid"] == pytest.approx(10 * np.log10(255.0**2 / 1e-10))  # exact: the MSE floor
+    assert out["holes"] == pytest.approx(10 * np.log10(255.0**2 / 100.0))
+    with pytest.raises(MetricError, match="valid mask"):
+        r.add(pred, truth, valid[:, :3])

@@ -55,6 +55,63 @@ def test_an_untrained_prior_model_is_exactly_the_warp_baseline(sim_dataset):
         wm.imagine(frames, actions, mean=True)
 
 
+def test_a_composite_model_is_the_warp_where_the_warp_is_valid(sim_dataset):
+    """model.prior_composite: the network's change lands only in the warp's holes, whatever its weights."""
+    from navwm_cli.evaluation.generation import valid_pixels
+
+    frames, depth, actions = _window(sim_dataset)
+    torch.manual_seed(0)
+    wm = _world_model(prior=True, zero_out=False)  # random output weights: the change is large everywhere
+    warp = WarpWorldModel(wm.cfg).imagine(frames, actions, context_depth=depth)["rgb"]
+    valid = valid_pixels(frames, depth, actions, wm.cfg.robot.fov_deg)  # (1, L, H, W)
+    assert 0.05 < valid.mean() < 0.95
+    plain = wm.imagine(frames, actions, context_depth=depth, mean=True)["rgb"]
+    assert np.abs(plain[valid].astype(int) - warp[valid]).max() > 20  # without it the network rewrites valid pixels
+    wm.composite = True
+    mine = wm.imagine(frames, actions, context_depth=depth, mean=True)
+    assert np.abs(mine["rgb"][valid].astype(int) - warp[valid]).max() <= 1
+    assert np.array_equal(mine["rgb"][~valid], plain[~valid])  # the holes are the network's, unchanged
+    assert mine["latents"].shape[2] == 11
+
+
+def test_the_nearest_fill_prior_and_the_warp_fill_control_agree(sim_dataset):
+    """model.prior_fill=nearest: an untrained (zero-out) model predicts exactly the warp-fill control."""
+    frames, depth, actions = _window(sim_dataset)
+    wm = _world_model(prior=True)
+    wm.prior_fill = "nearest"
+    mine = wm.imagine(frames, actions, context_depth=depth, mean=True)["rgb"]
+    fill = WarpWorldModel(wm.cfg, fill="nearest").imagine(frames, actions, context_depth=depth)["rgb"]
+    warp = WarpWorldModel(wm.cfg).imagine(frames, actions, context_depth=depth)["rgb"]
+    assert np.abs(mine.astype(int) - fill).max() <= 1 and not np.array_equal(fill, warp)
+    with pytest.raises(ConfigError, match="warp fill 'left'"):
+        WarpWorldModel(wm.cfg, fill="left")
+    with pytest.raises(ConfigError, match="model.prior_fill"):
+        load_config(None, ["model.prior_fill=left"])
+    with pytest.raises(ConfigError, match="model.prior_composite"):
+        load_config(None, ["model.prior_composite=true"])  # without the geometric prior it means nothing
+
+
+def test_a_composite_run_trains_on_the_holes_alone(sim_dataset, tmp_path):
+    """The training loss of a composite model does not see the pixels the warp gets right; the probe splits."""
+    cfg = load_config(None, [*TINY, "train.probe_windows=8", "train.probe_every=2", "train.steps=2",
+                             "model.geometric_prior=true", "model.prior_composite=true"])
+    task = WorldModelTask(cfg, [sim_dataset])
+    model = task.build_model()
+    batch = task.batch(0, 0, 1)
+    prior = batch["prior"]
+    holes = prior.holes()
+    assert 0 < holes.mean() < 1
+    moved = dict(batch, future=batch["future"] + 0.5 * (1 - holes))  # change only what the warp reaches
+    losses = [task.loss(model, model, b, torch.Generator().manual_seed(0))[0].item() for b in (batch, moved)]
+    assert losses[0] == pytest.approx(losses[1], rel=1e-6)
+    probe = task.probe(model)
+    assert probe["probe_psnr_valid"] == probe["probe_warp_psnr_valid"]  # composite: exactly the warp there
+    assert probe["probe_psnr_holes"] is not None
+    train(task, tmp_path / "run", cfg.train)
+    logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert "probe_psnr_holes" in logged[-1]
+
+
 def test_per_frame_film_carries_actions_where_no_attention_is():
     """With every cross-attention silenced, only per-frame FiLM can make the output depend on the actions."""
     torch.manual_seed(0)
@@ -95,8 +152,9 @@ def test_the_probe_measures_action_gain_and_training_logs_it(sim_dataset, tmp_pa
         cfg = load_config(None, [*base, f"model.geometric_prior={str(prior).lower()}", "model.overrides.frame_film=true"])
         task = WorldModelTask(cfg, [sim_dataset])
         fresh = task.probe(task.build_model())
+        split = {"probe_psnr_valid", "probe_psnr_holes", "probe_warp_psnr_valid", "probe_warp_psnr_holes"}
         assert set(fresh) == {"probe_psnr", "probe_psnr_shuffled", "probe_copy_psnr", "probe_warp_psnr", "action_gain",
-                              "action_gain_late"}
+                              "action_gain_late", *(split if prior else ())}
         assert fresh["probe_warp_psnr"] > fresh["probe_copy_psnr"]
         if prior:
             assert fresh["action_gain"] > 0.5 and fresh["probe_psnr"] == fresh["probe_warp_psnr"]

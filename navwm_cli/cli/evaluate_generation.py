@@ -28,6 +28,7 @@ def generation(
     every: Annotated[int, typer.Option("--every", help="One window every N frames of each test trajectory.")] = 8,
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
     mean: Annotated[bool, typer.Option("--mean", help="One pass at t=0: the models' posterior means instead of shortcut samples.")] = False,
+    composite: Annotated[bool, typer.Option("--composite", help="Also each geometric-prior checkpoint with model.prior_composite on (the warp wherever it is valid), as NAME+composite.")] = False,
     metrics: Annotated[str, typer.Option("--metrics", help="Comma-separated: psnr,ssim,lpips,dreamsim,fid,fvd.")] = "psnr,ssim,lpips,dreamsim,fid,fvd",
     lpips_alexnet: Annotated[PathOpt, typer.Option("--lpips-alexnet", help="alexnet-owt-7be5be79.pth (default: torch hub checkpoints dir).", show_default=False)] = None,
     lpips_heads: Annotated[PathOpt, typer.Option("--lpips-heads", help="LPIPS v0.1 alex.pth (default: hub dir, lpips package).", show_default=False)] = None,
@@ -61,7 +62,7 @@ def generation(
 
         report = evaluate_generation(checkpoint, data, out_dir, names, weights, limit=limit, every=every,
                                      steps=steps, mean=mean, seed=seed, device=device, batch=batch, samples=samples,
-                                     progress=progress, split=split, splits_root=splits)
+                                     progress=progress, split=split, splits_root=splits, composite=composite)
     result = report.to_dict()
     if json_:
         print_json(result)
@@ -86,7 +87,9 @@ def render_report(r: dict[str, Any]) -> None:
     ran = [k for k, v in r["metrics"].items() if not v["skipped"]]
     horizon = r["horizon"]
     gains = [k for k in ran if any((m.get("action_gain") or {}).get(k) for m in r["methods"])]
+    split = any(m.get("regions") for m in r["methods"])
     table = Table("method", "params", f"latency ({horizon} frames)", *[LABELS[k] for k in ran],
+                  *(["PSNR valid", "PSNR holes"] if split else []),
                   *[f"{LABELS[k].split()[0]} action gain (6-{horizon})" for k in gains],
                   title=f"{r['windows']} windows, {horizon} future frames at {r['image_size']} px, "
                         f"{r['settings']['sampler']}")
@@ -95,9 +98,14 @@ def render_report(r: dict[str, Any]) -> None:
         gain = m.get("action_gain") or {}
         table.add_row(escape(m["method"]), params, _latency(m["latency_s"]),
                       *[_fmt(m["metrics"][k]["overall"], k) for k in ran],
+                      *([_fmt((m.get("regions") or {}).get(part), "psnr") for part in ("valid", "holes")] if split else []),
                       *[f"{_fmt(gain[k]['overall'], k)} ({_fmt(gain[k]['late'], k)})" if k in gain else "-"
                         for k in gains])
     out.print(table)
+    if split:
+        frac = next(m["regions"]["hole_fraction"] for m in r["methods"] if m.get("regions"))
+        out.print(f"PSNR valid / holes: pooled over the pixels the current RGB-D frame reprojects onto and over the "
+                  f"rest ({100 * frac:.1f}% of the pixels: disocclusions, space entering the view)")
     if gains:
         out.print("action gain: the metric with each window's own actions minus with another window's "
                   "(all frames; frames 6-11 in brackets); 0 means the actions are ignored")

@@ -39,7 +39,7 @@ from navwm_cli.metrics.image import psnr
 
 __all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "comparison_grid",
            "copy_baseline", "derangement", "evaluate", "evaluate_generation", "load_metrics", "psnr", "test_windows",
-           "warp_method", "world_model_method"]
+           "valid_pixels", "warp_fill_method", "warp_method", "world_model_method"]
 
 #: context (N, Tc, H, W, 3) uint8, actions (N, L, 4), context depth (N, Tc, H, W) metres or None -> (N, L, H, W, 3)
 Predict = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], np.ndarray]
@@ -143,11 +143,12 @@ class Method:
 
 
 def world_model_method(checkpoint: str | Path, name: str | None = None, device: str = "cpu", steps: int = 1,
-                       mean: bool = False, seed: int = 0) -> tuple[Method, Any]:
-    """A Method imagining with the world model at ``checkpoint``; also returns the WorldModel."""
+                       mean: bool = False, seed: int = 0, composite: bool | None = None) -> tuple[Method, Any]:
+    """A Method imagining with the world model at ``checkpoint``; also returns the WorldModel.
+    ``composite`` overrides its ``model.prior_composite`` (True: the warp wherever the warp is valid)."""
     from navwm_cli.world.model import WorldModel
 
-    wm = WorldModel.from_checkpoint(checkpoint, device=device)
+    wm = WorldModel.from_checkpoint(checkpoint, device=device, composite=composite)
     codec_params = sum(p.numel() for p in wm.codec.parameters()) if hasattr(wm.codec, "parameters") else 0
 
     def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
@@ -166,7 +167,35 @@ def warp_method(cfg: Any, supersample: int = 2) -> Method:
     def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
         return wm.imagine(context, actions, context_depth=depth)["rgb"]
 
-    return Method("warp", predict)
+    return Method(wm.name, predict)
+
+
+def warp_fill_method(cfg: Any, supersample: int = 2) -> Method:
+    """``warp-fill``: the warp with its holes filled from the nearest valid pixel of the same row."""
+    from navwm_cli.world.controls import WarpWorldModel
+
+    wm = WarpWorldModel(cfg, supersample=supersample, fill="nearest")
+
+    def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+        return wm.imagine(context, actions, context_depth=depth)["rgb"]
+
+    return Method(wm.name, predict)
+
+
+def valid_pixels(context: np.ndarray, depth: np.ndarray, actions: np.ndarray, fov_deg: float,
+                 supersample: int = 2) -> np.ndarray:
+    """(N, L, H, W) bool: the pixels of each future frame the current RGB-D frame reprojects onto (the
+    warp's valid mask, as the ``warp`` control and the geometric prior compute it); the rest are its holes."""
+    import torch
+
+    from navwm_cli.codecs import images_from_uint8
+    from navwm_cli.geometry import actions_to_poses, warp_with_fill
+
+    rgb = images_from_uint8(np.ascontiguousarray(context[:, -1]))
+    poses = actions_to_poses(torch.as_tensor(np.asarray(actions), dtype=torch.float32))
+    _f, _d, valid = warp_with_fill(rgb, torch.tensor(np.asarray(depth[:, -1], dtype=np.float32)), poses, fov_deg,
+                                   supersample)
+    return valid.numpy()
 
 
 def checkpoint_name(checkpoint: str | Path) -> str:
@@ -308,6 +337,9 @@ class MethodResult:
     # frame metric -> {"per_index", "overall", "late" (frames 6-11)}: true actions minus permuted (higher-is-better
     # metrics) or permuted minus true (lower-is-better), so a positive gain always means "follows its actions"
     action_gain: dict[str, dict[str, Any]] | None = None
+    # PSNR (dB) pooled over the pixels the warp reaches ("valid") and over its holes, and the holes' share
+    # of the pixels (metrics.image.RegionError); None without depth
+    regions: dict[str, float | None] | None = None
 
 
 @dataclass
@@ -354,8 +386,14 @@ def _check_prediction(pred: np.ndarray, truth: np.ndarray, method: str) -> np.nd
 
 def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics: dict[str, FrameMetric | SetMetric],
               skipped: dict[str, str] | None = None, batch: int = 16, samples: int = 4, latency_runs: int = 5,
-              progress: Callable[[int, int], None] | None = None) -> tuple[GenerationReport, _Samples]:
-    """Every metric per future-frame index for every method on the windows ``idx`` of ``ds``."""
+              progress: Callable[[int, int], None] | None = None,
+              fov_deg: float | None = None) -> tuple[GenerationReport, _Samples]:
+    """Every metric per future-frame index for every method on the windows ``idx`` of ``ds``.
+
+    With depth in the windows and the camera's ``fov_deg``, also PSNR inside and outside the warp's
+    holes for every method (:class:`~navwm_cli.metrics.image.RegionError`)."""
+    from navwm_cli.metrics.image import RegionError
+
     roots = sorted({str(t.root) for t in ds.trajs})
     if not idx:
         raise DataError(f"no evaluation windows in {', '.join(roots)}")
@@ -385,6 +423,7 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
             return metric.features(np.concatenate([current[:, None], future], axis=1))  # (n, D)
         return metric.features(future.reshape(n * L, *future.shape[2:])).reshape(n, L, -1)  # (n, L, D)
 
+    regions = {m: RegionError() for m in names}
     gain_of = [m.name for m in methods if m.reads_actions]
     shuffled: dict[str, dict[str, list[np.ndarray]]] = {m: {k: [] for k in frame_m} for m in gain_of}
     actions_all = np.stack([ds.spec(i).actions for i in idx])  # (windows, L, 4)
@@ -398,9 +437,12 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
         keep.truth += [truth[r] for r in rows]
         for k, m in set_m.items():
             feats["truth"][k].append(features(m, context[:, -1], truth))
+        valid = None if depth is None or fov_deg is None else valid_pixels(context, depth, actions, fov_deg)
         for method in methods:
             pred = _check_prediction(method.predict(context, actions, depth), truth, method.name)  # (n, L, H, W, 3)
             keep.pred[method.name] += [pred[r] for r in rows]
+            if valid is not None:
+                regions[method.name].add(pred, truth, valid)
             for k, m in frame_m.items():
                 scores[method.name][k].append(np.asarray(m.score(pred, truth), dtype=np.float64))  # (n, L)
             if method.name in shuffled and len(idx) >= 2:
@@ -430,8 +472,9 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
                 gain[k] = {"per_index": g.mean(0).tolist(), "overall": float(g.mean()), "late": float(g[:, LATE].mean())}
         assert first is not None
         lat = latency(method.predict, *first, runs=latency_runs) if latency_runs > 0 else None
+        split = regions[method.name].psnr() if regions[method.name].count["valid"] else None
         results.append(MethodResult(method.name, method.parameters, method.codec_parameters, lat, method.checkpoint,
-                                    {k: res[k] for k in METRICS if k in res}, gain))
+                                    {k: res[k] for k in METRICS if k in res}, gain, split))
     info = {k: {"higher_is_better": HIGHER_IS_BETTER[k], "skipped": skipped.get(k)}
             for k in METRICS if k in metrics or k in skipped}
     report = GenerationReport(roots, len(idx), L, int(ds.image_size or frames.shape[-2]), info, results)
@@ -490,8 +533,13 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
                         limit: int | None = None, every: int = 8, steps: int = 1, mean: bool = False,
                         seed: int = 0, device: str = "cpu", batch: int = 16, samples: int = 4,
                         latency_runs: int = 5, progress: Callable[[int, int], None] | None = None,
-                        split: str = "test", splits_root: str | Path | None = None) -> GenerationReport:
+                        split: str = "test", splits_root: str | Path | None = None,
+                        composite: bool = False) -> GenerationReport:
     """``navwm evaluate generation``: copy-the-current-frame, warp and each checkpoint on the same windows.
+
+    With depth, the ``warp`` and ``warp-fill`` controls join, and every method is also scored inside and
+    outside the warp's holes. ``composite`` adds, beside each checkpoint with the geometric prior that
+    does not already keep the warp, the same weights with ``model.prior_composite`` on (``NAME+composite``).
 
     Writes ``grid.png`` (rows samples; columns context, ground truth, each method) and
     ``generation.json`` (the report) to ``out_dir``.
@@ -514,6 +562,9 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
             method.name, k = f"{base}#{k}", k + 1
         methods.append(method)
         models.append((ck, wm))
+        if composite and wm.geometric_prior and not wm.composite:
+            methods.append(world_model_method(path, name=f"{method.name}+composite", device=device, steps=steps,
+                                              mean=mean, seed=seed, composite=True)[0])
     ref_ck, ref = models[0]
     for ck, wm in models[1:]:
         if window_config(wm) != window_config(ref):
@@ -522,13 +573,14 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
     ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit, split=split,
                            splits_root=splits_root)
     if ds.with_depth:
-        methods.insert(1, warp_method(ref.cfg))
+        methods[1:1] = [warp_method(ref.cfg), warp_fill_method(ref.cfg)]
     loaded, skipped = load_metrics(metric_names or list(METRICS), weights, device)
     report, keep = benchmark(methods, ds, idx, loaded, skipped, batch=batch, samples=samples,
-                             latency_runs=latency_runs, progress=progress)
+                             latency_runs=latency_runs, progress=progress, fov_deg=ref.cfg.robot.fov_deg)
     report.settings = {"steps": steps, "mean": mean, "seed": seed, "every": every, "limit": limit, "device": device,
                        "split": split, "splits": None if splits_root is None else str(splits_root), "depth": ds.with_depth,
-                       "sampler": "posterior mean" if mean else f"{steps}-step shortcut"}
+                       "sampler": "posterior mean" if mean else f"{steps}-step shortcut",
+                       "composite": composite}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     from PIL import Image

@@ -51,6 +51,38 @@ def pooled_psnr(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
     return 10 * np.log10(255.0**2 / np.maximum(mse, 1e-10))
 
 
+class RegionError:
+    """Squared error pooled separately over the pixels a warp reaches (``valid``) and its holes.
+
+    ``add(pred, target, valid)`` with frames (..., H, W, 3) uint8 and ``valid`` (..., H, W) bool;
+    :meth:`psnr` gives PSNR in dB of each region's pooled MSE (all channels), so the holes' figure is
+    not diluted by the pixels geometry gets right, nor the other way round."""
+
+    def __init__(self) -> None:
+        self.sse = {"valid": 0.0, "holes": 0.0}
+        self.count = {"valid": 0, "holes": 0}
+
+    def add(self, pred: np.ndarray, target: np.ndarray, valid: np.ndarray) -> None:
+        pred, target = _pair(pred, target, "PSNR")
+        valid = np.asarray(valid, dtype=bool)
+        if valid.shape != pred.shape[:-1]:
+            raise MetricError(f"valid mask {valid.shape} does not match frames {pred.shape}")
+        err = ((pred.astype(np.float64) - target.astype(np.float64)) ** 2).sum(-1)  # (..., H, W)
+        for region, where in (("valid", valid), ("holes", ~valid)):
+            self.sse[region] += float(err[where].sum())
+            self.count[region] += int(where.sum()) * pred.shape[-1]
+
+    def psnr(self) -> dict[str, float | None]:
+        """{"valid": dB, "holes": dB, "hole_fraction": share of pixels in the holes}; None for an empty region."""
+        out: dict[str, float | None] = {}
+        for region in ("valid", "holes"):
+            n = self.count[region]
+            out[region] = None if n == 0 else float(10 * np.log10(255.0**2 / max(self.sse[region] / n, 1e-10)))
+        total = self.count["valid"] + self.count["holes"]
+        out["hole_fraction"] = None if total == 0 else self.count["holes"] / total
+        return out
+
+
 def ssim(pred: np.ndarray, target: np.ndarray, batch_size: int = 256) -> np.ndarray:
     """SSIM (torchmetrics, Gaussian 11x11, sigma 1.5) of uint8 images (..., H, W, 3), one value per image."""
     from torchmetrics.functional.image import structural_similarity_index_measure

@@ -6,6 +6,9 @@ codec's latents of the warped current frame (holes filled with the current frame
 space-to-depth. With ``model.predict_delta`` its output is then the change from the warped frame,
 so a network that outputs zero *is* the warp baseline, and training only has to learn what the
 warp cannot know: disoccluded surfaces, space entering the view, the depth of new surfaces.
+With ``model.prior_composite`` the change applies only in the warp's holes
+(:meth:`GeometricPrior.composite`): the output is exactly the warp wherever the warp is valid,
+so the network cannot blur what geometry gets right and its training loss is the holes' alone.
 
 Training and the runtime world model both build the prior here, from the same inputs: the
 current frame as RGB in [-1, 1] and metric depth, and the window's actions.
@@ -20,8 +23,10 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from navwm_cli.codecs import Codec
-from navwm_cli.geometry import actions_to_poses, warp_with_fill
+from navwm_cli.geometry import actions_to_poses, fill_nearest_in_row, warp_with_fill
 from navwm_cli.models.common import ModelError
+
+PRIOR_FILLS = ("current", "nearest")
 
 
 @dataclass
@@ -34,6 +39,30 @@ class GeometricPrior:
     def channels(self) -> torch.Tensor:
         """(B, C + f*f, L, h, w): what the network's input gets per future frame."""
         return torch.cat([self.warp, self.valid.to(self.warp.dtype)], dim=1)
+
+    def valid_pixels(self) -> torch.Tensor:
+        """(B, L, H, W) bool: the warp's validity mask unfolded to image pixels."""
+        B, ff, L = self.valid.shape[:3]
+        f = int(round(ff ** 0.5))
+        flat = rearrange(self.valid, "b c l h w -> (b l) c h w")
+        pixels = F.pixel_shuffle(flat, f) if f > 1 else flat  # (B*L, 1, H, W)
+        return rearrange(pixels[:, 0] > 0.5, "(b l) h w -> b l h w", b=B, l=L)
+
+    def holes(self) -> torch.Tensor:
+        """(B, C, L, h, w) in {0, 1}: 1 on every latent value of a pixel the warp does not reach.
+
+        Only for a codec whose latent cell holds its f x f pixels channel by channel, as the ``pixel``
+        codec's space-to-depth does (latent channel c f^2 + k is pixel k of image channel c)."""
+        C, ff = self.warp.shape[1], self.valid.shape[1]
+        if C % ff:
+            raise ModelError(f"geometric prior: {C} latent channels do not hold whole {ff}-pixel cells; keeping the "
+                             "warp where it is valid needs the pixel codec")
+        return 1.0 - self.valid.to(self.warp.dtype).repeat(1, C // ff, 1, 1, 1)
+
+    def composite(self, delta: torch.Tensor) -> torch.Tensor:
+        """The future latents of a change ``delta`` from the warp that applies only in the warp's holes:
+        the warp wherever it is valid (the current pixel it reprojects there), the network elsewhere."""
+        return self.warp + delta * self.holes()
 
 
 def fold_factor(codec: Codec, image_size: int) -> int:
@@ -52,12 +81,20 @@ def prior_channels(codec: Codec, image_size: int) -> int:
 
 @torch.no_grad()
 def geometric_prior(codec: Codec, rgb: torch.Tensor, depth: torch.Tensor, actions: torch.Tensor, fov_deg: float,
-                    supersample: int = 2) -> GeometricPrior:
-    """rgb (B, 3, H, W) in [-1, 1], depth (B, H, W) metres, actions (B, L, 4) metres -> the prior."""
+                    supersample: int = 2, fill: str = "current") -> GeometricPrior:
+    """rgb (B, 3, H, W) in [-1, 1], depth (B, H, W) metres, actions (B, L, 4) metres -> the prior.
+
+    ``fill``: what the warp's holes hold, ``current`` (the current frame's pixel) or ``nearest`` (the
+    nearest valid pixel of the same row, :func:`~navwm_cli.geometry.fill_nearest_in_row`)."""
+    if fill not in PRIOR_FILLS:
+        raise ModelError(f"model.prior_fill {fill!r}: expected one of {', '.join(PRIOR_FILLS)}")
     B, _, H, _W = rgb.shape
     L = actions.shape[1]
     poses = actions_to_poses(actions.float())  # (B, L, 3)
     filled, filled_depth, valid = warp_with_fill(rgb.float(), depth.float(), poses, fov_deg, supersample)
+    if fill == "nearest":
+        filled = fill_nearest_in_row(filled, valid)
+        filled_depth = fill_nearest_in_row(filled_depth.unsqueeze(-3), valid).squeeze(-3)
     flat_rgb = rearrange(filled, "b l c h w -> (b l) c h w")  # (B*L, 3, H, W)
     flat_depth = rearrange(filled_depth, "b l h w -> (b l) h w")  # (B*L, H, W)
     lat = codec.encode(flat_rgb, flat_depth if codec.with_depth else None)  # (B*L, C, h, w)

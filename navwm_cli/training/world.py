@@ -147,7 +147,7 @@ class WorldModelTask:
     def _prior(self, current: list[tuple[torch.Tensor, torch.Tensor]], actions: torch.Tensor) -> GeometricPrior:
         rgb = torch.stack([c[0] for c in current])  # (B, 3, H, W)
         depth = torch.stack([c[1] for c in current])  # (B, H, W)
-        return geometric_prior(self.codec, rgb, depth, actions, self.cfg.robot.fov_deg)
+        return geometric_prior(self.codec, rgb, depth, actions, self.cfg.robot.fov_deg, fill=self.cfg.model.prior_fill)
 
     def _assemble(self, specs: list[Any]) -> dict[str, Any]:
         """A batch from window specs: context, future (latents), actions, offsets, and the prior's inputs."""
@@ -195,7 +195,12 @@ class WorldModelTask:
         if prior is not None:
             cond["prior"] = prior.channels()
         use_ema = self.cfg.objective.teacher == "ema" and self.cfg.objective.name == "shortcut"
-        loss, logs = self.objective.loss(model, x1, cond, teacher=teacher if use_ema else None, generator=generator)
+        teacher = teacher if use_ema else None
+        if self.cfg.model.prior_composite and prior is not None:  # the loss of the warp's holes alone
+            holes = prior.holes()
+            x1 = x1 * holes
+            model, teacher = _masked(model, holes), None if teacher is None else _masked(teacher, holes)
+        loss, logs = self.objective.loss(model, x1, cond, teacher=teacher, generator=generator)
         return loss, {k: float(v) for k, v in logs.items()}
 
     # ------------------------------------------------------------------------------ the probe
@@ -246,6 +251,8 @@ class WorldModelTask:
                                                                            device=context.device), **cond)
         else:
             x = sample(model, shape, cond, steps=1, x0=x0, parameterization="velocity", device=context.device)
+        if self.cfg.model.prior_composite and prior is not None:
+            return prior.composite(x)
         base = prior.warp if prior is not None else context[:, :, -1:]
         return x + base if self.cfg.model.predict_delta else x
 
@@ -271,7 +278,8 @@ class WorldModelTask:
         model.eval()
         try:
             truth = self._rgb(batch["future"])
-            true = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"])), truth)  # (L,)
+            predicted = self._rgb(self._probe_predict(model, batch, batch["actions"]))
+            true = psnr(predicted, truth)  # (L,)
             shuffled = psnr(self._rgb(self._probe_predict(model, batch, batch["actions"][batch["perm"]])), truth)
         finally:
             model.train(was_training)
@@ -283,9 +291,18 @@ class WorldModelTask:
                "action_gain_late": round(float(gain[late].mean()), 3)}
         if "current" in batch:  # the weight-free control beside copy; the batch is fixed, so measured once
             if "warp_psnr" not in batch:
-                warp = psnr(self._rgb(self._prior(batch["current"], batch["actions"]).warp), truth)
-                batch["warp_psnr"] = round(float(warp.mean()), 3)
+                prior = self._prior(batch["current"], batch["actions"])
+                warped = self._rgb(prior.warp)
+                batch["warp_psnr"] = round(float(psnr(warped, truth).mean()), 3)
+                if self.cfg.model.geometric_prior:  # where the warp is right and where it has holes
+                    batch["valid"] = prior.valid_pixels().cpu().numpy()
+                    batch["warp_regions"] = _regions(warped, truth, batch["valid"])
             out["probe_warp_psnr"] = batch["warp_psnr"]
+            if "valid" in batch:
+                mine = _regions(predicted, truth, batch["valid"])
+                out.update({"probe_psnr_valid": mine["valid"], "probe_psnr_holes": mine["holes"],
+                            "probe_warp_psnr_valid": batch["warp_regions"]["valid"],
+                            "probe_warp_psnr_holes": batch["warp_regions"]["holes"]})
         return out
 
     def action_scale(self) -> float | None:
@@ -300,6 +317,24 @@ class WorldModelTask:
     def checkpoint_config(self) -> dict[str, Any]:
         return {"navwm": asdict(self.cfg), "model": self.model_cfg, "codec": self.codec.to_dict(),
                 "datasets": [str(r) for r in self.roots], "action_scale": self.action_scale()}
+
+
+def _regions(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict[str, float | None]:
+    """PSNR (dB, 3 decimals) pooled over the warp's valid pixels and over its holes."""
+    from navwm_cli.metrics.image import RegionError
+
+    regions = RegionError()
+    regions.add(pred, truth, valid)
+    return {k: None if v is None else round(v, 3) for k, v in regions.psnr().items()}
+
+
+def _masked(model: Any, mask: torch.Tensor) -> Any:
+    """``model`` whose output is multiplied by ``mask``: a change from the warp only where it is not valid."""
+
+    def masked(x_t: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **cond: Any) -> torch.Tensor:
+        return model(x_t, t, d, **cond) * mask
+
+    return masked
 
 
 def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,

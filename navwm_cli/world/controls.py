@@ -25,7 +25,8 @@ import torch
 
 from navwm_cli.codecs import images_from_uint8, images_to_uint8
 from navwm_cli.config import Config
-from navwm_cli.geometry import actions_to_poses, warp_with_fill
+from navwm_cli.errors import ConfigError
+from navwm_cli.geometry import actions_to_poses, fill_nearest_in_row, warp_with_fill
 from navwm_cli.world.model import IDENTITY_ACTION, WorldModelError
 
 
@@ -55,15 +56,27 @@ class CopyWorldModel:
         return {"rgb": rgb, "depth": depth, "latents": None}
 
 
+WARP_FILLS = ("current", "nearest")
+
+
 class WarpWorldModel:
-    """The current RGB-D frame reprojected into each future pose (``supersample`` sub-pixels per side)."""
+    """The current RGB-D frame reprojected into each future pose (``supersample`` sub-pixels per side).
+
+    ``fill`` says what the pixels no current pixel reaches (the holes) get: ``current``, the current
+    frame's pixel there (the ``warp`` control), or ``nearest``, the nearest valid pixel of the same row
+    (``warp-fill``, the trivial inpainting a learned model must beat in the holes)."""
 
     name = "warp"
 
-    def __init__(self, cfg: Config | None = None, supersample: int = 2, device: str = "cpu") -> None:
+    def __init__(self, cfg: Config | None = None, supersample: int = 2, device: str = "cpu",
+                 fill: str = "current") -> None:
+        if fill not in WARP_FILLS:
+            raise ConfigError(f"warp fill {fill!r}: expected one of {', '.join(WARP_FILLS)}")
         self.cfg = cfg or Config()
         self.supersample = int(supersample)
         self.device = torch.device(device)
+        self.fill = fill
+        self.name = "warp" if fill == "current" else "warp-fill"
 
     @property
     def image_size(self) -> int:
@@ -75,8 +88,11 @@ class WarpWorldModel:
         current, depth = _current(context_images, context_depth, "warp")
         rgb = images_from_uint8(np.ascontiguousarray(current)).to(self.device)  # (N, 3, H, W)
         poses = actions_to_poses(torch.as_tensor(np.asarray(actions), dtype=torch.float32, device=self.device))
-        warped, warped_depth, _valid = warp_with_fill(rgb, torch.tensor(depth, device=self.device), poses,
-                                                      self.cfg.robot.fov_deg, self.supersample)
+        warped, warped_depth, valid = warp_with_fill(rgb, torch.tensor(depth, device=self.device), poses,
+                                                     self.cfg.robot.fov_deg, self.supersample)
+        if self.fill == "nearest":
+            warped = fill_nearest_in_row(warped, valid)
+            warped_depth = fill_nearest_in_row(warped_depth.unsqueeze(-3), valid).squeeze(-3)
         N, L = warped.shape[:2]
         frames = images_to_uint8(warped.reshape(N * L, *warped.shape[2:]))  # (N L, H, W, 3)
         return {"rgb": frames.reshape(N, L, *frames.shape[1:]), "depth": warped_depth.cpu().numpy(), "latents": None}

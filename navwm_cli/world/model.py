@@ -26,7 +26,7 @@ import torch
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 from navwm_cli.codecs import Codec, images_from_uint8, images_to_uint8
-from navwm_cli.config import Config
+from navwm_cli.config import Config, check_config
 from navwm_cli.errors import ConfigError, NavwmError
 from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
@@ -77,10 +77,17 @@ class WorldModel:
             raise WorldModelError(f"unknown world-model kind {kind!r}; expected {ONE_PASS} or {AUTOREGRESSIVE}")
         self.autoregressive = kind == AUTOREGRESSIVE
         self.geometric_prior = int(getattr(getattr(model, "config", None), "prior_channels", 0) or 0) > 0
+        # The output is the warp wherever the warp is valid (model.prior_composite; models/prior.py).
+        self.composite = bool(cfg.model.prior_composite)
+        self.prior_fill = cfg.model.prior_fill  # what the warp's holes hold in the prior (models/prior.py)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True) -> WorldModel:
-        """A checkpoint, run directory or exported directory (weights, TorchScript or ONNX graph)."""
+    def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True,
+                        composite: bool | None = None) -> WorldModel:
+        """A checkpoint, run directory or exported directory (weights, TorchScript or ONNX graph).
+
+        ``composite`` overrides the checkpoint's ``model.prior_composite``: True keeps the warp wherever
+        it is valid, so a model trained without it can be measured with it."""
         from navwm_cli.config import load_config_dict
         from navwm_cli.plugins import make_codec
 
@@ -94,9 +101,13 @@ class WorldModel:
         if ck.config.get("graph"):  # an exported TorchScript / ONNX graph of the network (world/graph.py)
             from navwm_cli.world.graph import load_graph
 
-            return cls(load_graph(ck.path, ck.config), codec, cfg, device, ck.config.get("action_scale"))
-        model = build_model(ck.config["model"])
-        load_weights_into(model, ck.weights(ema=ema), ck.path)
+            model = load_graph(ck.path, ck.config)
+        else:
+            model = build_model(ck.config["model"])
+            load_weights_into(model, ck.weights(ema=ema), ck.path)
+        if composite is not None:
+            cfg.model.prior_composite = bool(composite)
+            check_config(cfg)
         return cls(model, codec, cfg, device, ck.config.get("action_scale"))
 
     @property
@@ -133,7 +144,7 @@ class WorldModel:
                                   "prior): give the current frame's depth (--depth FILE with --image)")
         rgb = images_from_uint8(current).to(self.device)  # (N, 3, H, W)
         d = torch.tensor(np.asarray(depth, dtype=np.float32), device=self.device)
-        return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg)
+        return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg, fill=self.prior_fill)
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
                 generator: Noise, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
@@ -187,6 +198,8 @@ class WorldModel:
                 cond["prior"] = prior.channels()
             shape = (N, context.shape[1], L, *context.shape[-2:])
             x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
+            if self.composite and prior is not None and delta:
+                return prior.composite(x)
             base = prior.warp if prior is not None else context[:, :, -1:]
             return x + base if delta else x
         step_actions, step_offsets = relative_to_previous(actions, offsets)
