@@ -94,7 +94,7 @@ def test_the_nearest_fill_prior_and_the_warp_fill_control_agree(sim_dataset):
 def test_a_composite_run_trains_on_the_holes_alone(sim_dataset, tmp_path):
     """The training loss of a composite model does not see the pixels the warp gets right; the probe splits."""
     cfg = load_config(None, [*TINY, "train.probe_windows=8", "train.probe_every=2", "train.steps=2",
-                             "model.geometric_prior=true", "model.prior_composite=true"])
+                             "train.batch_size=4", "model.geometric_prior=true", "model.prior_composite=true"])
     task = WorldModelTask(cfg, [sim_dataset])
     model = task.build_model()
     batch = task.batch(0, 0, 1)
@@ -102,6 +102,7 @@ def test_a_composite_run_trains_on_the_holes_alone(sim_dataset, tmp_path):
     holes = prior.holes()
     assert 0 < holes.mean() < 1
     moved = dict(batch, future=batch["future"] + 0.5 * (1 - holes))  # change only what the warp reaches
+    assert task.objective.num_bootstrap(4) > 0  # the teacher sees a slice of the batch
     losses = [task.loss(model, model, b, torch.Generator().manual_seed(0))[0].item() for b in (batch, moved)]
     assert losses[0] == pytest.approx(losses[1], rel=1e-6)
     probe = task.probe(model)

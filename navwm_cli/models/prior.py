@@ -53,16 +53,22 @@ class GeometricPrior:
 
         Only for a codec whose latent cell holds its f x f pixels channel by channel, as the ``pixel``
         codec's space-to-depth does (latent channel c f^2 + k is pixel k of image channel c)."""
-        C, ff = self.warp.shape[1], self.valid.shape[1]
-        if C % ff:
-            raise ModelError(f"geometric prior: {C} latent channels do not hold whole {ff}-pixel cells; keeping the "
-                             "warp where it is valid needs the pixel codec")
-        return 1.0 - self.valid.to(self.warp.dtype).repeat(1, C // ff, 1, 1, 1)
+        return holes_of(self.channels(), self.warp.shape[1])
 
     def composite(self, delta: torch.Tensor) -> torch.Tensor:
         """The future latents of a change ``delta`` from the warp that applies only in the warp's holes:
         the warp wherever it is valid (the current pixel it reprojects there), the network elsewhere."""
         return self.warp + delta * self.holes()
+
+
+def holes_of(channels: torch.Tensor, latent_channels: int) -> torch.Tensor:
+    """:meth:`GeometricPrior.holes` from the network's prior input (B, C + f*f, L, h, w), C = ``latent_channels``
+    (so that it follows any slicing of the batch that the input went through)."""
+    C, ff = latent_channels, channels.shape[1] - latent_channels
+    if ff < 1 or C % ff:
+        raise ModelError(f"geometric prior: {C} latent channels do not hold whole {ff}-pixel cells; keeping the "
+                         "warp where it is valid needs the pixel codec")
+    return 1.0 - channels[:, C:].repeat(1, C // ff, 1, 1, 1)
 
 
 def fold_factor(codec: Codec, image_size: int) -> int:

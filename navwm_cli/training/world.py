@@ -29,13 +29,13 @@ import torch
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
-from navwm_cli.config import Config, ModelSection, ObjectiveSection
+from navwm_cli.config import Config, ModelSection, ObjectiveSection, check_config
 from navwm_cli.data import format as fmt
 from navwm_cli.data.check import validate_for_training
 from navwm_cli.data.windows import WindowDataset
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.models import build_model
-from navwm_cli.models.prior import GeometricPrior, geometric_prior, prior_channels
+from navwm_cli.models.prior import GeometricPrior, geometric_prior, holes_of, prior_channels
 from navwm_cli.objectives import OBJECTIVES, ShortcutConfig, ShortcutObjective, sample
 
 
@@ -197,9 +197,8 @@ class WorldModelTask:
         use_ema = self.cfg.objective.teacher == "ema" and self.cfg.objective.name == "shortcut"
         teacher = teacher if use_ema else None
         if self.cfg.model.prior_composite and prior is not None:  # the loss of the warp's holes alone
-            holes = prior.holes()
-            x1 = x1 * holes
-            model, teacher = _masked(model, holes), None if teacher is None else _masked(teacher, holes)
+            x1 = x1 * prior.holes()
+            model, teacher = _masked(model), None if teacher is None else _masked(teacher)
         loss, logs = self.objective.loss(model, x1, cond, teacher=teacher, generator=generator)
         return loss, {k: float(v) for k, v in logs.items()}
 
@@ -328,11 +327,12 @@ def _regions(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict[str
     return {k: None if v is None else round(v, 3) for k, v in regions.psnr().items()}
 
 
-def _masked(model: Any, mask: torch.Tensor) -> Any:
-    """``model`` whose output is multiplied by ``mask``: a change from the warp only where it is not valid."""
+def _masked(model: Any) -> Any:
+    """``model`` whose output is zero wherever the warp is valid (read from its own prior input, which
+    the objective may slice): a change from the warp in the holes only."""
 
     def masked(x_t: torch.Tensor, t: torch.Tensor, d: torch.Tensor, **cond: Any) -> torch.Tensor:
-        return model(x_t, t, d, **cond) * mask
+        return model(x_t, t, d, **cond) * holes_of(cond["prior"], x_t.shape[1])
 
     return masked
 
@@ -361,11 +361,14 @@ def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: 
 
         apply_overrides(merged, overrides)
     for key in ("robot.image_size", "model.name", "model.codec", "model.codec_options", "model.overrides",
-                "data.context", "data.horizon"):
+                "model.predict_delta", "model.geometric_prior", "data.context", "data.horizon"):
         sect, field_ = key.split(".")
         new, old = getattr(getattr(merged, sect), field_), getattr(getattr(base, sect), field_)
         if new != old:
             raise CheckpointError(f"{key}={new!r} does not match the checkpoint {ck.path} ({old!r}); "
                                   "the architecture must stay the same to fine-tune")
+    # What the same weights can be trained on anew: how the prior fills the warp's holes, whether the warp is kept.
+    base.model.prior_fill, base.model.prior_composite = merged.model.prior_fill, merged.model.prior_composite
     merged.model = base.model
+    check_config(merged)
     return merged, ck.weights(ema=True)
