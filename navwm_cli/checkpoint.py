@@ -147,11 +147,14 @@ def shipped(name: str = SHIPPED_DEFAULT) -> Path:
 
 
 def find_checkpoint(path: str | Path) -> Path | None:
-    """A checkpoint directory from itself, a run directory, its checkpoints/ folder, or ``shipped[:NAME]``."""
+    """A checkpoint directory from itself, a file in it (config.json, the weights or graph), a run
+    directory, its checkpoints/ folder, or ``shipped[:NAME]``."""
     text = str(path)
     if text == "shipped" or text.startswith("shipped:"):
         return shipped(text.partition(":")[2] or SHIPPED_DEFAULT)
     p = Path(path)
+    if p.is_file() and p.name in ("config.json", *WEIGHT_FILES, "ema.safetensors"):
+        p = p.parent
     if (p / "config.json").exists() and any((p / name).exists() for name in WEIGHT_FILES):
         return p
     for root in (p / CKPT_DIR, p):
@@ -213,7 +216,7 @@ def clean_partial(run_dir: str | Path) -> None:
 EXPORT_FILES = ("model.safetensors", "config.json", "MODEL_CARD.md")
 
 
-def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool) -> str:
+def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool, source: str | None = None) -> str:
     """MODEL_CARD.md of an export: what the model is, what it was trained on and how, and the last
     held-out figures its run logged (the ``probe_*`` and action-gain fields of ``metrics.jsonl``)."""
     cfg, model = ck.config.get("navwm", {}), ck.config.get("model", {})
@@ -236,7 +239,7 @@ def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool) -> 
         lines.append(f"- world model: codec {ck.config.get('codec', {}).get('codec', m.get('codec'))}, objective "
                      f"{o.get('name')} (d_min {o.get('d_min')}, {o.get('parameterization')} parameterisation), "
                      f"sampling {cfg.get('data', {}).get('sampling')}, geometric prior {m.get('geometric_prior')}")
-    lines.append(f"- exported from: {ck.path}")
+    lines.append(f"- exported from: {source or source_label(ck.path, ck.path)}")
     metrics = ck.path.parent.parent / "metrics.jsonl"
     probes = []
     if metrics.is_file():
@@ -260,6 +263,26 @@ def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool) -> 
     else:
         lines += ["", "No held-out probe was logged by its run (no `metrics.jsonl` beside its checkpoints)."]
     return "\n".join(lines) + "\n"
+
+
+def source_label(given: str | Path, found: Path) -> str:
+    """How an export names the checkpoint it came from (``exported_from``, the model card): in the
+    form the user gave, never an absolute path of this machine. ``shipped[:NAME]`` (or a path into
+    navwm's assets) is ``shipped:NAME``; a relative path stays relative; an absolute one becomes
+    relative to the working directory when it lies below it, else ``RUN/checkpoints/step_N`` (or
+    the directory's own name)."""
+    text = str(given)
+    if text == "shipped" or text.startswith("shipped:") or found.resolve().parent == ASSETS:
+        return f"shipped:{found.name}"
+    if not found.is_absolute():
+        return found.as_posix()
+    try:
+        return found.relative_to(Path.cwd()).as_posix()
+    except ValueError:
+        pass
+    if found.parent.name == CKPT_DIR:
+        return f"{found.parent.parent.name}/{CKPT_DIR}/{found.name}"
+    return found.name
 
 
 def prepare_export_dir(out: str | Path, force: bool, names: tuple[str, ...]) -> Path:
@@ -287,11 +310,12 @@ def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, forc
     if half:
         weights = {k: v.half() if v.is_floating_point() else v for k, v in weights.items()}
     out = prepare_export_dir(out, force, EXPORT_FILES)
-    config = {**ck.config, "exported_from": str(ck.path), "dtype": "float16" if half else "float32"}
+    source = source_label(path, ck.path)
+    config = {**ck.config, "exported_from": source, "dtype": "float16" if half else "float32"}
     tmp = {name: out / f"{TMP_PREFIX}{name}.{os.getpid()}" for name in EXPORT_FILES}
     save_file(weights, tmp["model.safetensors"])
     tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))
-    tmp["MODEL_CARD.md"].write_text(model_card(ck, weights, half))
+    tmp["MODEL_CARD.md"].write_text(model_card(ck, weights, half, source))
     for name in EXPORT_FILES:
         os.replace(tmp[name], out / name)
     return out

@@ -117,6 +117,39 @@ class PolicySection:
 
 
 @dataclass
+class PlanningSection:
+    """How a plan step searches and drives: ``plan``, ``evaluate navigation``, ``serve`` and ``demo``.
+
+    The defaults are the setting measured in closed loop (docs/results.md): the search from "A search
+    that fits 1.5 s: CEM 16 x 2" (2026-12-17; 1.03-1.24 s per plan step of the shipped model on 2 CPU
+    cores, image-goal success 0.50 and point-goal 1.00 on 5 unseen apartments), posterior means as in
+    every published closed-loop figure, the image recipe from "Closed loop on five unseen apartments"
+    and the language recipe from "The language recipe, chosen on validation apartments". The benchmark
+    protocol ``apartments-v1`` is built from them and a test pins them: changing one means a new
+    protocol version.
+    """
+
+    samples: int = 16  # CEM candidates imagined and scored per iteration
+    iterations: int = 2  # CEM iterations per plan step
+    elites: int = 4  # CEM elites refitted each iteration; with fewer samples, every sample is one (min(elites, samples))
+    init: Literal["anchor", "random"] = "anchor"  # CEM's first iteration: the anchor grid, or Gaussian around zero
+    execute_steps: int = 4  # MPC: commands driven per plan step before re-planning
+    wm_mean: bool = True  # world models imagine their posterior mean (one pass), not a sample
+    image_scorer: str = "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"  # image goals (no weights to download)
+    text_scorer: str = "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"  # language goals (navwm's own encoder)
+    point_scorer: str = "point"  # point goals: endpoint distance plus the depth obstacle term
+
+    def elites_for(self, samples: int, elites: int | None = None) -> int:
+        """``elites`` when given, else this section's elites capped at ``samples``."""
+        return min(self.elites, samples) if elites is None else elites
+
+    @property
+    def scorers(self) -> dict[str, str]:
+        """The scorer spec of each goal kind (image, text, point)."""
+        return {"image": self.image_scorer, "text": self.text_scorer, "point": self.point_scorer}
+
+
+@dataclass
 class Config:
     robot: RobotSection = field(default_factory=RobotSection)
     collect: CollectSection = field(default_factory=CollectSection)
@@ -125,6 +158,7 @@ class Config:
     objective: ObjectiveSection = field(default_factory=ObjectiveSection)
     train: TrainSection = field(default_factory=TrainSection)
     policy: PolicySection = field(default_factory=PolicySection)
+    planning: PlanningSection = field(default_factory=PlanningSection)
     seed: int = 0  # global seed
 
 
@@ -329,6 +363,13 @@ def check_config(config: Config) -> None:
     _require(0 <= p.min_action_distance < p.max_action_distance, "policy.min_action_distance", p.min_action_distance,
              f"0 or more and below policy.max_action_distance={p.max_action_distance}")
     _require(0.0 <= p.alpha <= 1.0, "policy.alpha", p.alpha, "in [0, 1]")
+    pl = config.planning
+    _require(pl.samples >= 1, "planning.samples", pl.samples, "at least 1")
+    _require(pl.iterations >= 1, "planning.iterations", pl.iterations, "at least 1")
+    _require(pl.elites >= 1, "planning.elites", pl.elites, "at least 1 (capped at planning.samples)")
+    _require(pl.execute_steps >= 1, "planning.execute_steps", pl.execute_steps, "at least 1 command")
+    for kind, spec in pl.scorers.items():
+        _require(bool(spec.strip()), f"planning.{kind}_scorer", spec, "a scorer spec, e.g. point")
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
 

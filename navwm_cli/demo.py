@@ -87,7 +87,7 @@ def evaluation(demo: Demo) -> Any:
     weight-free image and text recipes, ``point``."""
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method
     from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
-    from navwm_cli.planning.defaults import PLANNER
+    from navwm_cli.planning.defaults import PLANNER, cem_config
     from navwm_cli.planning.mpc import MPCConfig
 
     size = demo.size
@@ -96,7 +96,7 @@ def evaluation(demo: Demo) -> Any:
         scenes=[demo.scene], episodes=size["episodes"], seed=1000,
         scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
         wm_mean=True, gifs=size["gifs"],
-        cem=PLANNER.cem(samples=size["samples"], iterations=size["iterations"]),
+        cem=cem_config(PLANNER, samples=size["samples"], iterations=size["iterations"]),
         mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 

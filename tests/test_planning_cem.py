@@ -35,7 +35,7 @@ def run(init="anchor", seed=0, iterations=5, goal=(0.9, 0.7), **kw):
 
 @pytest.mark.parametrize("init", ["anchor", "random"])
 def test_cost_falls_toward_a_reachable_goal(init):
-    result, _, _ = run(init)
+    result, _, _ = run(init, elites=5)  # 32 x 5 with 5 elites: the search this halving was measured on (seed 0)
     best = [it.costs.min() for it in result.iterations]
     assert best[-1] < best[0] * 0.5, best  # CEM improves well on the first iteration's best
     assert result.cost == pytest.approx(min(best))

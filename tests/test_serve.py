@@ -397,11 +397,10 @@ def test_the_old_session_kept_every_plans_batch():
 def test_a_scorer_named_by_the_user_that_cannot_be_built_stops_the_server(tmp_path):
     with pytest.raises(ServeError, match=r"the text scorer 'siglip:model_path=.*' cannot be built"):
         create_app(config(scorers={"text": f"siglip:model_path={tmp_path / 'missing'}"}))
-    import navwm_cli.planning.command as command
+    from navwm_cli.config import PlanningSection
 
-    with pytest.MonkeyPatch.context() as mp:  # a default scorer that cannot be built: its goal kind is unavailable
-        mp.setitem(command.DEFAULT_SCORERS, "text", f"siglip:model_path={tmp_path / 'missing'}")
-        planner = Planner(config())
+    # a default scorer (the planning section's) that cannot be built: its goal kind is unavailable
+    planner = Planner(config(planning=PlanningSection(text_scorer=f"siglip:model_path={tmp_path / 'missing'}")))
     assert "text" in planner.unavailable and "text" not in planner.scorers
     from starlette.testclient import TestClient
 

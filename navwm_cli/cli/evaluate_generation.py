@@ -10,7 +10,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from navwm_cli.cli.options import JsonOpt, OutOpt, SplitsOpt
+from navwm_cli.cli.options import ConfigOpt, JsonOpt, OutOpt, SetOpt, SplitsOpt, load_planning
 from navwm_cli.cli.render import err, out, print_json, progress_bar
 
 LABELS = {"psnr": "PSNR dB ↑", "ssim": "SSIM ↑", "lpips": "LPIPS ↓", "dreamsim": "DreamSim ↓", "fid": "FID ↓",
@@ -38,6 +38,8 @@ def generation(
     batch: Annotated[int, typer.Option("--batch", help="Windows per forward pass.")] = 16,
     samples: Annotated[int, typer.Option("--samples", help="Rows of the comparison grid.")] = 4,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Every metric per future frame, parameters and 11-frame latency for each checkpoint, copy and warp.
@@ -48,6 +50,7 @@ def generation(
     """
     from navwm_cli.evaluation.generation import MetricWeights, evaluate_generation, parse_metrics
 
+    load_planning(config, set_)  # checked like every command's; the benchmark reads only its flags
     names = parse_metrics(metrics)
     weights = MetricWeights(lpips_alexnet, lpips_heads, inception, i3d, dreamsim_dir)
     with ExitStack() as stack:

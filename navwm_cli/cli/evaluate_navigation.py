@@ -8,10 +8,19 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.options import (
+    ConfigOpt,
+    ElitesOpt,
+    IterationsOpt,
+    JsonOpt,
+    OutOpt,
+    SamplesOpt,
+    SetOpt,
+    WmMeanOpt,
+    load_planning,
+)
 from navwm_cli.cli.render import out, print_json, progress_bar
-from navwm_cli.planning.command import DEFAULT_SCORERS
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 
 # Settings a protocol fixes: with --protocol, giving any of them is an error, not silently ignored.
 PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_scorer", "samples", "elites",
@@ -21,31 +30,33 @@ PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_s
 
 def navigation(
     ctx: typer.Context,
-    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a checkpoint as PATH or NAME=PATH, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
+    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a model spec (shipped[:NAME], a run or exported directory, a checkpoint file) as SPEC or NAME=SPEC, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
     out_dir: OutOpt = Path("out/navigation"),
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
     scenes: Annotated[list[str], typer.Option("--scenes", help="Evaluation scenes, e.g. apartment-7 (repeatable).")] = ["apartment-7"],  # noqa: B006
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per scene and task.")] = 10,
-    planner: Annotated[str, typer.Option("--planner", help="CEM initialisation: anchor or random.")] = "anchor",
+    planner: Annotated[Optional[str], typer.Option("--planner", help=f"CEM initialisation: anchor or random (default: planning.init, {PLANNER.init}).", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
-    image_scorer: Annotated[str, typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options; default: the weight-free recipe).")] = DEFAULT_SCORERS["image"],
-    point_scorer: Annotated[str, typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer).")] = DEFAULT_SCORERS["point"],
-    language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer; default: the weight-free textimage recipe).", show_default=False)] = None,
-    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = PLANNER.samples,
-    elites: Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min({PLANNER.elites}, samples)).", show_default=False)] = None,
-    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations per plan step.")] = PLANNER.iterations,
-    execute: Annotated[int, typer.Option("--execute", help="Commands driven per plan step before re-planning.")] = PLANNER.execute_steps,
+    image_scorer: Annotated[Optional[str], typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options; default: planning.image_scorer, the weight-free recipe).", show_default=False)] = None,
+    point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer; default: planning.point_scorer, point).", show_default=False)] = None,
+    language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer; default: planning.text_scorer, the weight-free textimage recipe).", show_default=False)] = None,
+    samples: SamplesOpt = None,
+    elites: ElitesOpt = None,
+    iterations: IterationsOpt = None,
+    execute: Annotated[Optional[int], typer.Option("--execute", help=f"Commands driven per plan step before re-planning (default: planning.execute_steps, {PLANNER.execute_steps}).", show_default=False)] = None,
     max_steps: Annotated[int, typer.Option("--max-steps", help="Step budget per episode (4 steps = 1 s).")] = 60,
     min_distance: Annotated[float, typer.Option("--min-distance", help="Shortest geodesic start-goal distance, m.")] = 1.0,
     max_distance: Annotated[float, typer.Option("--max-distance", help="Longest geodesic start-goal distance, m.")] = 4.0,
     topomap_distance: Annotated[float, typer.Option("--topomap-distance", help="Image routes longer than this (m) use a topological memory.")] = 2.5,
     wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
-    wm_mean: Annotated[bool, typer.Option("--wm-mean/--wm-sample", help="World models imagine their posterior mean (one pass, t = 0) or a sample.")] = PLANNER.wm_mean,
+    wm_mean: WmMeanOpt = None,
     gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
     protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it.", show_default=False)] = None,
     split: Annotated[str, typer.Option("--split", help="The protocol's split: validation (tune here) or test (report here).")] = "validation",
     tier: Annotated[Optional[list[str]], typer.Option("--tier", help="With --protocol: easy or hard (repeatable; default all).", show_default=False)] = None,
     shard: Annotated[Optional[str], typer.Option("--shard", help="Run only shard i/n of the episodes (default: torchrun's RANK/WORLD_SIZE, else all).", show_default=False)] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Closed-loop episodes for every method on the same seeded episodes; one JSON line each, resumable.
@@ -59,18 +70,25 @@ def navigation(
     from navwm_cli.evaluation.report import build_report
     from navwm_cli.planning.mpc import MPCConfig
 
+    planning = load_planning(config, set_)
     if protocol is not None:
+        if planning != PLANNER:
+            raise ConfigError(f"the configuration's planning section differs from the defaults; --protocol {protocol} "
+                              "fixes the planner: drop those settings, or run without --protocol")
         cfg = _protocol_eval(ctx, protocol, split, [parse_method(m) for m in method], tier)
     else:
         if tier or getattr(ctx.get_parameter_source("split"), "name", "") == "COMMANDLINE":
             raise ConfigError(f"--{'tier' if tier else 'split'} needs --protocol (tiers and splits are a protocol's)")
+        init = planner or planning.init
         cfg = NavigationEval(
             methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
-            seed=seed, init=planner, scorers={"image": image_scorer, "point": point_scorer,
-                                              "language": language_scorer or DEFAULT_SCORERS["text"]},
-            cem=PLANNER.cem(samples, iterations, elites, init=planner),
-            mpc=MPCConfig(execute_steps=execute, max_steps=max_steps), min_distance=min_distance,
-            max_distance=max_distance, topomap_distance=topomap_distance, wm_steps=wm_steps, wm_mean=wm_mean, gifs=gifs)
+            seed=seed, init=init, scorers={"image": image_scorer or planning.image_scorer,
+                                           "point": point_scorer or planning.point_scorer,
+                                           "language": language_scorer or planning.text_scorer},
+            cem=cem_config(planning, samples, iterations, elites, init=init),
+            mpc=MPCConfig(execute_steps=planning.execute_steps if execute is None else execute, max_steps=max_steps),
+            min_distance=min_distance, max_distance=max_distance, topomap_distance=topomap_distance,
+            wm_steps=wm_steps, wm_mean=planning.wm_mean if wm_mean is None else wm_mean, gifs=gifs)
     part = parse_shard(shard)
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=None, info="")

@@ -7,12 +7,12 @@ from typing import Annotated, Optional
 
 import typer
 
-from navwm_cli.cli.options import JsonOpt, OutOpt
+from navwm_cli.cli.options import ConfigOpt, JsonOpt, OutOpt, SetOpt, load_planning
 from navwm_cli.cli.render import out, print_json
 
 
 def generate(
-    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="World-model checkpoint (or its run directory).")],
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A world-model spec: shipped[:NAME], a run or exported directory, a checkpoint file, warp, copy or blind=SPEC.")],
     out_dir: OutOpt = Path("out/generate"),
     image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
     waypoints: Annotated[Optional[Path], typer.Option("--waypoints", help="JSON list of L poses \\[x, y, yaw] relative to the robot (x forward, y left).", show_default=False)] = None,
@@ -23,10 +23,14 @@ def generate(
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
     mean: Annotated[bool, typer.Option("--mean", help="One pass at t=0: the model's posterior mean instead of a shortcut sample.")] = False,
     seed: Annotated[int, typer.Option("--seed")] = 0,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
     """Write the predicted future frames as PNGs and an animated GIF (prediction | ground truth with --trajectory)."""
     from navwm_cli.evaluation.imagine import generate_frames
+
+    load_planning(config, set_)  # checked like every command's; generation itself reads only its flags
 
     result = generate_frames(checkpoint, out_dir, image=image, waypoints=waypoints, velocities=velocities,
                              trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean, depth_file=depth)

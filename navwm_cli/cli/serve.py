@@ -8,54 +8,61 @@ from typing import Annotated, Optional
 
 import typer
 
+from navwm_cli.cli.options import ConfigOpt, ElitesOpt, IterationsOpt, SamplesOpt, SetOpt, WmMeanOpt, load_planning
 from navwm_cli.cli.render import out
 from navwm_cli.planning.defaults import PLANNER
 
 
 def serve(
-    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A checkpoint, run or exported directory, "
-                                            "'shipped', 'warp', or 'oracle' (with --scene).")] = "shipped",
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A model spec: shipped[:NAME], a run or exported "
+                                                  "directory, a checkpoint file, warp, copy, blind=SPEC, or oracle "
+                                                  "(with --scene).")] = "shipped",
     scene: Annotated[Optional[str], typer.Option("--scene", help="The embedded scene the oracle renders.")] = None,
     host: Annotated[str, typer.Option("--host", help="Bind address (loopback unless told otherwise).")] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port")] = 8000,
     token_file: Annotated[Optional[Path], typer.Option("--token-file", help="File holding the bearer token "
-                                                       "(else the NAVWM_TOKEN environment variable).")] = None,
+                                                             "(else the NAVWM_TOKEN environment variable).")] = None,
     no_auth: Annotated[bool, typer.Option("--no-auth", help="No token (allowed on a loopback --host only).")] = False,
     workers: Annotated[int, typer.Option("--workers", help="Plans running at once.")] = 1,
     queue: Annotated[int, typer.Option("--queue", help="Plans waiting beyond those before 429.")] = 8,
     timeout: Annotated[float, typer.Option("--timeout", help="Seconds before a plan answers 503.")] = 30.0,
     max_body: Annotated[int, typer.Option("--max-body", help="Request / message size limit, bytes.")] = 4 << 20,
     max_sessions: Annotated[int, typer.Option("--max-sessions", help="WebSocket sessions open at once "
-                                              "(beyond: closed with 1013).")] = 64,
+                                                    "(beyond: closed with 1013).")] = 64,
     max_route_frames: Annotated[int, typer.Option("--max-route-frames", help="Frames of a session's "
-                                                  "topological route.")] = 512,
+                                                        "topological route.")] = 512,
     max_message_pixels: Annotated[int, typer.Option("--max-message-pixels", help="Pixels of all images of one "
-                                                    "request or message together.")] = 4 * 4096**2,
+                                                          "request or message together.")] = 4 * 4096**2,
     header_timeout: Annotated[float, typer.Option("--header-timeout", help="Seconds a connection has to send a "
-                                                  "request's headers.")] = 10.0,
+                                                        "request's headers.")] = 10.0,
     body_timeout: Annotated[float, typer.Option("--body-timeout", help="Seconds a request has to send its "
-                                                "body (408 after).")] = 30.0,
+                                                      "body (408 after).")] = 30.0,
     micro_batch: Annotated[bool, typer.Option("--micro-batch", help="Merge concurrent plans' world-model calls "
-                                              "into one batch (with --workers > 1).")] = False,
-    samples: Annotated[int, typer.Option("--samples", help="CEM candidates per iteration.")] = PLANNER.samples,
-    iterations: Annotated[int, typer.Option("--iterations", help="CEM iterations.")] = PLANNER.iterations,
-    elites: Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min({PLANNER.elites}, "
-                                                  "samples)).", show_default=False)] = None,
-    execute_steps: Annotated[int, typer.Option("--execute-steps", help="Commands a robot drives per plan "
-                                               "(the warm start shifts by this).")] = PLANNER.execute_steps,
-    wm_mean: Annotated[bool, typer.Option("--wm-mean/--wm-sample", help="A learned world model imagines its "
-                                          "posterior mean (one pass) or a sample.")] = PLANNER.wm_mean,
+                                                    "into one batch (with --workers > 1).")] = False,
+    samples: SamplesOpt = None,
+    iterations: IterationsOpt = None,
+    elites: ElitesOpt = None,
+    execute_steps: Annotated[Optional[int], typer.Option("--execute-steps", help="Commands a robot drives per plan "
+                                                               "(the warm start shifts by this; default: "
+                                                               f"planning.execute_steps, {PLANNER.execute_steps}).",
+                                                               show_default=False)] = None,
+    wm_mean: WmMeanOpt = None,
     scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
-                                                        "(default: the weight-free recipe).")] = None,
+                                                              "(default: planning.image_scorer, the weight-free "
+                                                              "recipe).")] = None,
     scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "
-                                                       "the weight-free textimage recipe).")] = None,
+                                                             "planning.text_scorer, the weight-free textimage "
+                                                             "recipe).")] = None,
     scorer_point: Annotated[Optional[str], typer.Option("--scorer-point", help="Point-goal scorer spec "
-                                                        "(default: point).")] = None,
+                                                              "(default: planning.point_scorer, point).")] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info.
 
-    A scorer named with --scorer-* must build, or the server does not start; an unnamed default
-    that cannot leaves its goal kind unavailable, as /v1/info says."""
+    A scorer named with --scorer-* (or changed in the configuration's planning section) must build,
+    or the server does not start; an unnamed default that cannot leaves its goal kind unavailable,
+    as /v1/info says."""
     from navwm_cli.serve.app import ServeConfig, ServeError
     from navwm_cli.serve.app import serve as run
 
@@ -69,16 +76,19 @@ def serve(
             raise ServeError(f"--token-file {token_file}: is empty")
     elif os.environ.get("NAVWM_TOKEN"):
         token = os.environ["NAVWM_TOKEN"].strip()
-    config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
-                         workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
-                         max_sessions=max_sessions, max_route_frames=max_route_frames,
-                         max_message_pixels=max_message_pixels, header_timeout_s=header_timeout,
-                         body_timeout_s=body_timeout,
-                         micro_batch=micro_batch, samples=samples, iterations=iterations, elites=elites, execute_steps=execute_steps,
-                         wm_mean=wm_mean,
-                         scorers={k: v for k, v in (("image", scorer_image), ("text", scorer_text),
-                                                     ("point", scorer_point)) if v})
-    config.check()
+    planning = load_planning(config, set_)
+    flags = {"image": scorer_image, "text": scorer_text, "point": scorer_point}
+    named = {k: flags[k] or spec for k, spec in planning.scorers.items() if flags[k] or spec != PLANNER.scorers[k]}
+    serve_config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
+                               workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
+                               max_sessions=max_sessions, max_route_frames=max_route_frames,
+                               max_message_pixels=max_message_pixels, header_timeout_s=header_timeout,
+                               body_timeout_s=body_timeout,
+                               micro_batch=micro_batch, samples=planning.samples if samples is None else samples,
+                               iterations=planning.iterations if iterations is None else iterations, elites=elites,
+                               execute_steps=planning.execute_steps if execute_steps is None else execute_steps,
+                               wm_mean=planning.wm_mean if wm_mean is None else wm_mean, planning=planning, scorers=named)
+    serve_config.check()
     out.print(f"navwm serve: loading {checkpoint}; then listening on http://{host}:{port} "
               f"({'no auth' if no_auth else 'bearer token'}; Ctrl-C stops)")
-    run(config)
+    run(serve_config)

@@ -62,12 +62,19 @@ def poses_to_actions(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([poses[:, :2], np.cos(poses[:, 2:]), np.sin(poses[:, 2:])], axis=1).astype(np.float32)
 
 
-def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
+def generate_frames(checkpoint: str | Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
                     seed: int = 0, mean: bool = False, depth_file: Path | None = None) -> dict[str, Any]:
-    from navwm_cli.world.model import WorldModel
+    """``navwm generate``: the frames a model spec (:mod:`navwm_cli.planning.registry`) imagines for an
+    action sequence given in metres (a model trained on normalised actions gets them in its own units)."""
+    from navwm_cli.planning.registry import ModelSpecError, load_model, parse_model
 
-    wm = WorldModel.from_checkpoint(checkpoint)
+    spec = parse_model(str(checkpoint))
+    if spec.kind in ("oracle", "policy"):
+        raise ModelSpecError(f"--checkpoint {spec}: generate imagines with a world model (shipped[:NAME], a run or "
+                             "exported directory, a checkpoint file, warp, copy or blind=SPEC)")
+    model = load_model(spec, steps=steps, mean=mean)  # a WorldModelAdapter: metres in, the model's units inside
+    wm = model.world_model
     L, size = wm.cfg.data.horizon, wm.image_size
     truth = depth = None
     if trajectory is not None:
@@ -91,7 +98,7 @@ def generate_frames(checkpoint: Path, out_dir: Path, image: Path | None = None, 
         rel = load_waypoints(waypoints, L) if waypoints else parse_velocities(velocities or "", L, 1.0 / wm.cfg.robot.fps)
         actions = poses_to_actions(rel)
     t0 = time.perf_counter()
-    result = wm.imagine(current[None, None], actions[None], steps=steps, context_depth=depth, seed=seed, mean=mean)
+    result = model.imagine(current[None, None], actions[None], seed=seed, context_depth=depth)
     seconds = time.perf_counter() - t0
     frames = result["rgb"][0]  # (L, H, W, 3)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -9,10 +9,11 @@ in flight; a half-written last line (a kill mid-write) is cut off before appendi
 ``out_dir`` (the merge step of a sharded run) and writes ``report.md`` / ``report.json`` and a
 top-down plot per episode. The records files themselves are :mod:`~navwm_cli.evaluation.records`.
 
-Methods (``parse_method``): ``oracle`` (the simulator as the world model: the planner's upper
-bound; it renders only each candidate's final frame), ``baseline`` (the task's no-model
-baseline, :data:`~navwm_cli.planning.baselines.BASELINES`), a world-model checkpoint given as
-``PATH`` or ``NAME=PATH``, and the controls of :mod:`navwm_cli.world.controls`: ``warp`` (the
+Methods (``parse_method``; every model spec resolves in :mod:`navwm_cli.planning.registry`):
+``oracle`` (the simulator as the world model: the planner's upper bound; it renders only each
+candidate's final frame), ``baseline`` (the task's no-model baseline,
+:data:`~navwm_cli.planning.baselines.BASELINES`), a world model given as ``SPEC`` or ``NAME=SPEC``
+(``shipped[:NAME]``, a run or exported directory, a checkpoint file), and the controls of :mod:`navwm_cli.world.controls`: ``warp`` (the
 geometric world model, no weights), ``copy`` (current RGB and depth for every candidate) and
 ``blind=PATH`` (that checkpoint imagining every candidate standing still), and ``policy=PATH``
 (the goal network of ``navwm policy train`` driving by its own waypoints, no world model and no
@@ -47,13 +48,22 @@ from navwm_cli.evaluation.gif import gif_frame, goal_for_gif
 from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
+from navwm_cli.planning.registry import (
+    FORMS,
+    KINDS,
+    PREFIXED,
+    WEIGHT_FREE,
+    ModelSpec,
+    load_model,
+    load_policy,
+    parse_model,
+)
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
-METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy", "policy")
-RESERVED = ("oracle", "baseline", "warp", "copy", "blind", "policy")
-PREFIXED = ("blind", "policy")  # kinds given as KIND=PATH or NAME=KIND:PATH
+METHOD_KINDS = ("baseline", *KINDS)  # the registry's model kinds, and the task's no-model baseline
+RESERVED = ("baseline", *WEIGHT_FREE, *PREFIXED)  # words a row may not be named with a checkpoint
 
 
 @dataclass(frozen=True)
@@ -61,13 +71,18 @@ class Method:
     """One row of the table."""
 
     name: str
-    kind: str  # oracle | baseline | world-model | blind | warp | copy | policy
+    kind: str  # baseline, or a model kind of navwm_cli.planning.registry: world-model | blind | policy | oracle | warp | copy
     checkpoint: str | None = None
 
     @property
     def learned(self) -> bool:
-        """A checkpoint is loaded (a world model or its blind control)."""
-        return self.kind in ("world-model", "blind", "policy")
+        """A checkpoint is loaded (a world model, its blind control, or a goal network)."""
+        return self.checkpoint is not None
+
+    @property
+    def spec(self) -> ModelSpec:
+        """The model spec of this row (:mod:`navwm_cli.planning.registry`)."""
+        return ModelSpec(self.kind, self.checkpoint)
 
     def can_do(self, task: str) -> bool:
         """Whether this method drives to ``task``'s goals (a goal-image policy has no other goal)."""
@@ -75,34 +90,24 @@ class Method:
 
 
 def parse_method(text: str) -> Method:
-    """``oracle``, ``baseline``, ``warp``, ``copy``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run
-    directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control),
-    ``policy=PATH`` or ``NAME=policy:PATH`` (a goal network of ``navwm policy train``); ``NAME=oracle``
-    (or baseline, warp, copy) names a weight-free method's row."""
+    """``baseline``, or a model spec (:func:`~navwm_cli.planning.registry.parse_model`: ``oracle``, ``warp``,
+    ``copy``, a checkpoint, ``blind=SPEC``, ``policy=SPEC``), optionally named: ``NAME=SPEC`` (also
+    ``NAME=blind:SPEC``, ``NAME=oracle`` for a second row of a weight-free method). Unnamed, a row is
+    named by its kind, or by the checkpoint's last path part."""
     text = text.strip()
-    if text in ("oracle", "baseline", "warp", "copy"):
-        return Method(text, text)
-    name, sep, path = text.partition("=")
-    if not sep:
-        name, path = Path(text.rstrip("/")).name or text, text
-    elif path in ("oracle", "baseline", "warp", "copy"):  # a second row of one, e.g. under another scorer
-        return Method(name, path)
-    if not name or not path:
-        raise ConfigError(f"--method {text!r}: expected oracle, baseline, warp, copy, PATH, NAME=PATH, blind=PATH "
-                          "or policy=PATH")
-    kind = "world-model"
-    prefix = path.partition(":")[0]
-    if name in PREFIXED:
-        kind = name
-        if path.startswith(f"{name}:"):  # blind=blind:PATH says the kind twice; it means blind=PATH
-            path = path[len(name) + 1:]
-    elif prefix in PREFIXED and ":" in path:
-        kind, path = prefix, path[len(prefix) + 1:]
-    elif name in RESERVED:
+    name, sep, rest = text.partition("=")
+    if not sep or name in PREFIXED:  # blind=SPEC and policy=SPEC are specs, named by their kind
+        name, rest = "", text
+    elif not name or not rest:
+        raise ConfigError(f"--method {text!r}: expected baseline, NAME=SPEC or a model spec ({FORMS})")
+    if rest == "baseline":
+        return Method(name or rest, "baseline")
+    spec = parse_model(rest, "--method")
+    if name in RESERVED and spec.kind == "world-model":
         raise ConfigError(f"--method {text!r}: {name!r} is reserved; give the checkpoint another NAME=")
-    if not path:
-        raise ConfigError(f"--method {text!r}: no checkpoint after {kind}")
-    return Method(name, kind, path)
+    if not name:
+        name = Path(rest.rstrip("/")).name or rest if spec.kind == "world-model" else spec.kind
+    return Method(name, spec.kind, spec.checkpoint)
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,7 @@ class NavigationEval:
     init: str = "anchor"  # CEM initialisation
     scorers: dict[str, str] = field(default_factory=lambda: {"image": DEFAULT_SCORERS["image"], "point": "point",
                                                              "language": DEFAULT_SCORERS["text"]})
-    cem: CEMConfig = field(default_factory=PLANNER.cem)
+    cem: CEMConfig = field(default_factory=cem_config)
     mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=PLANNER.execute_steps, max_steps=60))
     min_distance: float = 1.0  # geodesic start-goal distance range, metres
     max_distance: float = 4.0
@@ -198,16 +203,13 @@ class _Runner:
         self.scorers: dict[str, Any] = {}
 
     def world_model(self, method: Method, env: Any = None) -> Any:
-        """The method's model: a checkpoint (or its blind control), or the warp / copy model for ``env``'s robot."""
-        if method.kind in ("warp", "copy"):
-            from navwm_cli.planning.models import geometric_model
-
-            return geometric_model(method.kind, env.robot)
+        """The method's model through the registry: a checkpoint (or its blind control), loaded once, or the
+        warp / copy model for ``env``'s robot, or the oracle of ``env`` (its candidates' final frames)."""
+        if not method.learned:
+            return load_model(method.spec, env=env, final_frame_only=True)
         if method.name not in self.world_models:
-            from navwm_cli.planning.models import load_world_model
-
-            self.world_models[method.name] = load_world_model(method.checkpoint, steps=self.cfg.wm_steps,
-                                                              mean=self.cfg.wm_mean, blind=method.kind == "blind")
+            self.world_models[method.name] = load_model(method.spec, steps=self.cfg.wm_steps, mean=self.cfg.wm_mean,
+                                                        option="--method")
         return self.world_models[method.name]
 
     def preload(self, todo: list[tuple[Episode, Method]]) -> None:
@@ -231,9 +233,7 @@ class _Runner:
     def policy(self, method: Method) -> Any:
         """The method's goal network (``policy`` methods), loaded once."""
         if method.name not in self.policies:
-            from navwm_cli.world.policy import GoalNetwork
-
-            self.policies[method.name] = GoalNetwork.from_checkpoint(method.checkpoint)
+            self.policies[method.name] = load_policy(method.spec)
         return self.policies[method.name]
 
     def image_size(self, method: Method) -> int:
@@ -244,7 +244,6 @@ class _Runner:
     def setup(self, method: Method, env: Any, task: str) -> tuple[Any, Any, Any, MPCConfig]:
         """(model, scorer, planner, mpc config) for one method on one task in ``env``."""
         from navwm_cli.planning.baselines import BASELINES
-        from navwm_cli.planning.oracle import OracleModel
 
         if method.kind == "baseline":
             r = env.robot
@@ -255,7 +254,7 @@ class _Runner:
 
             net, r = self.policy(method), env.robot
             return None, DistanceScorer(network=net), PolicyPlanner(net, r.max_v, r.max_w, r.dt), self.cfg.mpc
-        model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method, env)
+        model = self.world_model(method, env)
         return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
 
     def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:

@@ -37,7 +37,7 @@ from navwm_cli.errors import ConfigError
 from navwm_cli.evaluation.navigation import Method, NavigationEval, TierSettings
 from navwm_cli.planning.cem import CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.mpc import MPCConfig
 
 SPLITS = ("validation", "test")
@@ -114,7 +114,7 @@ APARTMENTS_V1 = Protocol(
     tiers=(TierSettings("easy", 1.0, 4.0, 60), TierSettings("hard", 4.0, 8.0, 160)),
     episodes={"validation": 3, "test": 5},
     seed=0,
-    cem=PLANNER.cem(init="anchor"),  # 16 x 2, 4 elites (navwm_cli/planning/defaults.py; pinned by a test)
+    cem=cem_config(PLANNER, init="anchor"),  # 16 x 2, 4 elites (the planning section of navwm_cli/config.py; pinned by a test)
     execute_steps=PLANNER.execute_steps,
     scorers={"image": DEFAULT_SCORERS["image"], "point": DEFAULT_SCORERS["point"], "language": DEFAULT_SCORERS["text"]},
     wm_mean=PLANNER.wm_mean,

@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.planning.actions import (
     PlanningError,
     VelocityLimits,
@@ -40,7 +41,7 @@ class CEMConfig:
     """How one plan step searches."""
 
     samples: int = 32  # N, candidates imagined and scored per iteration
-    elites: int | None = None  # the cheapest candidates each iteration refits the Gaussian to; None: min(5, samples)
+    elites: int | None = None  # the cheapest candidates each iteration refits the Gaussian to; None: min(planning.elites, samples), min(4, samples)
     iterations: int = 5  # rounds of sample -> imagine -> score -> refit
     init: Literal["anchor", "random"] = "anchor"  # first round: the anchor grid, or Gaussian around zero
     init_std: float = 0.5  # std of the random init, as a fraction of the limits (v: max_v, w: max_w)
@@ -50,8 +51,8 @@ class CEMConfig:
     seed: int = 0  # seeds the sampling and the world model's noise; same seed, same plan
 
     def __post_init__(self) -> None:
-        if self.elites is None:
-            self.elites = min(5, self.samples)
+        if self.elites is None:  # the one rule of the planning section (navwm_cli/config.py)
+            self.elites = PlanningSection().elites_for(self.samples)
         self.validate()
 
     def validate(self) -> None:

@@ -9,41 +9,50 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.data import format as fmt
+from navwm_cli.errors import ConfigError
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import CEM
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.plot import plan_picture
-from navwm_cli.scoring.base import GoalScorer
-from navwm_cli.scoring.spec import ScorerSpec, TermSpec, build_scorer
+from navwm_cli.scoring.base import GoalScorer, ScorerError
+from navwm_cli.scoring.spec import ScorerSpec, build_scorer
 
-#: The image-goal recipe wherever no LPIPS weights exist (``navwm demo``, the benchmarks): 8 x 8-pooled
-#: pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per revisit + 1 x the share of waypoints
-#: driven into obstacles the real depth has shown. ``str()`` of it is the command line's form:
-#: ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``.
-WEIGHT_FREE_IMAGE_SCORER = ScorerSpec((TermSpec("latent-l2", options={"pool": 8}), TermSpec("clearance", 0.4),
-                                       TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
+#: The image-goal recipe wherever no LPIPS weights exist (the default for image goals, ``navwm demo``,
+#: the benchmarks): 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per
+#: revisit + 1 x the share of waypoints driven into obstacles the real depth has shown:
+#: ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen`` (``planning.image_scorer``).
+WEIGHT_FREE_IMAGE_SCORER = ScorerSpec.parse(PLANNER.image_scorer)
 #: The language-goal recipe with no downloaded weights (the default for text goals): navwm's own
 #: text-image encoder on the imagined frame closest to the instruction, with the image recipe's
-#: episode terms: ``textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen``. Chosen on
-#: validation apartments 5, 6, 8, 9 over the last frame alone (docs/results.md).
-WEIGHT_FREE_TEXT_SCORER = ScorerSpec((TermSpec("textimage", options={"frames": "min"}), TermSpec("clearance", 0.4),
-                                      TermSpec("revisit", 0.05), TermSpec("avoid-seen")))
-#: The scorer of each goal kind when none is named (plan, evaluate navigation, serve): the weight-free
-#: recipes, so every goal kind plans with what navwm ships (``lpips`` needs weights it does not ship).
-DEFAULT_SCORERS = {"image": str(WEIGHT_FREE_IMAGE_SCORER), "text": str(WEIGHT_FREE_TEXT_SCORER), "point": "point"}
+#: episode terms: ``textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen``
+#: (``planning.text_scorer``). Chosen on validation apartments 5, 6, 8, 9 over the last frame alone
+#: (docs/results.md).
+WEIGHT_FREE_TEXT_SCORER = ScorerSpec.parse(PLANNER.text_scorer)
+#: The scorer of each goal kind when none is named (plan, evaluate navigation, serve): the defaults of
+#: the configuration's planning section, weight-free, so every goal kind plans with what navwm ships
+#: (``lpips`` needs weights it does not ship).
+DEFAULT_SCORERS = PLANNER.scorers
 
 
-def resolve_scorer(spec: str | ScorerSpec | None, goal_kind: str) -> GoalScorer:
-    """The scorer a spec names (default: the goal kind's), built; the one entry point for spec strings.
+def resolve_scorer(spec: str | ScorerSpec | None, goal_kind: str, planning: PlanningSection = PLANNER) -> GoalScorer:
+    """The scorer a spec names (default: ``planning``'s for the goal kind), built; the one entry point for spec strings.
 
     ``spec``: ``"lpips"``, ``"latent-l2:pool=8"``, or a weighted sum of scorers and episode terms,
     ``"latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"`` (:mod:`navwm_cli.scoring.spec`).
-    Any bad part is a :class:`~navwm_cli.scoring.base.ScorerError` naming it.
+    Any bad part is a :class:`~navwm_cli.scoring.base.ScorerError` naming it; a bad default of
+    ``planning`` is a :class:`~navwm_cli.errors.ConfigError` naming its key.
     """
     from navwm_cli.plugins import get_registry
 
-    return build_scorer(spec or DEFAULT_SCORERS[goal_kind], goal_kind, get_registry().scorers)
+    if spec:
+        return build_scorer(spec, goal_kind, get_registry().scorers)
+    default = planning.scorers[goal_kind]
+    try:
+        return build_scorer(default, goal_kind, get_registry().scorers)
+    except ScorerError as e:
+        raise ConfigError(f"planning.{goal_kind}_scorer {default!r}: {e}") from None
 
 
 def parse_numbers(text: str, count: int, option: str) -> np.ndarray:
@@ -63,45 +72,49 @@ def load_image(path: Path, size: int, option: str) -> np.ndarray:
 
 def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, goal_image: Path | None = None,
                     goal_text: str | None = None, goal_point: str | None = None, scorer_id: str | None = None,
-                    seed: int = 0, init: str = "anchor", scene: str | None = None, pose: str | None = None,
-                    samples: int = PLANNER.samples, iterations: int = PLANNER.iterations,
+                    seed: int = 0, init: str | None = None, scene: str | None = None, pose: str | None = None,
+                    samples: int | None = None, iterations: int | None = None,
                     depth_file: Path | None = None, elites: int | None = None,
-                    mean: bool = PLANNER.wm_mean) -> dict[str, Any]:
+                    mean: bool | None = None, planning: PlanningSection = PLANNER) -> dict[str, Any]:
     """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``.
 
-    ``elites`` defaults to min(4, samples) (:data:`~navwm_cli.planning.defaults.PLANNER`); ``mean``
-    plans on the world model's posterior mean.
+    ``checkpoint`` is a model spec (:mod:`navwm_cli.planning.registry`). Whatever is None comes from
+    ``planning`` (the configuration's planning section): ``elites`` is then min(planning.elites,
+    samples); ``mean`` plans on the world model's posterior mean.
     """
+    from navwm_cli.planning.registry import load_model, parse_model
+
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
     if len(given) != 1:
         raise PlanningError(f"give exactly one of --goal-image, --goal-text, --goal-point (got {len(given)})")
     kind = given[0]
-    scorer = resolve_scorer(scorer_id, kind)
-    model: Any
-    depth = None
-    if checkpoint == "oracle":
-        from navwm_cli.planning.oracle import OracleModel
+    spec = parse_model(checkpoint)
+    init = planning.init if init is None else init
+    samples = planning.samples if samples is None else samples
+    iterations = planning.iterations if iterations is None else iterations
+    mean = planning.wm_mean if mean is None else mean
+    scorer = resolve_scorer(scorer_id, kind, planning)
+    depth = env = None
+    if spec.kind == "oracle":
         from navwm_cli.plugins import make_env
 
         if scene is None or pose is None:
             raise PlanningError("--checkpoint oracle renders the true futures in a scene: give --scene and --pose x,y,yaw")
         if image is not None:
             raise PlanningError("--image is not used with --checkpoint oracle (the current frame is rendered at --pose)")
-        env = make_env(scene)
-        env.set_pose(parse_numbers(pose, 3, "--pose"))
-        model = OracleModel(env)
-        current = env.render().rgb
         if depth_file is not None:
             raise PlanningError("--depth is not used with --checkpoint oracle (the depth is rendered at --pose)")
+        env = make_env(scene)
+        env.set_pose(parse_numbers(pose, 3, "--pose"))
+    model = load_model(spec, env=env, mean=mean)
+    if env is not None:
+        current = env.render().rgb
     else:
-        from navwm_cli.planning.models import load_world_model
-
         if image is None:
-            raise PlanningError("give --image (the current frame) with a world-model --checkpoint")
-        model = load_world_model(checkpoint, mean=mean)
-        if depth_file is None and getattr(model.world_model, "geometric_prior", False):
-            raise PlanningError(f"--checkpoint {checkpoint}: this model reprojects the current frame through its "
+            raise PlanningError(f"give --image (the current frame) with --checkpoint {spec}")
+        if depth_file is None and reads_depth(model):
+            raise PlanningError(f"--checkpoint {spec}: this model reprojects the current frame through its "
                                 "depth; pass --depth FILE (the frame's depth in metres, .npy or .npz)")
         current = load_image(image, model.image_size, "--image")
         if depth_file is not None:
@@ -109,7 +122,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
-    cem = CEM(PLANNER.cem(samples, iterations, elites, init=init, seed=seed))
+    cem = CEM(cem_config(planning, samples, iterations, elites, init=init, seed=seed))
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
@@ -119,3 +132,11 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
             "picture": str(picture)}
     (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
     return info
+
+
+def reads_depth(model: Any) -> bool:
+    """Whether ``model`` (a :class:`~navwm_cli.planning.models.WorldModelLike`) needs the current frame's depth:
+    a world model with the geometric prior, or the warp control."""
+    inner = getattr(model, "world_model", None)
+    inner = getattr(inner, "world_model", inner)  # a blind control wraps its world model
+    return bool(getattr(inner, "geometric_prior", False)) or getattr(inner, "name", None) == "warp"

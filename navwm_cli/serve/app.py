@@ -46,8 +46,9 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.errors import NavwmError
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.serve.protocol import (
     GOAL_KINDS,
     MAX_MESSAGE_PIXELS,
@@ -74,12 +75,13 @@ class ServeError(NavwmError):
 
 @dataclass
 class ServeConfig:
-    checkpoint: str = "shipped"  # a checkpoint, exported directory, "warp", or "oracle" (with scene)
+    checkpoint: str = "shipped"  # a model spec (navwm_cli/planning/registry.py): shipped[:NAME], a directory, warp, copy, blind=SPEC, or oracle (with scene)
     scene: str | None = None  # the embedded scene the oracle renders
-    scorers: dict[str, str | None] = field(default_factory=dict)  # a spec per goal kind the user named
-    samples: int = PLANNER.samples  # the planner's defaults (navwm_cli/planning/defaults.py)
+    scorers: dict[str, str | None] = field(default_factory=dict)  # a spec per goal kind the user named (must build)
+    planning: PlanningSection = field(default_factory=PlanningSection)  # CEM init and each goal kind's default scorer (may not build)
+    samples: int = PLANNER.samples  # the planning section's defaults (navwm_cli/config.py)
     iterations: int = PLANNER.iterations
-    elites: int | None = None  # None: min(PLANNER.elites, samples)
+    elites: int | None = None  # None: min(planning.elites, samples)
     execute_steps: int = PLANNER.execute_steps
     wm_mean: bool = PLANNER.wm_mean  # a learned world model imagines its posterior mean (else a sample)
     workers: int = 1  # plans running at once (threads)
@@ -120,8 +122,14 @@ class ServeConfig:
                               ("--body-timeout", self.body_timeout_s)):
             if seconds <= 0:
                 raise ServeError(f"{name} must be > 0 seconds, got {seconds}")
-        if self.checkpoint == "oracle" and not self.scene:
+        from navwm_cli.planning.registry import parse_model
+
+        spec = parse_model(self.checkpoint)
+        if spec.kind == "oracle" and not self.scene:
             raise ServeError("--checkpoint oracle renders the true futures in an embedded scene: give --scene")
+        if spec.kind == "policy":
+            raise ServeError(f"--checkpoint {spec}: a goal network has no world model to plan through; serve a world "
+                             "model (shipped[:NAME], a run or exported directory, warp, copy or blind=SPEC)")
         unknown = sorted(set(self.scorers) - set(GOAL_KINDS))
         if unknown:
             raise ServeError(f"scorers: unknown goal kind(s) {unknown}; the kinds are {', '.join(GOAL_KINDS)}")
@@ -152,7 +160,7 @@ class Planner:
         self.config = config
         self.env: Any = None
         self.model = self._load_model(config)
-        self.cem_config = PLANNER.cem(config.samples, config.iterations, config.elites)
+        self.cem_config = cem_config(config.planning, config.samples, config.iterations, config.elites)
         self.cem = CEM(self.cem_config)
         self.batcher = None
         if config.micro_batch and self._learned:
@@ -170,33 +178,30 @@ class Planner:
 
     @property
     def _learned(self) -> bool:
-        return self.config.checkpoint not in ("oracle", "warp", "copy")
+        from navwm_cli.planning.registry import parse_model
+
+        return parse_model(self.config.checkpoint).learned
 
     def _load_model(self, config: ServeConfig) -> Any:
-        from navwm_cli.planning.models import GEOMETRIC_MODELS, geometric_model, load_world_model
+        """The model spec's model, through the registry (the oracle renders ``scene``'s final frames)."""
+        from navwm_cli.planning.registry import load_model, parse_model
 
-        if config.checkpoint == "oracle":
-            from navwm_cli.planning.oracle import OracleModel
+        if parse_model(config.checkpoint).kind == "oracle":
             from navwm_cli.plugins import make_env
 
             self.env = make_env(config.scene)
-            return OracleModel(self.env, final_frame_only=True)
-        if config.checkpoint in GEOMETRIC_MODELS:
-            from navwm_cli.config import RobotSection as RobotConfig
-
-            return geometric_model(config.checkpoint, RobotConfig())
-        return load_world_model(config.checkpoint, mean=config.wm_mean)
+        return load_model(config.checkpoint, env=self.env, mean=config.wm_mean, final_frame_only=True)
 
     def _build_scorer(self, kind: str) -> None:
         """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
-        from navwm_cli.planning.command import DEFAULT_SCORERS, resolve_scorer
+        from navwm_cli.planning.command import resolve_scorer
 
-        # The default scorer of a goal kind (the weight-free recipes, point) may fail to build (a
-        # plugin's missing weights); a scorer named on the command line must build, or no start.
+        # The default scorer of a goal kind (the planning section's: the weight-free recipes, point) may
+        # fail to build (a plugin's missing weights); a scorer named by the user must build, or no start.
         named = self.config.scorers.get(kind)
-        spec = named or DEFAULT_SCORERS[kind]
+        spec = named or self.config.planning.scorers[kind]
         try:
-            scorer = resolve_scorer(spec, kind)
+            scorer = resolve_scorer(named, kind, self.config.planning)
             if kind in ("image", "text"):  # load the weights now: encode a goal once
                 scorer.encode_goal(np.zeros((self.image_size,) * 2 + (3,), np.uint8) if kind == "image" else "a door")
         except (NavwmError, OSError) as e:

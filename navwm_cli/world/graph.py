@@ -33,6 +33,7 @@ from navwm_cli.checkpoint import (
     load_weights_into,
     model_card,
     prepare_export_dir,
+    source_label,
 )
 from navwm_cli.models import build_model
 from navwm_cli.models.common import ModelConfig
@@ -236,9 +237,10 @@ def export_graph(checkpoint: str | Path, out: str | Path, fmt: str, force: bool 
                  "dtype": "float32", "dynamic_axes": "batch", "parity_max_abs_diff": diff,
                  "parity_tolerance": tolerance, "includes": "the denoiser network only (codec, geometric "
                  "prior and sampler run in navwm)", **({"opset": ONNX_OPSET} if fmt == "onnx" else {})}
-        config = {**ck.config, "exported_from": str(ck.path), "dtype": "float32", "graph": graph}
+        source = source_label(checkpoint, ck.path)
+        config = {**ck.config, "exported_from": source, "dtype": "float32", "graph": graph}
         tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))
-        card = model_card(ck, model.state_dict(), half=False) + (
+        card = model_card(ck, model.state_dict(), half=False, source=source) + (
             f"\nFormat: {fmt}{f' (opset {ONNX_OPSET})' if fmt == 'onnx' else ''} graph of the denoiser network, "
             f"float32, dynamic batch; the codec, the geometric prior and the sampler run in navwm around it. "
             f"At export it matched eager PyTorch to {diff:.2g} (max |difference|, tolerance {tolerance:g}).\n")
