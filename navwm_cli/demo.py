@@ -19,7 +19,7 @@ from typing import Any
 #: (full, --quick) sizes of each stage.
 SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
-    "samples": (None, 8), "iterations": (None, 2), "max_steps": (48, 8), "gifs": (1, 0),  # None: PLANNER's
+    "samples": (None, 8), "iterations": (None, 2), "max_steps": (48, 8), "gifs": (1, 0),  # None: planning's
 }
 METHODS = ("finetuned={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
 
@@ -82,22 +82,21 @@ def finetune_shipped(demo: Demo, progress: Callable[[int, int, dict[str, float]]
 
 
 def evaluation(demo: Demo) -> Any:
-    """The closed-loop evaluation of stage 3 (a ``NavigationEval``): every method of ``METHODS``, the
-    default planner (``planning.defaults.PLANNER``: CEM 16 x 2, 4 elites, posterior means) and the protocol's scorers: the
-    weight-free image and text recipes, ``point``."""
+    """The closed-loop evaluation of stage 3 (a ``NavigationEval``): every method of ``METHODS`` and the
+    configuration's planning section (by default CEM 16 x 2, 4 elites, posterior means, the weight-free
+    image and text recipes, ``point``); ``--quick`` shrinks the search to its own size."""
     from navwm_cli.evaluation.navigation import NavigationEval, parse_method
-    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
-    from navwm_cli.planning.defaults import PLANNER, cem_config
+    from navwm_cli.planning.defaults import cem_config
     from navwm_cli.planning.mpc import MPCConfig
 
-    size = demo.size
+    size, planning = demo.size, demo.cfg.planning
     return NavigationEval(
         methods=[parse_method(m.format(run=demo.run_dir)) for m in METHODS], tasks=["image", "point", "language"],
-        scenes=[demo.scene], episodes=size["episodes"], seed=1000,
-        scorers={"image": str(WEIGHT_FREE_IMAGE_SCORER), "point": "point", "language": str(WEIGHT_FREE_TEXT_SCORER)},
-        wm_mean=True, gifs=size["gifs"],
-        cem=cem_config(PLANNER, samples=size["samples"], iterations=size["iterations"]),
-        mpc=MPCConfig(execute_steps=4, max_steps=size["max_steps"]), max_distance=3.0,
+        scenes=[demo.scene], episodes=size["episodes"], seed=1000, init=planning.init,
+        scorers={"image": planning.image_scorer, "point": planning.point_scorer, "language": planning.text_scorer},
+        wm_mean=planning.wm_mean, gifs=size["gifs"],
+        cem=cem_config(planning, samples=size["samples"], iterations=size["iterations"]),
+        mpc=MPCConfig(execute_steps=planning.execute_steps, max_steps=size["max_steps"]), max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 
 

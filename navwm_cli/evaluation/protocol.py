@@ -26,7 +26,7 @@ and split they ran, and the report refuses to mix them.
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
   image recipe, the ``point`` scorer, posterior means, one shortcut step: the planner's defaults
-  (:data:`navwm_cli.planning.defaults.PLANNER`, and the default scorers), which a test pins here.
+  (the `planning` section of :mod:`navwm_cli.config`, as :data:`navwm_cli.planning.defaults.PLANNER`), which a test pins here.
 """
 
 from __future__ import annotations
