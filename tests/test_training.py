@@ -158,6 +158,8 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     assert bad.returncode == 1 and "does not match the checkpoint" in bad.stderr and "unet3d-tiny" in bad.stderr
     with pytest.raises(CheckpointError, match="robot.image_size=64 does not match"):
         finetune_setup(pre, None, None, ["robot.image_size=64"])
+    with pytest.raises(CheckpointError, match="model.geometric_prior=True does not match"):
+        finetune_setup(pre, None, None, ["model.geometric_prior=true"])  # another input: another network
     exp = json.loads(navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), "--json").stdout)
     assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["MODEL_CARD.md", "config.json",
                                                                                           "model.safetensors"]
@@ -434,3 +436,15 @@ def test_a_full_disk_stops_training_with_one_line_and_no_half_written_checkpoint
     assert lines and lines[0].startswith("ERROR ") and "could not write the checkpoint of step 1" in lines[0], r.stdout + r.stderr
     assert "disk full or read-only" in lines[0]
     assert not [x for x in lines[1:] if x.startswith(".tmp-")]  # nothing half-written left behind
+
+
+def test_finetune_keeps_what_the_same_weights_can_learn_anew(sim_dataset, tmp_path):
+    """--set model.prior_fill / prior_composite reach the fine-tune (they were dropped silently once)."""
+    from .helpers import train_tiny
+
+    pre = train_tiny(sim_dataset, tmp_path / "pre", "model.geometric_prior=true")
+    cfg, weights = finetune_setup(pre, None, None, ["model.prior_fill=nearest", "model.prior_composite=true"])
+    assert cfg.model.prior_fill == "nearest" and cfg.model.prior_composite and cfg.model.geometric_prior
+    assert weights
+    plain, _ = finetune_setup(pre, None, None, [])
+    assert plain.model.prior_fill == "current" and not plain.model.prior_composite
