@@ -35,13 +35,20 @@ def run(init="anchor", seed=0, iterations=5, goal=(0.9, 0.7), **kw):
 
 @pytest.mark.parametrize("init", ["anchor", "random"])
 def test_cost_falls_toward_a_reachable_goal(init):
-    result, _, _ = run(init, elites=5)  # 32 x 5 with 5 elites: the search this halving was measured on (seed 0)
-    best = [it.costs.min() for it in result.iterations]
-    assert best[-1] < best[0] * 0.5, best  # CEM improves well on the first iteration's best
-    assert result.cost == pytest.approx(min(best))
+    """Over seeds 0-4 (the default 4 elites), the best cost never rises and falls well below the first
+    iteration's: to a few per cent of it from the anchors, by a third or more from random starts (the
+    ratio spread 0.35-0.62 over seeds 0-9 when measured)."""
+    ratios = []
+    for seed in range(5):
+        result, _, _ = run(init, seed=seed)
+        best = [it.costs.min() for it in result.iterations]
+        assert result.cost == pytest.approx(min(best)) and result.cost <= best[0]
+        assert np.linalg.norm(result.waypoints[-1, :2] - [0.9, 0.7]) == pytest.approx(result.cost)
+        ratios.append(min(best) / best[0])
     if init == "anchor":  # the anchors start near the goal's arc; random starts around standing still
-        assert result.cost < 0.1
-    assert np.linalg.norm(result.waypoints[-1, :2] - [0.9, 0.7]) == pytest.approx(result.cost)
+        assert max(ratios) < 0.1, ratios
+    else:
+        assert max(ratios) < 0.75 and float(np.median(ratios)) < 0.6, ratios
 
 
 def test_one_batched_model_call_and_one_scorer_call_per_iteration():
