@@ -28,7 +28,7 @@ def _strings(value):
 
 def test_every_asset_is_checked():
     assert NAMES == ["gnm-tiny-apartments", "textimage-tiny-apartments", "unet3d-cpu-apartments",
-                     "unet3d-cpu-fast-apartments"]
+                     "unet3d-cpu-composite-apartments", "unet3d-cpu-fast-apartments"]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -55,9 +55,11 @@ def test_the_shipped_models_load():
     from navwm_cli.world.model import WorldModel
     from navwm_cli.world.policy import GoalNetwork
 
-    for name, parameters in (("unet3d-cpu-apartments", 1_410_640), ("unet3d-cpu-fast-apartments", 261_152)):
-        model = WorldModel.from_checkpoint(f"shipped:{name}").model
-        assert sum(p.numel() for p in model.parameters()) == parameters, name
+    for name, parameters in (("unet3d-cpu-apartments", 1_410_640), ("unet3d-cpu-composite-apartments", 1_410_640),
+                             ("unet3d-cpu-fast-apartments", 261_152)):
+        wm = WorldModel.from_checkpoint(f"shipped:{name}")
+        assert sum(p.numel() for p in wm.model.parameters()) == parameters, name
+        assert wm.composite == (name == "unet3d-cpu-composite-apartments"), name
     assert GoalNetwork.from_checkpoint("shipped:gnm-tiny-apartments") is not None
     from navwm_cli.world.textimage import TextImageEncoder
 
