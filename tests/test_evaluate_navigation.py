@@ -118,6 +118,32 @@ def test_parse_method_and_shard():
         NavigationEval(methods=[parse_method("oracle")], tasks=["fly"])
 
 
+def test_a_method_row_may_carry_its_own_cem_initialisation():
+    m = parse_method("wm-random=shipped,init=random")
+    assert (m.name, m.kind, m.checkpoint, m.init) == ("wm-random", "world-model", "shipped", "random")
+    assert parse_method("o2=oracle,init=anchor").planner_init("random") == "anchor"
+    assert parse_method("b2=blind:runs/x,init=random").kind == "blind"
+    assert parse_method("tiny=shipped").planner_init("random") == "random"  # none of its own: the evaluation's
+    with pytest.raises(ConfigError, match="init='grid', expected anchor or random"):
+        parse_method("wm=shipped,init=grid")
+    with pytest.raises(ConfigError, match="do not plan with CEM"):
+        parse_method("baseline,init=random")
+
+
+def test_init_rows_plan_with_their_own_initialisation_and_say_so(tmp_path):
+    methods = [parse_method("oracle"), parse_method("oracle-random=oracle,init=random")]
+    cfg = small_eval(methods=methods, episodes=1, gifs=0)
+    run_navigation(cfg, tmp_path)
+    by = {r["method"]: r for r in load_records(tmp_path)}
+    assert (by["oracle"]["init"], by["oracle-random"]["init"]) == ("anchor", "random")
+    assert by["oracle"]["trajectory"] != by["oracle-random"]["trajectory"]
+    described = json.loads((tmp_path / "evaluation.json").read_text())
+    assert [m.get("init") for m in described["methods"]] == [None, "random"]  # rows without one: described as before
+    with pytest.raises(ConfigError, match="--method oracle-random"):  # resuming with the other arm is refused
+        run_navigation(small_eval(methods=[parse_method("oracle-random=oracle,init=anchor")], episodes=1, gifs=0),
+                       tmp_path)
+
+
 def test_record_log_cuts_a_half_written_line(tmp_path):
     path = tmp_path / "records.jsonl"
     good = {"method": "oracle", "episode_id": "e0", "task": "point", "success": True}

@@ -17,7 +17,10 @@ geometric world model, no weights), ``copy`` (current RGB and depth for every ca
 ``blind=PATH`` (that checkpoint imagining every candidate standing still), and ``policy=PATH``
 (the goal network of ``navwm policy train`` driving by its own waypoints, no world model and no
 search: :mod:`navwm_cli.planning.policy`; image goals only, other tasks are skipped for it, and
-its long routes localise in the topological memory by its own distance head). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+its long routes localise in the topological memory by its own distance head). A method may end in
+``,init=anchor`` or ``,init=random``: that row's CEM starts from that initialisation instead of the
+evaluation's (``--planner``, or the protocol's anchors), so an ablation's arms run side by side
+on the same episodes (``--method wm=shipped --method wm-random=shipped,init=random``). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -54,6 +57,7 @@ from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 METHOD_KINDS = ("oracle", "baseline", "world-model", "blind", "warp", "copy", "policy")
 RESERVED = ("oracle", "baseline", "warp", "copy", "blind", "policy")
 PREFIXED = ("blind", "policy")  # kinds given as KIND=PATH or NAME=KIND:PATH
+INITS = ("anchor", "random")  # CEM initialisations (navwm_cli.planning.cem)
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,11 @@ class Method:
     name: str
     kind: str  # oracle | baseline | world-model | blind | warp | copy | policy
     checkpoint: str | None = None
+    init: str | None = None  # this row's CEM initialisation (anchor | random); None: the evaluation's
+
+    def planner_init(self, default: str) -> str:
+        """The CEM initialisation this row plans with."""
+        return self.init or default
 
     @property
     def learned(self) -> bool:
@@ -78,8 +87,17 @@ def parse_method(text: str) -> Method:
     """``oracle``, ``baseline``, ``warp``, ``copy``, ``PATH`` or ``NAME=PATH`` (a checkpoint, its run
     directory, or ``shipped``), ``blind=PATH`` or ``NAME=blind:PATH`` (that checkpoint's blind control),
     ``policy=PATH`` or ``NAME=policy:PATH`` (a goal network of ``navwm policy train``); ``NAME=oracle``
-    (or baseline, warp, copy) names a weight-free method's row."""
+    (or baseline, warp, copy) names a weight-free method's row. Any of them may end in ``,init=anchor``
+    or ``,init=random``: the row's own CEM initialisation."""
     text = text.strip()
+    base, sep, option = text.rpartition(",init=")
+    if sep:
+        if option not in INITS:
+            raise ConfigError(f"--method {text!r}: init={option!r}, expected {' or '.join(INITS)}")
+        method = parse_method(base)
+        if method.kind in ("baseline", "policy"):
+            raise ConfigError(f"--method {text!r}: {method.kind} rows do not plan with CEM, so take no init=")
+        return replace(method, init=option)
     if text in ("oracle", "baseline", "warp", "copy"):
         return Method(text, text)
     name, sep, path = text.partition("=")
@@ -152,8 +170,8 @@ class NavigationEval:
             raise ConfigError(f"--method names must be unique, got {names}; use NAME=PATH")
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
-        if self.init not in ("anchor", "random"):
-            raise ConfigError(f"--planner {self.init!r}: expected anchor or random")
+        if self.init not in INITS:
+            raise ConfigError(f"--planner {self.init!r}: expected {' or '.join(INITS)}")
         self.cem.init = self.init
         self.cem.validate()
         from navwm_cli.sim.tiers import TIERS
@@ -256,7 +274,7 @@ class _Runner:
             net, r = self.policy(method), env.robot
             return None, DistanceScorer(network=net), PolicyPlanner(net, r.max_v, r.max_w, r.dt), self.cfg.mpc
         model = OracleModel(env, final_frame_only=True) if method.kind == "oracle" else self.world_model(method, env)
-        return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
+        return model, self.scorer(task), CEM(replace(self.cfg.cem, init=method.planner_init(self.cfg.init))), self.cfg.mpc
 
     def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:
         """A topological memory of the route for long image-goal episodes, else None."""
@@ -320,7 +338,8 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
             record, trajectory = run_episode(env, episode, model, scorer, planner, mpc, seed=seed,
                                              navigator=navigator, on_plan=on_plan if want_gif else None)
             line = {"method": method.name, "kind": method.kind, "scene": episode.scene, "seed": episode.seed,
-                    **record.to_dict(), "topomap": navigator is not None, "init": cfg.init,
+                    **record.to_dict(), "topomap": navigator is not None,
+                    "init": method.planner_init(cfg.init),
                     "seconds": time.perf_counter() - t0,
                     "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
             if cfg.tiers:
@@ -343,7 +362,8 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
 
 def _describe(cfg: NavigationEval) -> dict[str, Any]:
     d = asdict(cfg)
-    d["methods"] = [asdict(m) for m in cfg.methods]
+    # a row without its own init is described as before the option existed, so older runs resume
+    d["methods"] = [{k: v for k, v in asdict(m).items() if k != "init" or v is not None} for m in cfg.methods]
     return d
 
 

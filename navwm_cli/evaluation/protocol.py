@@ -27,6 +27,10 @@ and split they ran, and the report refuses to mix them.
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
   image recipe, the ``point`` scorer, posterior means, one shortcut step: the planner's defaults
   (:data:`navwm_cli.planning.defaults.PLANNER`, and the default scorers), which a test pins here.
+
+A protocol fixes the planner of its rows; an ablation adds a row that changes one setting and says
+so in its name and records: ``--method wm-random=shipped,init=random`` plans with random CEM
+initialisation beside ``--method wm=shipped`` on the same episodes (every record has its ``init``).
 """
 
 from __future__ import annotations
