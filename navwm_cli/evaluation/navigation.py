@@ -18,7 +18,10 @@ geometric world model, no weights), ``copy`` (current RGB and depth for every ca
 ``blind=PATH`` (that checkpoint imagining every candidate standing still), and ``policy=PATH``
 (the goal network of ``navwm policy train`` driving by its own waypoints, no world model and no
 search: :mod:`navwm_cli.planning.policy`; image goals only, other tasks are skipped for it, and
-its long routes localise in the topological memory by its own distance head). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+its long routes localise in the topological memory by its own distance head). A method may end in
+``,init=anchor`` or ``,init=random``: that row's CEM starts from that initialisation instead of the
+evaluation's (``--planner``, or the protocol's anchors), so an ablation's arms run side by side
+on the same episodes (``--method wm=shipped --method wm-random=shipped,init=random``). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -64,6 +67,7 @@ from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
 METHOD_KINDS = ("baseline", *KINDS)  # the registry's model kinds, and the task's no-model baseline
 RESERVED = ("baseline", *WEIGHT_FREE, *PREFIXED)  # words a row may not be named with a checkpoint
+INITS = ("anchor", "random")  # CEM initialisations (navwm_cli.planning.cem)
 
 
 @dataclass(frozen=True)
@@ -73,6 +77,11 @@ class Method:
     name: str
     kind: str  # baseline, or a model kind of navwm_cli.planning.registry: world-model | blind | policy | oracle | warp | copy
     checkpoint: str | None = None
+    init: str | None = None  # this row's CEM initialisation (anchor | random); None: the evaluation's
+
+    def planner_init(self, default: str) -> str:
+        """The CEM initialisation this row plans with."""
+        return self.init or default
 
     @property
     def learned(self) -> bool:
@@ -93,8 +102,17 @@ def parse_method(text: str) -> Method:
     """``baseline``, or a model spec (:func:`~navwm_cli.planning.registry.parse_model`: ``oracle``, ``warp``,
     ``copy``, a checkpoint, ``blind=SPEC``, ``policy=SPEC``), optionally named: ``NAME=SPEC`` (also
     ``NAME=blind:SPEC``, ``NAME=oracle`` for a second row of a weight-free method). Unnamed, a row is
-    named by its kind, or by the checkpoint's last path part."""
+    named by its kind, or by the checkpoint's last path part. Any of them may end in ``,init=anchor``
+    or ``,init=random``: the row's own CEM initialisation."""
     text = text.strip()
+    base, sep, option = text.rpartition(",init=")
+    if sep:
+        if option not in INITS:
+            raise ConfigError(f"--method {text!r}: init={option!r}, expected {' or '.join(INITS)}")
+        method = parse_method(base)
+        if method.kind in ("baseline", "policy"):
+            raise ConfigError(f"--method {text!r}: {method.kind} rows do not plan with CEM, so take no init=")
+        return replace(method, init=option)
     name, sep, rest = text.partition("=")
     if not sep or name in PREFIXED:  # blind=SPEC and policy=SPEC are specs, named by their kind
         name, rest = "", text
@@ -157,8 +175,8 @@ class NavigationEval:
             raise ConfigError(f"--method names must be unique, got {names}; use NAME=PATH")
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
-        if self.init not in ("anchor", "random"):
-            raise ConfigError(f"--planner {self.init!r}: expected anchor or random")
+        if self.init not in INITS:
+            raise ConfigError(f"--planner {self.init!r}: expected {' or '.join(INITS)}")
         self.cem.init = self.init
         self.cem.validate()
         from navwm_cli.sim.tiers import TIERS
@@ -255,7 +273,7 @@ class _Runner:
             net, r = self.policy(method), env.robot
             return None, DistanceScorer(network=net), PolicyPlanner(net, r.max_v, r.max_w, r.dt), self.cfg.mpc
         model = self.world_model(method, env)
-        return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
+        return model, self.scorer(task), CEM(replace(self.cfg.cem, init=method.planner_init(self.cfg.init))), self.cfg.mpc
 
     def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:
         """A topological memory of the route for long image-goal episodes, else None."""
@@ -319,7 +337,8 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
             record, trajectory = run_episode(env, episode, model, scorer, planner, mpc, seed=seed,
                                              navigator=navigator, on_plan=on_plan if want_gif else None)
             line = {"method": method.name, "kind": method.kind, "scene": episode.scene, "seed": episode.seed,
-                    **record.to_dict(), "topomap": navigator is not None, "init": cfg.init,
+                    **record.to_dict(), "topomap": navigator is not None,
+                    "init": method.planner_init(cfg.init),
                     "seconds": time.perf_counter() - t0,
                     "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
             if cfg.tiers:
@@ -342,7 +361,8 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
 
 def _describe(cfg: NavigationEval) -> dict[str, Any]:
     d = asdict(cfg)
-    d["methods"] = [asdict(m) for m in cfg.methods]
+    # a row without its own init is described as before the option existed, so older runs resume
+    d["methods"] = [{k: v for k, v in asdict(m).items() if k != "init" or v is not None} for m in cfg.methods]
     return d
 
 
