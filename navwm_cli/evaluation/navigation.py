@@ -18,7 +18,12 @@ geometric world model, no weights), ``copy`` (current RGB and depth for every ca
 ``blind=PATH`` (that checkpoint imagining every candidate standing still), and ``policy=PATH``
 (the goal network of ``navwm policy train`` driving by its own waypoints, no world model and no
 search: :mod:`navwm_cli.planning.policy`; image goals only, other tasks are skipped for it, and
-its long routes localise in the topological memory by its own distance head). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+its long routes localise in the topological memory by its own distance head). Any world-model
+method may end in ``+policy=SPEC`` (``wm+policy=shipped+policy=shipped:gnm-tiny-apartments``): the
+goal network's waypoints join the CEM's candidates on image goals, towards the subgoal its own
+localisation picks on long routes (:mod:`navwm_cli.planning.proposals`); such a row plans the other
+tasks as its world model alone does, and its records count ``proposal_plans``, the plans a
+proposal won. Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -54,6 +59,7 @@ from navwm_cli.planning.registry import (
     FORMS,
     KINDS,
     PREFIXED,
+    PROPOSE,
     WEIGHT_FREE,
     ModelSpec,
     load_model,
@@ -73,6 +79,7 @@ class Method:
     name: str
     kind: str  # baseline, or a model kind of navwm_cli.planning.registry: world-model | blind | policy | oracle | warp | copy
     checkpoint: str | None = None
+    propose: str | None = None  # SPEC+policy=NET: the goal network whose waypoints join the CEM's candidates
 
     @property
     def learned(self) -> bool:
@@ -82,7 +89,7 @@ class Method:
     @property
     def spec(self) -> ModelSpec:
         """The model spec of this row (:mod:`navwm_cli.planning.registry`)."""
-        return ModelSpec(self.kind, self.checkpoint)
+        return ModelSpec(self.kind, self.checkpoint, self.propose)
 
     def can_do(self, task: str) -> bool:
         """Whether this method drives to ``task``'s goals (a goal-image policy has no other goal)."""
@@ -96,7 +103,8 @@ def parse_method(text: str) -> Method:
     named by its kind, or by the checkpoint's last path part."""
     text = text.strip()
     name, sep, rest = text.partition("=")
-    if not sep or name in PREFIXED:  # blind=SPEC and policy=SPEC are specs, named by their kind
+    unnamed_proposal = name.endswith(PROPOSE) and PROPOSE not in rest  # SPEC+policy=NET; NAME=SPEC+policy=NET is named
+    if not sep or name in PREFIXED or unnamed_proposal:  # blind=SPEC, policy=SPEC and SPEC+policy=NET are specs
         name, rest = "", text
     elif not name or not rest:
         raise ConfigError(f"--method {text!r}: expected baseline, NAME=SPEC or a model spec ({FORMS})")
@@ -106,8 +114,10 @@ def parse_method(text: str) -> Method:
     if name in RESERVED and spec.kind == "world-model":
         raise ConfigError(f"--method {text!r}: {name!r} is reserved; give the checkpoint another NAME=")
     if not name:
-        name = Path(rest.rstrip("/")).name or rest if spec.kind == "world-model" else spec.kind
-    return Method(name, spec.kind, spec.checkpoint)
+        base = rest.partition(PROPOSE)[0]
+        name = Path(base.rstrip("/")).name or base if spec.kind == "world-model" else spec.kind
+        name = name if spec.propose is None else name + PROPOSE
+    return Method(name, spec.kind, spec.checkpoint, spec.propose)
 
 
 @dataclass(frozen=True)
@@ -200,6 +210,7 @@ class _Runner:
         self.cfg = cfg
         self.world_models: dict[str, Any] = {}
         self.policies: dict[str, Any] = {}
+        self.proposers: dict[str, Any] = {}
         self.scorers: dict[str, Any] = {}
 
     def world_model(self, method: Method, env: Any = None) -> Any:
@@ -219,6 +230,8 @@ class _Runner:
                 self.policy(method)
             elif method.learned:
                 self.world_model(method)
+            if method.propose is not None and method.learned:
+                self.proposer(method, self.world_model(method), None)
         for task in dict.fromkeys(e.task for e, m in todo if m.kind not in ("baseline", "policy")):
             self.scorer(task)
 
@@ -235,6 +248,23 @@ class _Runner:
         if method.name not in self.policies:
             self.policies[method.name] = load_policy(method.spec)
         return self.policies[method.name]
+
+    def proposer(self, method: Method, model: Any, episode: Episode | None, route: Any = None) -> Any:
+        """A fresh proposer of a ``+policy=`` method for ``episode`` (its goal network loaded once, fitted to
+        ``model``), on the route's frames and poses when the episode is long; None for other methods or
+        non-image goals."""
+        if method.propose is None:
+            return None
+        if method.name not in self.proposers:
+            from navwm_cli.planning.registry import load_proposer
+
+            self.proposers[method.name] = load_proposer(method.spec, model, option="--method")
+        if episode is None or episode.task != "image":
+            return None
+        proposer = self.proposers[method.name].fresh()
+        if route is not None:
+            proposer.set_route(route[0], self.cfg.topomap_every, route[1])
+        return proposer
 
     def image_size(self, method: Method) -> int:
         if method.kind == "policy":
@@ -257,11 +287,12 @@ class _Runner:
         model = self.world_model(method, env)
         return model, self.scorer(task), CEM(self.cfg.cem), self.cfg.mpc
 
-    def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any) -> Any:
-        """A topological memory of the route for long image-goal episodes, else None."""
+    def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any, model: Any = None) -> tuple[Any, Any]:
+        """A topological memory of the route for long image-goal episodes (else None), and the proposer
+        of a ``+policy=`` method on image goals (else None), on the same route."""
         if (method.kind == "baseline" or episode.task != "image"
                 or episode.geodesic_distance <= self.cfg.topomap_distance):
-            return None
+            return None, self.proposer(method, model, episode)
         from navwm_cli.planning.topomap import TopoNavigator
         from navwm_cli.sim.expert import rollout_expert
 
@@ -269,7 +300,8 @@ class _Runner:
         traversal = rollout_expert(env, episode.start_pose, episode.goal_pose[:2], rng)
         frames = [*traversal.rgb, episode_goal(env, episode)]
         poses = np.concatenate([traversal.poses, np.asarray(episode.goal_pose)[None]])
-        return TopoNavigator.for_route(frames, scorer, self.cfg.topomap_every, poses)
+        return (TopoNavigator.for_route(frames, scorer, self.cfg.topomap_every, poses),
+                self.proposer(method, model, episode, (frames, poses)))
 
 
 def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, int] = (0, 1),
@@ -304,24 +336,30 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
             env = envs[key]
             model, scorer, planner, mpc = runner.setup(method, env, episode.task)
             mpc = replace(mpc, max_steps=cfg.max_steps(episode))
-            navigator = runner.navigator(method, env, episode, scorer)
+            navigator, proposer = runner.navigator(method, env, episode, scorer, model)
             frames: list[np.ndarray] = []
+            won: list[bool] = []  # per plan, whether a proposal won it (``+policy=`` methods)
             want_gif = (method.kind != "baseline"
                         and gif_counts.get((method.name, episode.task), 0) < cfg.gifs)
 
-            def on_plan(plan: Any, frame: np.ndarray, frames: list[np.ndarray] = frames,
+            def on_plan(plan: Any, frame: np.ndarray, frames: list[np.ndarray] = frames, won: list[bool] = won,
                         goal: Any = goal_for_gif(episode, env) if want_gif else None) -> None:
-                if len(plan.rgb):
+                if plan.proposal_won is not None:
+                    won.append(bool(plan.proposal_won))
+                if goal is not None and len(plan.rgb):
                     frames.append(gif_frame(frame, plan.rgb[-1], goal, step=len(frames) + 1, cost=plan.cost))
 
             t0 = time.perf_counter()
             seed = cfg.seed * 7919 + int(episode.episode_id.rsplit("-", 1)[-1])
             record, trajectory = run_episode(env, episode, model, scorer, planner, mpc, seed=seed,
-                                             navigator=navigator, on_plan=on_plan if want_gif else None)
+                                             navigator=navigator, proposer=proposer,
+                                             on_plan=on_plan if want_gif or proposer is not None else None)
             line = {"method": method.name, "kind": method.kind, "scene": episode.scene, "seed": episode.seed,
                     **record.to_dict(), "topomap": navigator is not None, "init": cfg.init,
                     "seconds": time.perf_counter() - t0,
                     "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
+            if proposer is not None:
+                line["proposal_plans"] = sum(won)
             if cfg.tiers:
                 line["tier"] = episode.tier
             if cfg.protocol:
@@ -342,7 +380,7 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
 
 def _describe(cfg: NavigationEval) -> dict[str, Any]:
     d = asdict(cfg)
-    d["methods"] = [asdict(m) for m in cfg.methods]
+    d["methods"] = [{k: v for k, v in asdict(m).items() if k != "propose" or v is not None} for m in cfg.methods]
     return d
 
 

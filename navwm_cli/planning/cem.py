@@ -5,6 +5,11 @@ zero); each iteration integrates them into waypoints, imagines all of them in ON
 model call, scores all of them in ONE batched scorer call, and fits a Gaussian (per step and
 per command) to the ``elites`` cheapest, from which the next iteration samples.
 
+Proposals (``plan(proposals=...)``, e.g. a goal-network policy's commands,
+:mod:`navwm_cli.planning.proposals`) join the first iteration next to the anchors (with random
+initialisation the first Gaussian is drawn around the first proposal) and every later iteration
+beside the samples, imagined and scored like any other candidate.
+
 The plan returned is the cheapest candidate seen. Costs of different iterations are compared
 only when they are absolute: a scorer whose costs are relative to their own batch
 (``batch_relative``: rank normalisation, a softmax over candidates) gives every batch's best the
@@ -92,6 +97,7 @@ class PlanResult:
     scorer_seconds: float = 0.0  # time inside scorer.score, all iterations
     seconds: float = 0.0  # wall time of the whole plan step
     extras: dict[str, Any] = field(default_factory=dict)  # model-specific outputs of the winner (oracle poses)
+    proposal_won: bool | None = None  # the winner is a proposal (None: no proposals were given)
 
     def shifted(self, k: int) -> np.ndarray:
         """(L, 2) the plan's commands after executing the first ``k``, padded with the last command."""
@@ -113,8 +119,9 @@ class CEM:
         self.config = config or CEMConfig()
 
     def initial_candidates(self, horizon: int, limits: VelocityLimits, rng: np.random.Generator,
-                           warm_start: np.ndarray | None) -> np.ndarray:
-        """(N, L, 2) first-iteration commands (N + 1 with a warm start, which is the extra one)."""
+                           warm_start: np.ndarray | None, proposals: np.ndarray | None = None) -> np.ndarray:
+        """(N, L, 2) first-iteration commands (N + 1 with a warm start, which is the extra one); the P
+        ``proposals`` (P, L, 2) come last, and with random initialisation the first is the Gaussian's mean."""
         cfg = self.config
         scale = np.array([limits.max_v, limits.max_w])  # (2,)
         if cfg.init == "anchor":
@@ -123,19 +130,23 @@ class CEM:
                 candidates = np.concatenate([candidates, warm_start[None]])  # (N + 1, L, 2)
         else:
             mean = warm_start if warm_start is not None else np.zeros((horizon, 2))  # (L, 2)
+            mean = proposals[0] if proposals is not None and warm_start is None else mean
             candidates = mean + cfg.init_std * scale * rng.standard_normal((cfg.samples, horizon, 2))
+        if proposals is not None:
+            candidates = np.concatenate([candidates, proposals])
         return limits.clip(candidates)
 
     def plan(self, model: WorldModelLike, context: np.ndarray, goal_state: Any, scorer: GoalScorer,
              pose: Any = (0.0, 0.0, 0.0), warm_start: np.ndarray | None = None, seed: int | None = None,
-             context_depth: np.ndarray | None = None) -> PlanResult:
+             context_depth: np.ndarray | None = None, proposals: np.ndarray | None = None) -> PlanResult:
         """Search for the command sequence whose imagined future the scorer likes best.
 
         ``context`` (Tc, H, W, 3) uint8: the last ``model.context_frames`` observations, current last;
         ``pose``: the current pose in the odometry frame (for point goals); ``warm_start`` (L, 2):
         e.g. ``previous.shifted(k)``; ``seed`` overrides the config's; ``context_depth`` (Tc, H, W)
         metres: the observations' depth, passed on to the model (RGB-D world models condition on it,
-        and the geometric prior reprojects through it) only when given.
+        and the geometric prior reprojects through it) only when given; ``proposals`` (P, L, 2):
+        commands imagined and scored in every iteration beside the samples (module docstring).
         """
         t_start = time.perf_counter()
         cfg = self.config
@@ -150,13 +161,20 @@ class CEM:
             warm_start = np.asarray(warm_start, dtype=np.float64)
             if warm_start.shape != (L, 2):
                 raise PlanningError(f"warm_start must be ({L}, 2) commands, got shape {warm_start.shape}")
+        if proposals is not None:
+            proposals = np.asarray(proposals, dtype=np.float64)
+            if proposals.ndim != 3 or proposals.shape[1:] != (L, 2) or not len(proposals):
+                raise PlanningError(f"proposals must be (P, {L}, 2) commands, got shape {proposals.shape}")
+            proposals = limits.clip(proposals)
         pose = np.asarray(pose, dtype=np.float64).reshape(3)
         floor = cfg.min_std * np.array([limits.max_v, limits.max_w])  # (2,)
 
         relative = bool(getattr(scorer, "batch_relative", False))
-        candidates = self.initial_candidates(L, limits, rng, warm_start)  # (N, L, 2)
+        candidates = self.initial_candidates(L, limits, rng, warm_start, proposals)  # (N [+ 1] [+ P], L, 2)
         records: list[IterationRecord] = []
         best: tuple[float, np.ndarray, np.ndarray, dict[str, Any]] | None = None  # cost, commands, waypoints, frames
+        P = 0 if proposals is None else len(proposals)
+        best_proposed = False  # whether ``best`` is a proposal
         model_s = scorer_s = 0.0
         for it in range(cfg.iterations):
             if it > 0:
@@ -165,6 +183,8 @@ class CEM:
                 candidates = limits.clip(mean + std * rng.standard_normal((cfg.samples, L, 2)))  # (N, L, 2)
                 if cfg.keep_best and best is not None:
                     candidates[-1] = best[1]
+                if P:  # the proposals are the last P rows, after the kept best
+                    candidates = np.concatenate([candidates, proposals])
             waypoints = integrate_unicycle(candidates, dt)  # (N, L, 3)
             actions = waypoints_to_actions(waypoints)  # (N, L, 4)
             n = len(candidates)
@@ -185,13 +205,16 @@ class CEM:
             i = int(np.argmin(costs))
             if best is None or costs[i] < best[0] or relative:  # relative costs: the latest batch decides
                 frames = {key: np.asarray(out[key][i]).copy() for key in PER_CANDIDATE if out.get(key) is not None}
+                kept = it > 0 and cfg.keep_best and i == n - P - 1  # the incumbent, re-scored
+                best_proposed = i >= n - P or (kept and best_proposed)
                 best = (float(costs[i]), candidates[i].copy(), waypoints[i].copy(), frames)
         assert best is not None  # iterations >= 1
         cost, commands, waypoints_best, frames = best
         extras = {k: v for k, v in frames.items() if k not in ("rgb", "depth", "latents")}
         return PlanResult(velocities=commands, waypoints=waypoints_best, cost=cost, iterations=records,
                           rgb=frames["rgb"], depth=frames.get("depth"), model_seconds=model_s,
-                          scorer_seconds=scorer_s, seconds=time.perf_counter() - t_start, extras=extras)
+                          scorer_seconds=scorer_s, seconds=time.perf_counter() - t_start, extras=extras,
+                          proposal_won=best_proposed if P else None)
 
     @staticmethod
     def _check_context(model: WorldModelLike, context: np.ndarray) -> np.ndarray:

@@ -78,11 +78,12 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
                     mean: bool | None = None, planning: PlanningSection = PLANNER) -> dict[str, Any]:
     """One plan step from the command line's inputs; writes ``plan.png`` and ``plan.json`` in ``out_dir``.
 
-    ``checkpoint`` is a model spec (:mod:`navwm_cli.planning.registry`). Whatever is None comes from
+    ``checkpoint`` is a model spec (:mod:`navwm_cli.planning.registry`; ``MODEL+policy=SPEC`` adds the goal
+    network's proposal to the candidates, image goals only). Whatever is None comes from
     ``planning`` (the configuration's planning section): ``elites`` is then min(planning.elites,
     samples); ``mean`` plans on the world model's posterior mean.
     """
-    from navwm_cli.planning.registry import load_model, parse_model
+    from navwm_cli.planning.registry import PROPOSE, load_model, load_proposer, parse_model
 
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
@@ -90,6 +91,9 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         raise PlanningError(f"give exactly one of --goal-image, --goal-text, --goal-point (got {len(given)})")
     kind = given[0]
     spec = parse_model(checkpoint)
+    if spec.propose is not None and kind != "image":
+        raise PlanningError(f"--checkpoint {spec}: {PROPOSE}= proposals need --goal-image (the goal network reads "
+                            f"goal images only; a {kind} goal gets no proposal)")
     init = planning.init if init is None else init
     samples = planning.samples if samples is None else samples
     iterations = planning.iterations if iterations is None else iterations
@@ -122,14 +126,21 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
+    proposer = load_proposer(spec, model)
+    proposals = None
+    if proposer is not None:
+        proposer.set_goal(goal)
+        proposals = proposer.propose(current[None])
     cem = CEM(cem_config(planning, samples, iterations, elites, init=init, seed=seed))
-    result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth)
+    result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth, proposals=proposals)
     out_dir.mkdir(parents=True, exist_ok=True)
     picture = out_dir / "plan.png"
     Image.fromarray(plan_picture(result, goal if kind == "point" else None)).save(picture)
     info = {**result.to_dict(), "scorer": scorer.scorer_id, "goal_kind": kind, "init": init, "seed": seed,
             "samples": samples, "elites": cem.config.elites, "iterations": iterations, "mean": mean,
             "picture": str(picture)}
+    if proposals is not None:
+        info.update(proposal=proposals[0].round(4).tolist(), proposal_won=result.proposal_won)
     (out_dir / "plan.json").write_text(json.dumps(info, indent=2))
     return info
 

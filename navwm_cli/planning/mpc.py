@@ -171,7 +171,7 @@ class PlanTimes:
 def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer: GoalScorer | None, cem: Any,
                 config: MPCConfig | None = None, goal_state: Any = None, seed: int = 0,
                 progress: Callable[[int, int, float], None] | None = None, navigator: Any = None,
-                on_plan: PlanHook | None = None) -> tuple[EpisodeRecord, np.ndarray]:
+                on_plan: PlanHook | None = None, proposer: Any = None) -> tuple[EpisodeRecord, np.ndarray]:
     """Drive ``episode`` to its end; returns the record and the world trajectory (K + 1, 3).
 
     ``cem`` is the planner: a :class:`CEM`, or anything with its ``plan(model, context, goal_state,
@@ -180,7 +180,8 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     ``goal_state`` defaults to ``scorer.encode_goal(episode_goal(env, episode))``; plan ``i`` uses
     seed ``seed * 100003 + i``. The scorer is ``reset()`` first and ``observe``s the real frame (RGB,
     depth, odometry pose) before every plan. With a ``navigator`` (a :class:`~navwm_cli.planning.topomap.TopoNavigator`)
-    every plan aims at the subgoal image it picks for the current frame instead. A plan with no
+    every plan aims at the subgoal image it picks for the current frame instead. A ``proposer``
+    (:mod:`navwm_cli.planning.proposals`) adds its candidates to every plan. A plan with no
     commands is a stop: the episode ends there. ``progress(plan_step, steps, goal_distance)`` and
     ``on_plan(plan, frame)`` are called after each plan.
     """
@@ -189,7 +190,7 @@ def run_episode(env: Any, episode: Episode, model: WorldModelLike | None, scorer
     env.set_pose(episode.start_pose)
     env.reset_collisions()
     session = PlanSession(model, scorer, cem, goal_state, env.robot, config.execute_steps, config.warm_start,
-                          navigator, seed)  # resets the scorer
+                          navigator, seed, proposer)  # resets the scorer
     if goal_state is None:
         session.set_goal(episode_goal(env, episode))
     start = np.asarray(episode.start_pose, dtype=np.float64)

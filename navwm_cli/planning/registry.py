@@ -9,10 +9,12 @@ and ``export``, which resolves checkpoints the same way)::
     warp | copy          weight-free controls: the current RGB-D frame reprojected, or copied
     blind=SPEC           SPEC's world model imagining every candidate standing still (also blind:SPEC)
     policy=SPEC          a goal network of ``navwm policy train`` driving alone (also policy:SPEC)
+    MODEL+policy=SPEC    MODEL planned through, with goal network SPEC's waypoints proposed to the CEM
+                         beside its anchors (image goals only: :mod:`navwm_cli.planning.proposals`)
 
 :func:`parse_model` reads the text, :func:`load_model` builds a
 :class:`~navwm_cli.planning.models.WorldModelLike` through :data:`BUILDERS` (one builder per kind),
-:func:`load_policy` a goal network, and :func:`checkpoint_dir` finds a spec's checkpoint. A
+:func:`load_policy` a goal network, :func:`load_proposer` the proposer of a ``+policy=`` spec, and :func:`checkpoint_dir` finds a spec's checkpoint. A
 checkpoint trained with ``data.normalize`` is planned in metres through the ``action_scale`` it
 records (:func:`~navwm_cli.planning.models.load_world_model`). Every bad spec is one
 :class:`ModelSpecError` naming the option, the text and the forms above.
@@ -31,7 +33,8 @@ WEIGHT_FREE = ("oracle", "warp", "copy")  # specs that are a word, with no check
 PREFIXED = ("blind", "policy")  # specs written KIND=SPEC or KIND:SPEC
 KINDS = ("world-model", *WEIGHT_FREE, *PREFIXED)
 FORMS = ("shipped[:NAME], a run or exported directory, a checkpoint file, oracle, warp, copy, blind=SPEC "
-         "or policy=SPEC")
+         "or policy=SPEC, any but policy=SPEC followed by +policy=SPEC")
+PROPOSE = "+policy"  # MODEL+policy=SPEC: the goal network SPEC proposes candidates to MODEL's CEM
 
 
 class ModelSpecError(ConfigError):
@@ -44,11 +47,14 @@ class ModelSpec:
 
     kind: str  # world-model | oracle | warp | copy | blind | policy
     checkpoint: str | None = None  # shipped[:NAME] or a path; None for the weight-free kinds
+    propose: str | None = None  # MODEL+policy=SPEC: the goal network whose waypoints the CEM is also given
 
     def __str__(self) -> str:
         if self.kind in PREFIXED:
-            return f"{self.kind}={self.checkpoint}"
-        return self.checkpoint if self.kind == "world-model" and self.checkpoint else self.kind
+            text = f"{self.kind}={self.checkpoint}"
+        else:
+            text = self.checkpoint if self.kind == "world-model" and self.checkpoint else self.kind
+        return text if self.propose is None else f"{text}{PROPOSE}={self.propose}"
 
     @property
     def learned(self) -> bool:
@@ -59,6 +65,22 @@ class ModelSpec:
 def parse_model(text: str, option: str = "--checkpoint") -> ModelSpec:
     """The :class:`ModelSpec` of ``text`` (module docstring); only its form is checked here."""
     text = str(text).strip()
+    base, sep, proposer = text.partition(PROPOSE)
+    if sep:
+        network = proposer[1:].strip()
+        if proposer[:1] not in ("=", ":") or not network or PROPOSE in network:
+            raise ModelSpecError(f"{option} {text!r}: {PROPOSE} takes one goal network, MODEL{PROPOSE}=SPEC "
+                                 f"(e.g. shipped{PROPOSE}=shipped:gnm-tiny-apartments)")
+        spec = parse_model(base, option)
+        if spec.kind == "policy":
+            raise ModelSpecError(f"{option} {text!r}: proposals go to a planner's search; give a world model "
+                                 f"before {PROPOSE}= (a goal network drives alone as policy=SPEC)")
+        try:
+            inner = parse_model(f"policy={network}", option)  # the same checks as a policy=SPEC row
+        except ModelSpecError:
+            raise ModelSpecError(f"{option} {text!r}: {PROPOSE}= takes a goal network checkpoint (shipped[:NAME] "
+                                 f"or a path of navwm policy train), got {network!r}") from None
+        return ModelSpec(spec.kind, spec.checkpoint, inner.checkpoint)
     if text in WEIGHT_FREE:
         return ModelSpec(text)
     for kind in PREFIXED:
@@ -143,6 +165,21 @@ def load_model(spec: ModelSpec | str, *, env: Any = None, robot: Any = None, ste
                                mean=PLANNER.wm_mean if mean is None else mean, final_frame_only=final_frame_only)
 
 
+def load_proposer(spec: ModelSpec | str, model: Any, device: str = "cpu", option: str = "--checkpoint") -> Any:
+    """The :class:`~navwm_cli.planning.proposals.PolicyProposer` of a ``MODEL+policy=SPEC`` spec for the loaded
+    ``model`` (its horizon, robot limits and frame size), or None when the spec proposes nothing."""
+    from navwm_cli.planning.proposals import PolicyProposer
+
+    spec = parse_model(spec, option) if isinstance(spec, str) else spec
+    if spec.propose is None:
+        return None
+    network = load_policy(ModelSpec("policy", spec.propose), device=device, option=option)
+    if int(network.image_size) != int(model.image_size):
+        raise ModelSpecError(f"{option} {spec}: the goal network reads {network.image_size} px frames but the "
+                             f"world model plans on {model.image_size} px; give a goal network trained at that size")
+    return PolicyProposer(network, model.max_v, model.max_w, model.dt, int(model.horizon))
+
+
 def load_policy(spec: ModelSpec | str, device: str = "cpu", option: str = "--method") -> Any:
     """The goal network a ``policy=SPEC`` names (:class:`~navwm_cli.world.policy.GoalNetwork`)."""
     from navwm_cli.world.policy import GoalNetwork
@@ -153,5 +190,5 @@ def load_policy(spec: ModelSpec | str, device: str = "cpu", option: str = "--met
     return GoalNetwork.from_checkpoint(checkpoint_dir(spec, option), device=device)
 
 
-__all__ = ["BUILDERS", "KINDS", "ModelSpec", "ModelSpecError", "checkpoint_dir", "load_model", "load_policy",
-           "parse_model"]
+__all__ = ["BUILDERS", "KINDS", "PROPOSE", "ModelSpec", "ModelSpecError", "checkpoint_dir", "load_model",
+           "load_policy", "load_proposer", "parse_model"]

@@ -29,14 +29,17 @@ class PlanSession:
     seed ``seed * 100003 + i``; the warm start is the previous plan shifted by ``execute_steps``.
     The scorer is reset when the session starts; ``goal_state`` is an encoded goal, or None and
     then :meth:`set_goal` (encoding after the reset, as a scorer with episode memory expects).
+    ``proposer`` (a :class:`~navwm_cli.planning.proposals.PolicyProposer`, CEM planners only) is given
+    the raw goal too, and its proposal for the current frame joins every plan's candidates.
     """
 
     def __init__(self, model: Any, scorer: Any, planner: Any, goal_state: Any, robot: Any, execute_steps: int = 4,
-                 warm_start: bool = True, navigator: Any = None, seed: int = 0) -> None:
+                 warm_start: bool = True, navigator: Any = None, seed: int = 0, proposer: Any = None) -> None:
         self.model, self.scorer, self.planner, self.robot = model, scorer, planner, robot
         self.goal_state = goal_state
         self.execute_steps, self.warm_start = int(execute_steps), bool(warm_start)
         self.navigator = navigator
+        self.proposer = proposer
         self.seed = int(seed)
         self.context_frames = 1 if model is None else int(model.context_frames)
         self.last_plan: PlanResult | None = None  # the warm start's source
@@ -49,6 +52,8 @@ class PlanSession:
     def set_goal(self, goal: Any) -> None:
         """Encode a raw goal (image, point, sentence) with the scorer (a baseline keeps it raw)."""
         self.goal_state = goal if self.scorer is None else self.scorer.encode_goal(goal)
+        if self.proposer is not None and self.proposer.navigator is None:  # a route's proposer has its goal
+            self.proposer.set_goal(goal)
 
     def add_frame(self, rgb: np.ndarray, depth: np.ndarray | None) -> None:
         """A frame observed between plans (kept as context for models with Tc > 1)."""
@@ -74,6 +79,8 @@ class PlanSession:
         extra: dict[str, Any] = {}
         if self.model is not None and all(d is not None for d in self.depths):
             extra["context_depth"] = np.stack(self.depths)
+        if self.proposer is not None and (proposals := self.proposer.propose(np.stack(self.history))) is not None:
+            extra["proposals"] = proposals
         plan = self.planner.plan(self.model, np.stack(self.history), goal_state, self.scorer, pose=pose,
                                  warm_start=warm, seed=self.seed * 100003 + self.plan_count, **extra)
         self.last_plan, self.plan_count = plan, self.plan_count + 1

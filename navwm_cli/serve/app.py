@@ -160,6 +160,9 @@ class Planner:
         self.config = config
         self.env: Any = None
         self.model = self._load_model(config)
+        from navwm_cli.planning.registry import load_proposer
+
+        self.proposer = load_proposer(config.checkpoint, self.model)  # MODEL+policy=SPEC: image goals get proposals
         self.cem_config = cem_config(config.planning, config.samples, config.iterations, config.elites)
         self.cem = CEM(self.cem_config)
         self.batcher = None
@@ -229,11 +232,13 @@ class Planner:
         import torch
 
         import navwm_cli
+        from navwm_cli.planning.registry import parse_model
 
         return {"model": self.config.checkpoint, "scene": self.config.scene, "image_size": self.image_size,
                 "horizon": int(self.model.horizon), "dt": float(self.model.dt),
                 "runtime": getattr(getattr(getattr(self.model, "world_model", None), "model", None), "runtime", "torch"),
                 "scorers": dict(self.specs),
+                "proposals": parse_model(self.config.checkpoint).propose,  # the proposing goal network, or None
                 "unavailable": self.unavailable, "cem": asdict(self.cem_config),
                 "execute_steps": self.config.execute_steps, "micro_batch": self.batcher is not None,
                 "wm_mean": bool(getattr(self.model, "mean", False)),
@@ -258,8 +263,13 @@ class Planner:
 
             navigator = TopoNavigator.for_route([*route, goal.value], scorer)
         model = self.batcher.bind() if self.batcher is not None else self.model
+        proposer = None
+        if self.proposer is not None and goal.kind == "image":
+            proposer = self.proposer.fresh()
+            if route:
+                proposer.set_route([*route, goal.value])
         session = PlanSession(model, scorer, self.cem, None, self.robot, self.config.execute_steps,
-                              warm_start=True, navigator=navigator, seed=seed)
+                              warm_start=True, navigator=navigator, seed=seed, proposer=proposer)
         try:
             session.set_goal(goal.value)
         except ScorerError as e:  # a goal the scorer cannot read (a sentence with no word it knows)
