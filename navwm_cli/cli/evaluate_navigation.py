@@ -30,7 +30,7 @@ PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_s
 
 def navigation(
     ctx: typer.Context,
-    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a model spec (shipped[:NAME], a run or exported directory, a checkpoint file) as SPEC or NAME=SPEC, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals; repeatable).")],
+    method: Annotated[list[str], typer.Option("--method", help="oracle, baseline, warp (RGB-D reprojection, no weights), copy, a model spec (shipped[:NAME], a run or exported directory, a checkpoint file) as SPEC or NAME=SPEC, its blind control as blind=PATH or NAME=blind:PATH, or a goal network of `navwm policy train` driving alone as policy=PATH or NAME=policy:PATH (image goals); a world model ending in +policy=PATH plans with that goal network's proposal among its candidates (image goals), e.g. wm+policy=shipped+policy=shipped:gnm-tiny-apartments (repeatable).")],
     out_dir: OutOpt = Path("out/navigation"),
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
     scenes: Annotated[list[str], typer.Option("--scenes", help="Evaluation scenes, e.g. apartment-7 (repeatable).")] = ["apartment-7"],  # noqa: B006

@@ -23,7 +23,7 @@ from navwm_cli.planning.defaults import PLANNER
 
 
 def plan(
-    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A model spec: shipped[:NAME], a run or exported directory, a checkpoint file, oracle (true futures from --scene), warp, copy, or blind=SPEC.")],
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="A model spec: shipped[:NAME], a run or exported directory, a checkpoint file, oracle (true futures from --scene), warp, copy, or blind=SPEC; any of them +policy=SPEC adds that goal network's proposal to the candidates (image goals).")],
     out_dir: OutOpt = Path("out/plan"),
     image: Annotated[Optional[Path], typer.Option("--image", help="The current frame (any image; resized).", show_default=False)] = None,
     depth: Annotated[Optional[Path], typer.Option("--depth", help="With --image: its depth in metres (.npy of (H, W), or .npz with 'depth'); RGB-D models need it.", show_default=False)] = None,

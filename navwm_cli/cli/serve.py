@@ -16,7 +16,8 @@ from navwm_cli.planning.defaults import PLANNER
 def serve(
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="A model spec: shipped[:NAME], a run or exported "
                                                   "directory, a checkpoint file, warp, copy, blind=SPEC, or oracle "
-                                                  "(with --scene).")] = "shipped",
+                                                  "(with --scene); any of them +policy=SPEC adds that goal network's "
+                                                  "proposal to image goals' candidates.")] = "shipped",
     scene: Annotated[Optional[str], typer.Option("--scene", help="The embedded scene the oracle renders.")] = None,
     host: Annotated[str, typer.Option("--host", help="Bind address (loopback unless told otherwise).")] = "127.0.0.1",
     port: Annotated[int, typer.Option("--port")] = 8000,
