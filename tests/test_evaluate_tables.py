@@ -67,7 +67,7 @@ def test_a_stale_table_is_caught_and_rewritten(tmp_path):
     # a bad marker and a missing records file are one clear error each
     doc.write_text("<!-- navwm-table: ../benchmarks/results/slice.jsonl.gz mean -->\n<!-- /navwm-table -->\n")
     r = navwm("evaluate", "tables", str(doc), "--check", check=False)
-    assert r.returncode == 1 and "expected 'RECORDS summary'" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "expected 'RECORDS summary" in r.stderr and "Traceback" not in r.stderr
     doc.write_text("<!-- navwm-table: ../benchmarks/results/nope.jsonl.gz summary -->\n<!-- /navwm-table -->\n")
     r = navwm("evaluate", "tables", str(doc), "--check", check=False)
     assert r.returncode == 1 and "nope.jsonl.gz" in r.stderr and "does not exist" in r.stderr
@@ -86,3 +86,20 @@ def test_report_saves_shippable_records(tmp_path):
     assert len(records) == 8 and not any("gif" in r for r in records)
     r = navwm("evaluate", "report", str(run), "--no-plots", "--save-records", str(tmp_path / "x.json"), check=False)
     assert r.returncode == 1 and "FILE.jsonl.gz" in r.stderr
+
+
+def test_routes_split_gives_long_and_direct_cells_paired_within_each(tmp_path):
+    from navwm_cli.evaluation.tables import MarkedTable
+
+    rows = _records(1)
+    for r in rows:
+        r.update(task="image", tier="easy", topomap=r["episode_id"].endswith(("0", "1")))
+    write_compressed(rows, tmp_path / "r.jsonl.gz")
+    summary = render(MarkedTable(tmp_path / "r.jsonl.gz", "summary", {"routes": "split"}, ""))
+    assert summary.splitlines()[0].startswith("| method | image-easy long SR |") and "image-easy direct SR" in summary
+    paired = render(MarkedTable(tmp_path / "r.jsonl.gz", "paired", {"routes": "split", "reference": "wm"}, ""))
+    assert "| image-easy long | warp | 2 | 0 / 1 |" in paired and "| image-easy direct | warp | 2 | 0 / 1 |" in paired
+    doc = tmp_path / "d.md"
+    doc.write_text("<!-- navwm-table: r.jsonl.gz summary routes=all -->\n<!-- /navwm-table -->\n")
+    r = navwm("evaluate", "tables", str(doc), "--check", check=False)
+    assert r.returncode == 1 and "expected routes=split" in r.stderr and "Traceback" not in r.stderr

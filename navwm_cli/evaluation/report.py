@@ -9,7 +9,8 @@ episodes both ran (same task, tier, scene, seed and episode): wins (it succeeded
 did not), losses, the SR difference with Newcombe's paired 95% interval, and the exact two-sided
 McNemar p-value of wins against losses.
 
-A table cell is a task, or ``task-tier`` for records of a protocol (``point-hard``); the tables are
+A table cell is a task, or ``task-tier`` for records of a protocol (``point-hard``), split by route
+(``image-easy long`` / ``image-easy direct``) after :func:`with_routes`; the tables are
 built by :func:`summary_markdown` and :func:`paired_markdown`, which the docs' generated tables
 also use (:mod:`navwm_cli.evaluation.tables`).
 """
@@ -29,15 +30,26 @@ from navwm_cli.metrics.stats import bootstrap_mean_interval, mcnemar_exact, pair
 from navwm_cli.sim.tasks import TASKS
 from navwm_cli.sim.tiers import TIERS
 
+ROUTES = ("long", "direct")  # with_routes: through the topological memory, or not
+
 
 def cell_of(record: dict[str, Any]) -> str:
-    """The table column a record belongs to: its task, or ``task-tier`` when it ran a protocol tier."""
-    return f"{record['task']}-{record['tier']}" if record.get("tier") else record["task"]
+    """The table column a record belongs to: its task, or ``task-tier`` when it ran a protocol tier, and
+    its ``route`` after a space when :func:`with_routes` set one (``image-easy long``)."""
+    cell = f"{record['task']}-{record['tier']}" if record.get("tier") else record["task"]
+    return f"{cell} {record['route']}" if record.get("route") else cell
+
+
+def with_routes(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``records`` split into cells by route: ``long`` where the episode ran through the topological
+    memory (its ``topomap``), else ``direct``; records without ``topomap`` are left as they are."""
+    return [{**r, "route": ROUTES[0] if r["topomap"] else ROUTES[1]} if "topomap" in r else r for r in records]
 
 
 def _cells(records: list[dict[str, Any]]) -> list[str]:
-    """The cells present, in task order, then tier order (easy before hard)."""
-    cells = {cell_of(r): (TASKS.index(r["task"]), TIERS.index(r["tier"]) if r.get("tier") in TIERS else -1)
+    """The cells present, in task order, then tier order (easy before hard), then route (long first)."""
+    cells = {cell_of(r): (TASKS.index(r["task"]), TIERS.index(r["tier"]) if r.get("tier") in TIERS else -1,
+                          ROUTES.index(r["route"]) if r.get("route") in ROUTES else -1)
              for r in records}
     return sorted(cells, key=cells.__getitem__)
 

@@ -10,7 +10,9 @@ the document, as a Markdown link would) and the table kind::
 
 Kinds: ``summary`` (:func:`~navwm_cli.evaluation.report.summary_markdown`: SR and SPL with their
 95% intervals per cell) and ``paired`` or ``paired reference=NAME``
-(:func:`~navwm_cli.evaluation.report.paired_markdown`). :func:`regenerate` rewrites every marked
+(:func:`~navwm_cli.evaluation.report.paired_markdown`); either may add ``routes=split``, which
+splits each cell into the long routes (through the topological memory) and the direct ones
+(:func:`~navwm_cli.evaluation.report.with_routes`). :func:`regenerate` rewrites every marked
 table of a document from its records; ``navwm evaluate tables DOC`` writes it, and with ``--check``
 (as the test suite runs it on docs/results.md) only says which tables differ.
 """
@@ -23,7 +25,13 @@ from pathlib import Path
 
 from navwm_cli.errors import DataError
 from navwm_cli.evaluation.records import load_records
-from navwm_cli.evaluation.report import check_one_run, default_reference, paired_markdown, summary_markdown
+from navwm_cli.evaluation.report import (
+    check_one_run,
+    default_reference,
+    paired_markdown,
+    summary_markdown,
+    with_routes,
+)
 
 _BLOCK = re.compile(r"(<!-- navwm-table: (?P<spec>[^>]*?) -->\n)(?P<body>.*?)(<!-- /navwm-table -->)", re.DOTALL)
 
@@ -45,9 +53,12 @@ class MarkedTable:
 def _parse(spec: str, doc: Path) -> tuple[Path, str, dict[str, str]]:
     parts = spec.split()
     if len(parts) < 2 or parts[1] not in ("summary", "paired"):
-        raise DataError(f"{doc}: table marker {spec!r}: expected 'RECORDS summary' or 'RECORDS paired [reference=NAME]'")
+        raise DataError(f"{doc}: table marker {spec!r}: expected 'RECORDS summary [routes=split]' or "
+                        "'RECORDS paired [reference=NAME] [routes=split]'")
     options = dict(p.split("=", 1) for p in parts[2:] if "=" in p)
-    unknown = (set(options) - {"reference"}) | {p for p in parts[2:] if "=" not in p}
+    unknown = (set(options) - {"reference", "routes"}) | {p for p in parts[2:] if "=" not in p}
+    if options.get("routes", "split") != "split":
+        raise DataError(f"{doc}: table marker {spec!r}: routes={options['routes']}: expected routes=split")
     if unknown:
         raise DataError(f"{doc}: table marker {spec!r}: unknown option(s) {', '.join(sorted(unknown))}")
     return (doc.parent / parts[0]).resolve(), parts[1], options
@@ -65,6 +76,8 @@ def render(table: MarkedTable) -> str:
         raise DataError(f"{table.records}: the records file a generated table names does not exist")
     records = load_records(table.records)
     check_one_run(records)
+    if table.options.get("routes") == "split":
+        records = with_routes(records)
     if table.kind == "summary":
         return summary_markdown(records)
     return paired_markdown(records, table.options.get("reference") or default_reference(records))
