@@ -229,3 +229,30 @@ def test_a_served_model_with_proposals_gives_image_sessions_a_proposer():
     routed = planner.session(Goal("image", goal), seed=0, route=[goal, goal]).proposer
     assert routed.navigator is not None
     assert planner.session(Goal("point", np.array([1.0, 0.0])), seed=0).proposer is None
+
+
+def test_plan_with_a_proposal_reports_it(tmp_path, capsys):
+    import json
+
+    from PIL import Image
+
+    from navwm_cli.sim import make_env
+
+    from .test_planning_cli import navwm_plan
+
+    env = make_env("apartment-3", image_size=64)
+    try:
+        obs = env.render()
+        goal = env.render_at(np.asarray(env.pose) + np.array([0.6, 0.0, 0.0])).rgb
+    finally:
+        env.close()
+    Image.fromarray(obs.rgb).save(tmp_path / "now.png")
+    Image.fromarray(goal).save(tmp_path / "goal.png")
+    np.save(tmp_path / "depth.npy", obs.depth)
+    code, out, err = navwm_plan(["--checkpoint", "warp+policy=shipped:gnm-tiny-apartments", "--image",
+                                 str(tmp_path / "now.png"), "--depth", str(tmp_path / "depth.npy"), "--goal-image",
+                                 str(tmp_path / "goal.png"), "--samples", "8", "--iterations", "2", "--out",
+                                 str(tmp_path / "o"), "--json"], capsys)
+    assert code == 0, err
+    result = json.loads(out)
+    assert np.asarray(result["proposal"]).shape == (11, 2) and isinstance(result["proposal_won"], bool)
