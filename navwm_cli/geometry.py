@@ -40,6 +40,7 @@ NEAR = 0.05  # metres: points closer to the moved camera than this are dropped
 DEPTH_QUANTUM = 1e-3  # metres: z-buffer resolution
 MAX_QUANTA = 50_000  # depth is clipped at 50 m
 FAR = 1e6  # metres: farther depth (+inf) is taken as this
+FILLS = ("current", "nearest")  # what warp_with_fill puts in the pixels no current pixel reaches
 CHUNK_POINTS = 1 << 18  # on CPU, sub-pixels per z-buffer pass: what several poses need stays in cache
 
 
@@ -75,13 +76,20 @@ def reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_d
 
 
 def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
-                   supersample: int = 2) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`reproject`, with invalid pixels left as the current frame's (rgb and depth).
+                   supersample: int = 2, fill: str = "current") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`reproject`, with invalid pixels filled (rgb and depth): ``current``, the current frame's
+    pixel there, or ``nearest``, the nearest valid pixel of the same row (:func:`fill_nearest_in_row`).
 
     Returns (B, L, C, H, W), (B, L, H, W) and the valid mask (B, L, H, W). This is the
     ``warp`` baseline's prediction and the geometric prior's starting point.
     """
-    return _reproject(rgb, depth, poses, fov_deg, supersample, fill=True)
+    if fill not in FILLS:
+        raise GeometryError(f"fill {fill!r}: expected one of {', '.join(FILLS)}")
+    warped, warped_depth, valid = _reproject(rgb, depth, poses, fov_deg, supersample, fill=True)
+    if fill == "nearest":
+        warped = fill_nearest_in_row(warped, valid)
+        warped_depth = fill_nearest_in_row(warped_depth.unsqueeze(-3), valid).squeeze(-3)
+    return warped, warped_depth, valid
 
 
 def _reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float, supersample: int,

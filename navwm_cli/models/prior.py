@@ -23,10 +23,8 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from navwm_cli.codecs import Codec
-from navwm_cli.geometry import actions_to_poses, fill_nearest_in_row, warp_with_fill
+from navwm_cli.geometry import actions_to_poses, warp_with_fill
 from navwm_cli.models.common import ModelError
-
-PRIOR_FILLS = ("current", "nearest")
 
 
 @dataclass
@@ -92,15 +90,10 @@ def geometric_prior(codec: Codec, rgb: torch.Tensor, depth: torch.Tensor, action
 
     ``fill``: what the warp's holes hold, ``current`` (the current frame's pixel) or ``nearest`` (the
     nearest valid pixel of the same row, :func:`~navwm_cli.geometry.fill_nearest_in_row`)."""
-    if fill not in PRIOR_FILLS:
-        raise ModelError(f"model.prior_fill {fill!r}: expected one of {', '.join(PRIOR_FILLS)}")
     B, _, H, _W = rgb.shape
     L = actions.shape[1]
     poses = actions_to_poses(actions.float())  # (B, L, 3)
-    filled, filled_depth, valid = warp_with_fill(rgb.float(), depth.float(), poses, fov_deg, supersample)
-    if fill == "nearest":
-        filled = fill_nearest_in_row(filled, valid)
-        filled_depth = fill_nearest_in_row(filled_depth.unsqueeze(-3), valid).squeeze(-3)
+    filled, filled_depth, valid = warp_with_fill(rgb.float(), depth.float(), poses, fov_deg, supersample, fill)
     flat_rgb = rearrange(filled, "b l c h w -> (b l) c h w")  # (B*L, 3, H, W)
     flat_depth = rearrange(filled_depth, "b l h w -> (b l) h w")  # (B*L, H, W)
     lat = codec.encode(flat_rgb, flat_depth if codec.with_depth else None)  # (B*L, C, h, w)

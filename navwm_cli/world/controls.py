@@ -26,7 +26,7 @@ import torch
 from navwm_cli.codecs import images_from_uint8, images_to_uint8
 from navwm_cli.config import Config
 from navwm_cli.errors import ConfigError
-from navwm_cli.geometry import actions_to_poses, fill_nearest_in_row, warp_with_fill
+from navwm_cli.geometry import FILLS, actions_to_poses, warp_with_fill
 from navwm_cli.world.model import IDENTITY_ACTION, WorldModelError
 
 
@@ -56,9 +56,6 @@ class CopyWorldModel:
         return {"rgb": rgb, "depth": depth, "latents": None}
 
 
-WARP_FILLS = ("current", "nearest")
-
-
 class WarpWorldModel:
     """The current RGB-D frame reprojected into each future pose (``supersample`` sub-pixels per side).
 
@@ -70,8 +67,8 @@ class WarpWorldModel:
 
     def __init__(self, cfg: Config | None = None, supersample: int = 2, device: str = "cpu",
                  fill: str = "current") -> None:
-        if fill not in WARP_FILLS:
-            raise ConfigError(f"warp fill {fill!r}: expected one of {', '.join(WARP_FILLS)}")
+        if fill not in FILLS:
+            raise ConfigError(f"warp fill {fill!r}: expected one of {', '.join(FILLS)}")
         self.cfg = cfg or Config()
         self.supersample = int(supersample)
         self.device = torch.device(device)
@@ -88,11 +85,8 @@ class WarpWorldModel:
         current, depth = _current(context_images, context_depth, "warp")
         rgb = images_from_uint8(np.ascontiguousarray(current)).to(self.device)  # (N, 3, H, W)
         poses = actions_to_poses(torch.as_tensor(np.asarray(actions), dtype=torch.float32, device=self.device))
-        warped, warped_depth, valid = warp_with_fill(rgb, torch.tensor(depth, device=self.device), poses,
-                                                     self.cfg.robot.fov_deg, self.supersample)
-        if self.fill == "nearest":
-            warped = fill_nearest_in_row(warped, valid)
-            warped_depth = fill_nearest_in_row(warped_depth.unsqueeze(-3), valid).squeeze(-3)
+        warped, warped_depth, _valid = warp_with_fill(rgb, torch.tensor(depth, device=self.device), poses,
+                                                      self.cfg.robot.fov_deg, self.supersample, self.fill)
         N, L = warped.shape[:2]
         frames = images_to_uint8(warped.reshape(N * L, *warped.shape[2:]))  # (N L, H, W, 3)
         return {"rgb": frames.reshape(N, L, *frames.shape[1:]), "depth": warped_depth.cpu().numpy(), "latents": None}
