@@ -63,7 +63,7 @@ class ModelSection:
     codec_options: dict[str, Any] = field(default_factory=lambda: {"factor": 4, "with_depth": True})
     predict_delta: bool = True  # the model's data are the change from the current frame's latent (or its warp)
     geometric_prior: bool = False  # unet3d reads the current RGB-D frame reprojected into each future pose (models/prior.py)
-    prior_fill: str = "current"  # the geometric prior's holes: "current" (the current frame's pixel) or "nearest" (nearest valid pixel of the row)
+    prior_fill: str = "current"  # the geometric prior's holes: "current" (the current frame's pixel), "nearest" (nearest valid pixel of the row) or "background" (the farther of the row's two nearest)
     prior_composite: bool = False  # with geometric_prior and predict_delta: the output is the warp wherever it is valid, the network only fills its holes (pixel codec)
 
 
@@ -366,7 +366,9 @@ def check_config(config: Config) -> None:
              f"0 or more and below policy.max_action_distance={p.max_action_distance}")
     _require(0.0 <= p.alpha <= 1.0, "policy.alpha", p.alpha, "in [0, 1]")
     m = config.model
-    _require(m.prior_fill in ("current", "nearest"), "model.prior_fill", m.prior_fill, "'current' or 'nearest'")
+    from navwm_cli.geometry import FILLS  # the one list of fills (geometry needs torch, so imported here)
+
+    _require(m.prior_fill in FILLS, "model.prior_fill", m.prior_fill, " or ".join(repr(f) for f in FILLS))
     _require(not m.prior_composite or (m.geometric_prior and m.predict_delta), "model.prior_composite",
              m.prior_composite, "false, or true with model.geometric_prior=true and model.predict_delta=true")
     pl = config.planning

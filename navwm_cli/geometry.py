@@ -40,7 +40,7 @@ NEAR = 0.05  # metres: points closer to the moved camera than this are dropped
 DEPTH_QUANTUM = 1e-3  # metres: z-buffer resolution
 MAX_QUANTA = 50_000  # depth is clipped at 50 m
 FAR = 1e6  # metres: farther depth (+inf) is taken as this
-FILLS = ("current", "nearest")  # what warp_with_fill puts in the pixels no current pixel reaches
+FILLS = ("current", "nearest", "background")  # what warp_with_fill puts in the pixels no current pixel reaches
 CHUNK_POINTS = 1 << 18  # on CPU, sub-pixels per z-buffer pass: what several poses need stays in cache
 
 
@@ -78,7 +78,9 @@ def reproject(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_d
 def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, fov_deg: float,
                    supersample: int = 2, fill: str = "current") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`reproject`, with invalid pixels filled (rgb and depth): ``current``, the current frame's
-    pixel there, or ``nearest``, the nearest valid pixel of the same row (:func:`fill_nearest_in_row`).
+    pixel there, ``nearest``, the nearest valid pixel of the same row (:func:`fill_nearest_in_row`), or
+    ``background``, of the nearest valid pixels left and right in the row the farther one
+    (:func:`fill_background_in_row`).
 
     Returns (B, L, C, H, W), (B, L, H, W) and the valid mask (B, L, H, W). This is the
     ``warp`` baseline's prediction and the geometric prior's starting point.
@@ -86,9 +88,10 @@ def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, 
     if fill not in FILLS:
         raise GeometryError(f"fill {fill!r}: expected one of {', '.join(FILLS)}")
     warped, warped_depth, valid = _reproject(rgb, depth, poses, fov_deg, supersample, fill=True)
-    if fill == "nearest":
-        warped = fill_nearest_in_row(warped, valid)
-        warped_depth = fill_nearest_in_row(warped_depth.unsqueeze(-3), valid).squeeze(-3)
+    if fill != "current":
+        pick = fill_nearest_in_row if fill == "nearest" else _fill_background(warped_depth)
+        warped = pick(warped, valid)
+        warped_depth = pick(warped_depth.unsqueeze(-3), valid).squeeze(-3)
     return warped, warped_depth, valid
 
 
@@ -203,6 +206,26 @@ def fill_nearest_in_row(frames: torch.Tensor, valid: torch.Tensor) -> torch.Tens
     its own row (``valid`` (..., H, W)); ties go left, and a row with no valid pixel is left as it is.
 
     The hole-filling baseline beside the warp: what a trivial inpainting gets in the warp's holes."""
+    return _fill_in_row(frames, valid, None)
+
+
+def fill_background_in_row(frames: torch.Tensor, valid: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """As :func:`fill_nearest_in_row`, but a hole with valid pixels on both sides takes the one whose
+    ``depth`` (..., H, W) is larger (ties: the nearer one, then left).
+
+    A disocclusion is background that a nearer object hid from the current camera: of its two
+    edges, the far one continues into it and the near one is the object that moved off it."""
+    if depth.shape != valid.shape:
+        raise GeometryError(f"depth must be {tuple(valid.shape)} to match valid, got {tuple(depth.shape)}")
+    return _fill_in_row(frames, valid, depth)
+
+
+def _fill_background(depth: torch.Tensor):
+    return lambda frames, valid: fill_background_in_row(frames, valid, depth)
+
+
+def _fill_in_row(frames: torch.Tensor, valid: torch.Tensor, depth: torch.Tensor | None) -> torch.Tensor:
+    """The two row fills: the nearest valid pixel (``depth`` None) or the farther of the two nearest."""
     if valid.shape != (*frames.shape[:-3], *frames.shape[-2:]):
         raise GeometryError(f"valid must be {(*frames.shape[:-3], *frames.shape[-2:])} to match frames "
                             f"{tuple(frames.shape)}, got {tuple(valid.shape)}")
@@ -210,7 +233,15 @@ def fill_nearest_in_row(frames: torch.Tensor, valid: torch.Tensor) -> torch.Tens
     col = torch.arange(W, device=frames.device).expand_as(valid)
     left = torch.where(valid, col, torch.full_like(col, -1)).cummax(dim=-1).values  # last valid at or left of j
     right = torch.where(valid, col, torch.full_like(col, W)).flip(-1).cummin(dim=-1).values.flip(-1)
-    use_left = (left >= 0) & ((right >= W) | (col - left <= right - col))
+    has_left, has_right = left >= 0, right < W
+    nearer_left = col - left <= right - col
+    if depth is None:
+        prefer_left = nearer_left
+    else:
+        d_left = torch.gather(depth, -1, left.clamp(0, W - 1))
+        d_right = torch.gather(depth, -1, right.clamp(0, W - 1))
+        prefer_left = (d_left > d_right) | ((d_left == d_right) & nearer_left)
+    use_left = has_left & (~has_right | prefer_left)
     src = torch.where(use_left, left, right)
     src = torch.where((src < 0) | (src >= W), col, src)  # no valid pixel in the row: keep the pixel
     index = src.unsqueeze(-3).expand_as(frames)  # (..., C, H, W): the source column per pixel and channel

@@ -50,10 +50,10 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
     assert list(rep["metrics"]) == ["psnr", "ssim", "lpips", "fid"]  # table order, whatever the option's order
     fid = rep["metrics"]["fid"]["skipped"]
     assert str(torch_home / "hub" / "checkpoints" / INCEPTION_FILE) in fid and "--inception" in fid
-    assert [m["method"] for m in rep["methods"]] == ["copy-current-frame", "warp", "warp-fill", "run"]  # with depth
-    copy, warp, fill, model = rep["methods"]
+    assert [m["method"] for m in rep["methods"]] == ["copy-current-frame", "warp", "warp-fill", "warp-bg", "run"]  # with depth
+    copy, warp, fill, bg, model = rep["methods"]
     assert copy["regions"]["hole_fraction"] == warp["regions"]["hole_fraction"] > 0  # one mask for every method
-    assert fill["regions"]["valid"] == warp["regions"]["valid"]  # the fill changes only the holes
+    assert fill["regions"]["valid"] == warp["regions"]["valid"] == bg["regions"]["valid"]  # fills change only the holes
     assert fill["regions"]["holes"] != warp["regions"]["holes"]
     assert rep["windows"] == 3 and rep["horizon"] == 11 and rep["image_size"] == 32  # test trajectory: t = 0, 8, 16
     for m in (copy, warp, model):
@@ -80,11 +80,11 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
     assert copy["metrics"]["lpips"]["per_index"][0] < model["metrics"]["lpips"]["per_index"][0]  # untrained model
 
     grid = np.asarray(Image.open(out / "grid.png"))
-    assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 5 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 5 x 3 frames
+    assert grid.shape == (28 + 3 * (32 + 4) + 4, 4 + 32 + 4 + 6 * (3 * 32 + 2 + 4), 3)  # 3 rows; context, 6 x 3 frames
 
     named = navwm("evaluate", "generation", "--checkpoint", f"mine={tiny_run}", "--data", str(tiny_dataset), "--out",
                   str(tmp_path / "named"), "--metrics", "psnr", "--json")
-    assert [m["method"] for m in json.loads(named.stdout)["methods"]] == ["copy-current-frame", "warp", "warp-fill", "mine"]
+    assert [m["method"] for m in json.loads(named.stdout)["methods"]] == ["copy-current-frame", "warp", "warp-fill", "warp-bg", "mine"]
     table = navwm(*args[:-4], "--metrics", "psnr,fvd").stdout
     assert "PSNR dB ↑ per future frame" in table and "copy-current-frame" in table and "t+11" in table
     flat = " ".join(table.split())  # rich wraps headers in a narrow terminal

@@ -220,3 +220,27 @@ def test_nearest_in_row_fill_takes_the_closest_valid_pixel_of_the_row():
     assert torch.equal(fill_nearest_in_row(frames, empty), frames)  # no valid pixel: the row stays
     with pytest.raises(GeometryError, match="valid must be"):
         fill_nearest_in_row(frames, valid[..., :5])
+
+
+def test_background_fill_takes_the_farther_edge_of_each_hole():
+    from navwm_cli.geometry import fill_background_in_row, fill_nearest_in_row, warp_with_fill
+
+    frames = torch.arange(6.0).view(1, 1, 1, 6).repeat(1, 2, 1, 1)  # (B, C, H, W): 2 channels, one row
+    valid = torch.tensor([[[False, True, False, False, True, False]]])
+    far_right = torch.tensor([[[0.0, 1.0, 0.0, 0.0, 3.0, 0.0]]])  # the right edge is background
+    assert fill_background_in_row(frames, valid, far_right)[0, :, 0].tolist() == [[1, 1, 4, 4, 4, 4]] * 2
+    far_left = torch.tensor([[[0.0, 3.0, 0.0, 0.0, 1.0, 0.0]]])
+    assert fill_background_in_row(frames, valid, far_left)[0, :, 0].tolist() == [[1, 1, 1, 1, 4, 4]] * 2
+    level = torch.tensor([[[0.0, 2.0, 0.0, 0.0, 2.0, 0.0]]])  # equal depth: the nearest, as the nearest fill
+    assert torch.equal(fill_background_in_row(frames, valid, level), fill_nearest_in_row(frames, valid))
+    with pytest.raises(GeometryError, match="depth must be"):
+        fill_background_in_row(frames, valid, far_left[..., :5])
+    # In the warp: valid pixels are the warp's own, and a hole is never filled nearer than the nearest fill.
+    rgb, depth, poses = realistic_inputs(2, 4, 16, 4)
+    plain, plain_depth, ok = warp_with_fill(rgb, depth, poses, 90.0, 2, fill="nearest")
+    bg, bg_depth, ok2 = warp_with_fill(rgb, depth, poses, 90.0, 2, fill="background")
+    assert torch.equal(ok, ok2) and torch.equal(bg[ok.unsqueeze(2).expand_as(bg)], plain[ok.unsqueeze(2).expand_as(bg)])
+    assert (bg_depth >= plain_depth).all() and (bg_depth > plain_depth).any()
+    assert not torch.equal(bg, plain)  # some hole has a farther edge that is not its nearest
+    with pytest.raises(GeometryError, match="fill 'left'"):
+        warp_with_fill(rgb, depth, poses, 90.0, 2, fill="left")

@@ -87,6 +87,10 @@ def test_the_nearest_fill_prior_and_the_warp_fill_control_agree(sim_dataset):
         WarpWorldModel(wm.cfg, fill="left")
     with pytest.raises(ConfigError, match="model.prior_fill"):
         load_config(None, ["model.prior_fill=left"])
+    assert load_config(None, ["model.prior_fill=background"]).model.prior_fill == "background"
+    wm.prior_fill = "background"  # the depth-aware fill reaches the prior: the model is then the warp-bg control
+    bg = WarpWorldModel(wm.cfg, fill="background").imagine(frames, actions, context_depth=depth)["rgb"]
+    assert np.abs(wm.imagine(frames, actions, context_depth=depth, mean=True)["rgb"].astype(int) - bg).max() <= 1
     with pytest.raises(ConfigError, match="model.prior_composite"):
         load_config(None, ["model.prior_composite=true"])  # without the geometric prior it means nothing
 

@@ -170,11 +170,12 @@ def warp_method(cfg: Any, supersample: int = 2) -> Method:
     return Method(wm.name, predict)
 
 
-def warp_fill_method(cfg: Any, supersample: int = 2) -> Method:
-    """``warp-fill``: the warp with its holes filled from the nearest valid pixel of the same row."""
+def warp_fill_method(cfg: Any, supersample: int = 2, fill: str = "nearest") -> Method:
+    """``warp-fill``: the warp with its holes filled from the nearest valid pixel of the same row
+    (``fill="background"``, ``warp-bg``: from the farther of the row's two nearest valid pixels)."""
     from navwm_cli.world.controls import WarpWorldModel
 
-    wm = WarpWorldModel(cfg, supersample=supersample, fill="nearest")
+    wm = WarpWorldModel(cfg, supersample=supersample, fill=fill)
 
     def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
         return wm.imagine(context, actions, context_depth=depth)["rgb"]
@@ -573,7 +574,7 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
     ds, idx = test_windows(list(data), ref.cfg.data, ref.image_size, every=every, limit=limit, split=split,
                            splits_root=splits_root)
     if ds.with_depth:
-        methods[1:1] = [warp_method(ref.cfg), warp_fill_method(ref.cfg)]
+        methods[1:1] = [warp_method(ref.cfg), warp_fill_method(ref.cfg), warp_fill_method(ref.cfg, fill="background")]
     loaded, skipped = load_metrics(metric_names or list(METRICS), weights, device)
     report, keep = benchmark(methods, ds, idx, loaded, skipped, batch=batch, samples=samples,
                              latency_runs=latency_runs, progress=progress, fov_deg=ref.cfg.robot.fov_deg)

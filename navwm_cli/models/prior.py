@@ -88,8 +88,9 @@ def geometric_prior(codec: Codec, rgb: torch.Tensor, depth: torch.Tensor, action
                     supersample: int = 2, fill: str = "current") -> GeometricPrior:
     """rgb (B, 3, H, W) in [-1, 1], depth (B, H, W) metres, actions (B, L, 4) metres -> the prior.
 
-    ``fill``: what the warp's holes hold, ``current`` (the current frame's pixel) or ``nearest`` (the
-    nearest valid pixel of the same row, :func:`~navwm_cli.geometry.fill_nearest_in_row`)."""
+    ``fill``: what the warp's holes hold, ``current`` (the current frame's pixel), ``nearest`` (the
+    nearest valid pixel of the same row, :func:`~navwm_cli.geometry.fill_nearest_in_row`) or
+    ``background`` (the farther of the row's two nearest, :func:`~navwm_cli.geometry.fill_background_in_row`)."""
     B, _, H, _W = rgb.shape
     L = actions.shape[1]
     poses = actions_to_poses(actions.float())  # (B, L, 3)

@@ -60,8 +60,9 @@ class WarpWorldModel:
     """The current RGB-D frame reprojected into each future pose (``supersample`` sub-pixels per side).
 
     ``fill`` says what the pixels no current pixel reaches (the holes) get: ``current``, the current
-    frame's pixel there (the ``warp`` control), or ``nearest``, the nearest valid pixel of the same row
-    (``warp-fill``, the trivial inpainting a learned model must beat in the holes)."""
+    frame's pixel there (the ``warp`` control), ``nearest``, the nearest valid pixel of the same row
+    (``warp-fill``, the trivial inpainting a learned model must beat in the holes), or ``background``,
+    the farther of the two nearest valid pixels of the row (``warp-bg``)."""
 
     name = "warp"
 
@@ -73,7 +74,7 @@ class WarpWorldModel:
         self.supersample = int(supersample)
         self.device = torch.device(device)
         self.fill = fill
-        self.name = "warp" if fill == "current" else "warp-fill"
+        self.name = {"current": "warp", "nearest": "warp-fill", "background": "warp-bg"}[fill]
 
     @property
     def image_size(self) -> int:
