@@ -56,6 +56,23 @@ def test_oracle_stops_at_walls(room):
     room.set_pose([1.0, 2.0, 0.0])
 
 
+def test_oracle_all_renders_every_frame_where_oracle_renders_the_last(room):
+    """Evaluation and serve ask the registry for final frames only: ``oracle`` gives them, ``oracle-all`` does not."""
+    from navwm_cli.planning.registry import ModelSpecError, load_model, parse_model
+
+    assert parse_model("oracle-all").kind == "oracle-all" and not parse_model("oracle-all").learned
+    last = load_model("oracle", env=room, final_frame_only=True)
+    every = load_model("oracle-all", env=room, final_frame_only=True)
+    assert last.final_frame_only and not every.final_frame_only
+    room.set_pose([1.0, 2.0, 0.0])
+    v = np.full((1, 11, 2), [0.3, 0.2])
+    a, b = (m.imagine(np.zeros((1, 1, 64, 64, 3), np.uint8), np.zeros((1, 11, 4)), velocities=v) for m in (last, every))
+    assert a["rgb"].shape[1] == 1 and b["rgb"].shape[1] == 11
+    np.testing.assert_array_equal(a["rgb"][0, 0], b["rgb"][0, -1])
+    with pytest.raises(ModelSpecError, match="oracle-all renders the true futures"):
+        load_model("oracle-all")
+
+
 def test_odometry_pose_is_the_world_pose_in_the_start_frame():
     np.testing.assert_allclose(odometry_pose([1, 1, np.pi / 2], [1, 3, np.pi]), [2, 0, np.pi / 2], atol=1e-12)
 

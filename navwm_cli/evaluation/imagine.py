@@ -67,10 +67,10 @@ def generate_frames(checkpoint: str | Path, out_dir: Path, image: Path | None = 
                     seed: int = 0, mean: bool = False, depth_file: Path | None = None) -> dict[str, Any]:
     """``navwm generate``: the frames a model spec (:mod:`navwm_cli.planning.registry`) imagines for an
     action sequence given in metres (a model trained on normalised actions gets them in its own units)."""
-    from navwm_cli.planning.registry import ModelSpecError, load_model, parse_model
+    from navwm_cli.planning.registry import ORACLES, ModelSpecError, load_model, parse_model
 
     spec = parse_model(str(checkpoint))
-    if spec.kind in ("oracle", "policy"):
+    if spec.kind in (*ORACLES, "policy"):
         raise ModelSpecError(f"--checkpoint {spec}: generate imagines with a world model (shipped[:NAME], a run or "
                              "exported directory, a checkpoint file, warp, copy or blind=SPEC)")
     model = load_model(spec, steps=steps, mean=mean)  # a WorldModelAdapter: metres in, the model's units inside

@@ -83,7 +83,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     ``planning`` (the configuration's planning section): ``elites`` is then min(planning.elites,
     samples); ``mean`` plans on the world model's posterior mean.
     """
-    from navwm_cli.planning.registry import PROPOSE, load_model, load_proposer, parse_model
+    from navwm_cli.planning.registry import ORACLES, PROPOSE, load_model, load_proposer, parse_model
 
     goals = {"image": goal_image, "text": goal_text, "point": goal_point}
     given = [k for k, v in goals.items() if v is not None]
@@ -100,11 +100,11 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     mean = planning.wm_mean if mean is None else mean
     scorer = resolve_scorer(scorer_id, kind, planning)
     depth = env = None
-    if spec.kind == "oracle":
+    if spec.kind in ORACLES:
         from navwm_cli.plugins import make_env
 
         if scene is None or pose is None:
-            raise PlanningError("--checkpoint oracle renders the true futures in a scene: give --scene and --pose x,y,yaw")
+            raise PlanningError(f"--checkpoint {spec.kind} renders the true futures in a scene: give --scene and --pose x,y,yaw")
         if image is not None:
             raise PlanningError("--image is not used with --checkpoint oracle (the current frame is rendered at --pose)")
         if depth_file is not None:

@@ -5,7 +5,9 @@ and ``export``, which resolves checkpoints the same way)::
 
     shipped[:NAME]       a model that ships with navwm (navwm_cli/assets/NAME)
     PATH                 a run directory, a checkpoint or exported directory, or a file in one
-    oracle               the simulator's true futures (needs a scene)
+    oracle               the simulator's true futures (needs a scene); where a command asks for final
+                         frames only (evaluate navigation, serve: the cheap control), just the last
+    oracle-all           the same, every frame rendered always (what the clearance and best-frame terms read)
     warp | copy          weight-free controls: the current RGB-D frame reprojected, or copied
     blind=SPEC           SPEC's world model imagining every candidate standing still (also blind:SPEC)
     policy=SPEC          a goal network of ``navwm policy train`` driving alone (also policy:SPEC)
@@ -29,10 +31,11 @@ from typing import Any
 
 from navwm_cli.errors import ConfigError
 
-WEIGHT_FREE = ("oracle", "warp", "copy")  # specs that are a word, with no checkpoint
+ORACLES = ("oracle", "oracle-all")  # the simulator's futures: final frames where asked for, or every frame
+WEIGHT_FREE = (*ORACLES, "warp", "copy")  # specs that are a word, with no checkpoint
 PREFIXED = ("blind", "policy")  # specs written KIND=SPEC or KIND:SPEC
 KINDS = ("world-model", *WEIGHT_FREE, *PREFIXED)
-FORMS = ("shipped[:NAME], a run or exported directory, a checkpoint file, oracle, warp, copy, blind=SPEC "
+FORMS = ("shipped[:NAME], a run or exported directory, a checkpoint file, oracle, oracle-all, warp, copy, blind=SPEC "
          "or policy=SPEC, any but policy=SPEC followed by +policy=SPEC")
 PROPOSE = "+policy"  # MODEL+policy=SPEC: the goal network SPEC proposes candidates to MODEL's CEM
 
@@ -45,7 +48,7 @@ class ModelSpecError(ConfigError):
 class ModelSpec:
     """What a spec names: its kind, and the checkpoint spec of the learned kinds, as the user wrote it."""
 
-    kind: str  # world-model | oracle | warp | copy | blind | policy
+    kind: str  # world-model | oracle | oracle-all | warp | copy | blind | policy
     checkpoint: str | None = None  # shipped[:NAME] or a path; None for the weight-free kinds
     propose: str | None = None  # MODEL+policy=SPEC: the goal network whose waypoints the CEM is also given
 
@@ -134,8 +137,8 @@ def _oracle(spec: ModelSpec, *, env: Any = None, final_frame_only: bool = False,
     from navwm_cli.planning.oracle import OracleModel
 
     if env is None:
-        raise ModelSpecError("oracle renders the true futures in an embedded scene: give --scene")
-    return OracleModel(env, horizon=horizon, final_frame_only=final_frame_only)
+        raise ModelSpecError(f"{spec.kind} renders the true futures in an embedded scene: give --scene")
+    return OracleModel(env, horizon=horizon, final_frame_only=final_frame_only and spec.kind == "oracle")
 
 
 def _policy(spec: ModelSpec, **_: Any) -> Any:
@@ -146,7 +149,8 @@ def _policy(spec: ModelSpec, **_: Any) -> Any:
 
 #: One builder per kind: ``builder(spec, env=, robot=, steps=, mean=, device=, final_frame_only=, horizon=)``.
 BUILDERS: dict[str, Callable[..., Any]] = {"world-model": _world_model, "blind": _blind, "warp": _geometric,
-                                           "copy": _geometric, "oracle": _oracle, "policy": _policy}
+                                           "copy": _geometric, "oracle": _oracle, "oracle-all": _oracle,
+                                           "policy": _policy}
 
 
 def load_model(spec: ModelSpec | str, *, env: Any = None, robot: Any = None, steps: int = 1, mean: bool | None = None,

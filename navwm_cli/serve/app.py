@@ -122,11 +122,11 @@ class ServeConfig:
                               ("--body-timeout", self.body_timeout_s)):
             if seconds <= 0:
                 raise ServeError(f"{name} must be > 0 seconds, got {seconds}")
-        from navwm_cli.planning.registry import parse_model
+        from navwm_cli.planning.registry import ORACLES, parse_model
 
         spec = parse_model(self.checkpoint)
-        if spec.kind == "oracle" and not self.scene:
-            raise ServeError("--checkpoint oracle renders the true futures in an embedded scene: give --scene")
+        if spec.kind in ORACLES and not self.scene:
+            raise ServeError(f"--checkpoint {spec.kind} renders the true futures in an embedded scene: give --scene")
         if spec.kind == "policy":
             raise ServeError(f"--checkpoint {spec}: a goal network has no world model to plan through; serve a world "
                              "model (shipped[:NAME], a run or exported directory, warp, copy or blind=SPEC)")
@@ -187,9 +187,9 @@ class Planner:
 
     def _load_model(self, config: ServeConfig) -> Any:
         """The model spec's model, through the registry (the oracle renders ``scene``'s final frames)."""
-        from navwm_cli.planning.registry import load_model, parse_model
+        from navwm_cli.planning.registry import ORACLES, load_model, parse_model
 
-        if parse_model(config.checkpoint).kind == "oracle":
+        if parse_model(config.checkpoint).kind in ORACLES:
             from navwm_cli.plugins import make_env
 
             self.env = make_env(config.scene)
