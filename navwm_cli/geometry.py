@@ -89,9 +89,9 @@ def warp_with_fill(rgb: torch.Tensor, depth: torch.Tensor, poses: torch.Tensor, 
         raise GeometryError(f"fill {fill!r}: expected one of {', '.join(FILLS)}")
     warped, warped_depth, valid = _reproject(rgb, depth, poses, fov_deg, supersample, fill=True)
     if fill != "current":
-        pick = fill_nearest_in_row if fill == "nearest" else _fill_background(warped_depth)
-        warped = pick(warped, valid)
-        warped_depth = pick(warped_depth.unsqueeze(-3), valid).squeeze(-3)
+        far = warped_depth if fill == "background" else None  # the depth that picks a hole's edge, if any
+        warped = _fill_in_row(warped, valid, far)
+        warped_depth = _fill_in_row(warped_depth.unsqueeze(-3), valid, far).squeeze(-3)
     return warped, warped_depth, valid
 
 
@@ -218,10 +218,6 @@ def fill_background_in_row(frames: torch.Tensor, valid: torch.Tensor, depth: tor
     if depth.shape != valid.shape:
         raise GeometryError(f"depth must be {tuple(valid.shape)} to match valid, got {tuple(depth.shape)}")
     return _fill_in_row(frames, valid, depth)
-
-
-def _fill_background(depth: torch.Tensor):
-    return lambda frames, valid: fill_background_in_row(frames, valid, depth)
 
 
 def _fill_in_row(frames: torch.Tensor, valid: torch.Tensor, depth: torch.Tensor | None) -> torch.Tensor:

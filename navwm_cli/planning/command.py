@@ -106,7 +106,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         if scene is None or pose is None:
             raise PlanningError(f"--checkpoint {spec.kind} renders the true futures in a scene: give --scene and --pose x,y,yaw")
         if image is not None:
-            raise PlanningError("--image is not used with --checkpoint oracle (the current frame is rendered at --pose)")
+            raise PlanningError(f"--image is not used with --checkpoint {spec.kind} (the current frame is rendered at --pose)")
         if depth_file is not None:
             raise PlanningError("--depth is not used with --checkpoint oracle (the depth is rendered at --pose)")
         env = make_env(scene)
