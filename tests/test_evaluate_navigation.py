@@ -130,15 +130,57 @@ def test_a_method_row_may_carry_its_own_cem_initialisation():
         parse_method("baseline,init=random")
 
 
+def test_a_method_row_may_carry_its_own_search():
+    from navwm_cli.planning.defaults import cem_config, parse_search
+
+    m = parse_method("wm-32x3=shipped,cem=32x3:5")
+    assert (m.name, m.checkpoint, m.search, m.init) == ("wm-32x3", "shipped", "32x3:5", None)
+    c = m.planner(cem_config(), "anchor")
+    assert (c.samples, c.iterations, c.elites, c.init) == (32, 3, 5, "anchor")
+    both = parse_method("x=shipped+policy=shipped:gnm-tiny-apartments,cem=24x2,init=random")
+    assert (both.propose, both.search, both.init) == ("shipped:gnm-tiny-apartments", "24x2", "random")
+    c = both.planner(cem_config(), "anchor")
+    assert (c.samples, c.iterations, c.elites, c.init) == (24, 2, 4, "random")  # elites: the planning rule
+    assert parse_method("tiny=shipped").planner(cem_config(), "anchor") == cem_config()  # none: the evaluation's
+    assert parse_search("16x2:4") == (16, 2, 4) and parse_search(" 8x1 ") == (8, 1, None)
+    for bad in ("32", "0x3", "4x2:5", "axb", "16x2:"):
+        with pytest.raises(ConfigError, match="expected SAMPLESxITERATIONS"):
+            parse_method(f"wm=shipped,cem={bad}")
+    with pytest.raises(ConfigError, match="do not plan with CEM, so take no cem="):
+        parse_method("policy=shipped:gnm-tiny-apartments,cem=32x3")
+
+
+def test_a_method_row_may_carry_its_own_image_scorer(tmp_path):
+    spec = "latent-l2:pool=8 + 0.4*clearance + contact"
+    m = parse_method(f"o2=oracle,cem=4x1,image-scorer={spec}")  # the scorer last: the rest of the text is its spec
+    assert (m.name, m.search, m.image_scorer) == ("o2", "4x1", spec)
+    assert parse_method("o3=oracle,image-scorer=lpips:net=alex,spatial=false").image_scorer == "lpips:net=alex,spatial=false"
+    with pytest.raises(ConfigError, match="image-scorer"):
+        parse_method("o2=oracle,image-scorer=latent-l2 + ")
+    with pytest.raises(ConfigError, match="baseline rows do not plan"):
+        parse_method("baseline,image-scorer=latent-l2")
+    methods = [parse_method("oracle"), parse_method("o2=oracle,image-scorer=latent-l2:pool=4")]
+    cfg = small_eval(methods=methods, tasks=["image", "point"], episodes=1, gifs=0)
+    run_navigation(cfg, tmp_path)
+    got = {(r["method"], r["task"]): r["scorer"] for r in load_records(tmp_path)}
+    assert got[("o2", "image")] == "latent-l2:pool=4" and got[("oracle", "image")] == cfg.scorers["image"]
+    assert got[("o2", "point")] == got[("oracle", "point")] == "point"  # other goals: the evaluation's scorer
+
+
 def test_init_rows_plan_with_their_own_initialisation_and_say_so(tmp_path):
-    methods = [parse_method("oracle"), parse_method("oracle-random=oracle,init=random")]
+    methods = [parse_method("oracle"), parse_method("oracle-random=oracle,init=random"),
+               parse_method("oracle-4x1=oracle,cem=4x1")]
     cfg = small_eval(methods=methods, episodes=1, gifs=0)
     run_navigation(cfg, tmp_path)
     by = {r["method"]: r for r in load_records(tmp_path)}
+    assert by["oracle-4x1"]["search"] == "4x1:4"  # its own search, elites by the planning section's rule
     assert (by["oracle"]["init"], by["oracle-random"]["init"]) == ("anchor", "random")
+    c = cfg.cem
+    assert by["oracle"]["search"] == by["oracle-random"]["search"] == f"{c.samples}x{c.iterations}:{c.elites}"
     assert by["oracle"]["trajectory"] != by["oracle-random"]["trajectory"]
     described = json.loads((tmp_path / "evaluation.json").read_text())
-    assert [m.get("init") for m in described["methods"]] == [None, "random"]  # rows without one: described as before
+    assert [m.get("init") for m in described["methods"]] == [None, "random", None]  # none: described as before
+    assert [m.get("search") for m in described["methods"]] == [None, None, "4x1"]
     with pytest.raises(ConfigError, match="--method oracle-random"):  # resuming with the other arm is refused
         run_navigation(small_eval(methods=[parse_method("oracle-random=oracle,init=anchor")], episodes=1, gifs=0),
                        tmp_path)

@@ -221,3 +221,34 @@ def test_the_visit_memory_keeps_the_most_recent_plans_in_fixed_memory():
     assert visits.density([[5.0, 0.0]])[0] < 1e-12  # plan 5 is forgotten
     visits.reset()
     assert len(visits.visits) == 0
+
+
+def test_the_contact_term_reads_the_contacts_the_oracle_reports():
+    from navwm_cli.scoring.base import Imagination
+    from navwm_cli.scoring.terms import Contact
+
+    term = Contact()
+    im = imagination_ending_at(np.array([[2.0, 0.0], [0.0, 2.0]]))
+    np.testing.assert_array_equal(term.score(im), [0.0, 0.0])  # a model that reports no contacts
+    im.collided = np.array([[False, True, False], [False, False, False]])
+    np.testing.assert_allclose(term.score(im), [2 / 3, 0.0])  # from the first contact on, as avoid-seen
+    np.testing.assert_array_equal(im.take(np.array([1])).collided, [[False, False, False]])
+    # the oracle reports its contacts: facing the wall 0.6 m ahead, driving on touches it, turning does not
+    with NavEnv(empty_room(4.0, 4.0)) as env:
+        env.set_pose([3.4, 2.0, 0.0])
+        obs = env.render()
+        oracle = OracleModel(env)
+        ahead, turn = np.tile([0.5, 0.0], (11, 1)), np.tile([0.0, 1.0], (11, 1))
+        out = oracle.imagine(obs.rgb[None, None].repeat(2, 0), None, velocities=np.stack([ahead, turn]))
+        costs = term.score(Imagination(rgb=out["rgb"], waypoints=out["waypoints"], pose=np.zeros(3),
+                                       collided=out["collided"]))
+        assert costs[0] > 0.5 and costs[1] == 0.0
+        seen = []
+
+        class Spy(Contact):
+            def penalty(self, imagination):
+                seen.append(imagination.collided)
+                return super().penalty(imagination)
+
+        CEM(CEMConfig(samples=4, iterations=1)).plan(oracle, obs.rgb, None, Spy())
+        assert seen[0].shape == (4, 11) and seen[0].any()  # the CEM passes them on to its scorer

@@ -55,6 +55,35 @@ def test_an_untrained_prior_model_is_exactly_the_warp_baseline(sim_dataset):
         wm.imagine(frames, actions, mean=True)
 
 
+def test_the_posterior_mean_keeps_its_seeded_noise_between_calls(sim_dataset, monkeypatch):
+    """The planner asks for the same seeds at every plan step: the noise is drawn once per (seed, shape),
+    and the futures are those of a fresh draw."""
+    import navwm_cli.world.model as world_model
+
+    frames, depth, actions = _window(sim_dataset)
+    torch.manual_seed(0)
+    wm = _world_model(prior=True, zero_out=False)  # a network whose output reads its noise
+    batch = np.repeat(frames, 3, axis=0), np.repeat(actions, 3, axis=0), np.repeat(depth, 3, axis=0)
+    first = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=5, mean=True)["latents"]
+    assert len(wm._noise_cache) == 1
+    again = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=5, mean=True)["latents"]
+    wm._noise_cache.clear()
+    fresh = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=5, mean=True)["latents"]
+    other = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=6, mean=True)["latents"]
+    assert torch.equal(first, again) and torch.equal(first, fresh)
+    assert not torch.equal(first, other)  # the noise is read, so the cache is what makes the two agree
+    shape = (3, *first.shape[1:])
+    assert torch.equal(wm.seeded_noise(5, shape), torch.randn(shape, generator=torch.Generator().manual_seed(5)))
+    one = first.numel() * 4
+    monkeypatch.setattr(world_model, "NOISE_CACHE_BYTES", 2 * one)  # room for two tensors of this shape
+    for seed in (1, 2, 3):
+        wm.seeded_noise(seed, shape)
+    assert [k[0] for k in wm._noise_cache] == [2, 3]  # the oldest went first
+    monkeypatch.setattr(world_model, "NOISE_CACHE_BYTES", one // 2)
+    wm.seeded_noise(4, shape)
+    assert not wm._noise_cache  # a tensor over the whole budget is not kept
+
+
 def test_a_composite_model_is_the_warp_where_the_warp_is_valid(sim_dataset):
     """model.prior_composite: the network's change lands only in the warp's holes, whatever its weights."""
     from navwm_cli.evaluation.generation import valid_pixels

@@ -26,7 +26,9 @@ tasks as its world model alone does, and its records count ``proposal_plans``, t
 proposal won. A method may end in
 ``,init=anchor`` or ``,init=random``: that row's CEM starts from that initialisation instead of the
 evaluation's (``--planner``, or the protocol's anchors), so an ablation's arms run side by side
-on the same episodes (``--method wm=shipped --method wm-random=shipped,init=random``). Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
+on the same episodes (``--method wm=shipped --method wm-random=shipped,init=random``); likewise
+``,cem=SAMPLESxITERATIONS[:ELITES]`` gives a row its own search (``wm-32x3=shipped,cem=32x3:5``
+beside the protocol's 16 x 2), and every record says the ``search`` it planned with. Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
 (image goals posed along the path by :func:`~navwm_cli.sim.tasks.align_to_path`); image-goal
 episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a topological
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
@@ -54,9 +56,10 @@ import numpy as np
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.gif import gif_frame, goal_for_gif
 from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
+from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
-from navwm_cli.planning.defaults import PLANNER, cem_config
+from navwm_cli.planning.defaults import PLANNER, cem_config, parse_search
 from navwm_cli.planning.mpc import MPCConfig, episode_goal, run_episode
 from navwm_cli.planning.registry import (
     FORMS,
@@ -69,11 +72,15 @@ from navwm_cli.planning.registry import (
     load_policy,
     parse_model,
 )
+from navwm_cli.scoring.base import ScorerError
+from navwm_cli.scoring.spec import ScorerSpec
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
 METHOD_KINDS = ("baseline", *KINDS)  # the registry's model kinds, and the task's no-model baseline
 RESERVED = ("baseline", *WEIGHT_FREE, *PREFIXED)  # words a row may not be named with a checkpoint
 INITS = ("anchor", "random")  # CEM initialisations (navwm_cli.planning.cem)
+ROW_OPTIONS = {"init": "init", "cem": "search"}  # ``,OPTION=VALUE`` after a --method -> the Method field it sets
+IMAGE_SCORER = ",image-scorer="  # the last option of a --method: the rest of the text is a scorer spec
 
 
 @dataclass(frozen=True)
@@ -85,10 +92,20 @@ class Method:
     checkpoint: str | None = None
     propose: str | None = None  # SPEC+policy=NET: the goal network whose waypoints join the CEM's candidates
     init: str | None = None  # this row's CEM initialisation (anchor | random); None: the evaluation's
+    search: str | None = None  # this row's CEM search, SAMPLESxITERATIONS[:ELITES]; None: the evaluation's
+    image_scorer: str | None = None  # this row's image-goal scorer spec; None: the evaluation's
 
     def planner_init(self, default: str) -> str:
         """The CEM initialisation this row plans with."""
         return self.init or default
+
+    def planner(self, cem: CEMConfig, default_init: str) -> CEMConfig:
+        """The CEM settings this row plans with: the evaluation's ``cem``, with the row's own init and search."""
+        cem = replace(cem, init=self.planner_init(default_init))
+        if self.search is None:
+            return cem
+        n, k, e = parse_search(self.search, "cem=")
+        return replace(cem, samples=n, iterations=k, elites=PLANNER.elites_for(n, e))
 
     @property
     def learned(self) -> bool:
@@ -110,16 +127,36 @@ def parse_method(text: str) -> Method:
     ``copy``, a checkpoint, ``blind=SPEC``, ``policy=SPEC``), optionally named: ``NAME=SPEC`` (also
     ``NAME=blind:SPEC``, ``NAME=oracle`` for a second row of a weight-free method). Unnamed, a row is
     named by its kind, or by the checkpoint's last path part. Any of them may end in ``,init=anchor``
-    or ``,init=random``: the row's own CEM initialisation."""
+    or ``,init=random`` (the row's own CEM initialisation) and ``,cem=SAMPLESxITERATIONS[:ELITES]``
+    (the row's own search, e.g. ``,cem=32x3:5``), in either order, and last ``,image-scorer=SPEC``
+    (the row's own image-goal cost; everything after ``=`` is the spec, commas and all)."""
     text = text.strip()
-    base, sep, option = text.rpartition(",init=")
+    base, sep, scorer = text.partition(IMAGE_SCORER)
     if sep:
-        if option not in INITS:
-            raise ConfigError(f"--method {text!r}: init={option!r}, expected {' or '.join(INITS)}")
         method = parse_method(base)
         if method.kind in ("baseline", "policy"):
-            raise ConfigError(f"--method {text!r}: {method.kind} rows do not plan with CEM, so take no init=")
-        return replace(method, init=option)
+            raise ConfigError(f"--method {text!r}: {method.kind} rows do not plan with a scorer's costs, so take no "
+                              "image-scorer=")
+        try:
+            ScorerSpec.parse(scorer)
+        except ScorerError as err:
+            raise ConfigError(f"--method {text!r}: image-scorer: {err}") from None
+        return replace(method, image_scorer=scorer.strip())
+    for option in ROW_OPTIONS:
+        base, sep, value = text.rpartition(f",{option}=")
+        if sep and "," not in value:
+            method = parse_method(base)
+            if method.kind in ("baseline", "policy"):
+                raise ConfigError(f"--method {text!r}: {method.kind} rows do not plan with CEM, so take no {option}=")
+            if option == "init" and value not in INITS:
+                raise ConfigError(f"--method {text!r}: init={value!r}, expected {' or '.join(INITS)}")
+            if option == "cem":
+                try:
+                    n, k, e = parse_search(value, "cem=")
+                except PlanningError as err:
+                    raise ConfigError(f"--method {text!r}: {err}") from None
+                value = f"{n}x{k}" + ("" if e is None else f":{e}")
+            return replace(method, **{ROW_OPTIONS[option]: value})
     name, sep, rest = text.partition("=")
     unnamed_proposal = name.endswith(PROPOSE) and PROPOSE not in rest  # SPEC+policy=NET; NAME=SPEC+policy=NET is named
     if not sep or name in PREFIXED or unnamed_proposal:  # blind=SPEC, policy=SPEC and SPEC+policy=NET are specs
@@ -229,7 +266,7 @@ class _Runner:
         self.world_models: dict[str, Any] = {}
         self.policies: dict[str, Any] = {}
         self.proposers: dict[str, Any] = {}
-        self.scorers: dict[str, Any] = {}
+        self.scorers: dict[tuple[str, str | None], Any] = {}  # (task, spec) -> the scorer, built once
 
     def world_model(self, method: Method, env: Any = None) -> Any:
         """The method's model through the registry: a checkpoint (or its blind control), loaded once, or the
@@ -250,16 +287,23 @@ class _Runner:
                 self.world_model(method)
             if method.propose is not None and method.learned:
                 self.proposer(method, self.world_model(method), None)
-        for task in dict.fromkeys(e.task for e, m in todo if m.kind not in ("baseline", "policy")):
-            self.scorer(task)
+        for task, method in dict.fromkeys((e.task, m) for e, m in todo if m.kind not in ("baseline", "policy")):
+            self.scorer(task, method)
 
-    def scorer(self, task: str) -> Any:
-        if task not in self.scorers:
+    def scorer_spec(self, task: str, method: Method | None = None) -> str | None:
+        """The scorer spec ``method`` plans ``task`` with: its own image scorer, else the evaluation's."""
+        if task == "image" and method is not None and method.image_scorer is not None:
+            return method.image_scorer
+        return self.cfg.scorers.get(task)
+
+    def scorer(self, task: str, method: Method | None = None) -> Any:
+        spec = self.scorer_spec(task, method)
+        if (task, spec) not in self.scorers:
             from navwm_cli.planning.command import resolve_scorer
 
             kind = {"image": "image", "point": "point", "language": "text"}[task]
-            self.scorers[task] = resolve_scorer(self.cfg.scorers.get(task), kind)
-        return self.scorers[task]
+            self.scorers[(task, spec)] = resolve_scorer(spec, kind)
+        return self.scorers[(task, spec)]
 
     def policy(self, method: Method) -> Any:
         """The method's goal network (``policy`` methods), loaded once."""
@@ -303,7 +347,7 @@ class _Runner:
             net, r = self.policy(method), env.robot
             return None, DistanceScorer(network=net), PolicyPlanner(net, r.max_v, r.max_w, r.dt), self.cfg.mpc
         model = self.world_model(method, env)
-        return model, self.scorer(task), CEM(replace(self.cfg.cem, init=method.planner_init(self.cfg.init))), self.cfg.mpc
+        return model, self.scorer(task, method), CEM(method.planner(self.cfg.cem, self.cfg.init)), self.cfg.mpc
 
     def navigator(self, method: Method, env: Any, episode: Episode, scorer: Any, model: Any = None) -> tuple[Any, Any]:
         """A topological memory of the route for long image-goal episodes (else None), and the proposer
@@ -374,7 +418,8 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
                                              on_plan=on_plan if want_gif or proposer is not None else None)
             line = {"method": method.name, "kind": method.kind, "scene": episode.scene, "seed": episode.seed,
                     **record.to_dict(), "topomap": navigator is not None,
-                    "init": method.planner_init(cfg.init),
+                    "init": method.planner_init(cfg.init), "search": _search_of(planner),
+                    "scorer": None if method.kind in ("baseline", "policy") else runner.scorer_spec(episode.task, method),
                     "seconds": time.perf_counter() - t0,
                     "trajectory": np.round(trajectory, 3).tolist(), "goal_pose": episode.goal_pose}
             if proposer is not None:
@@ -397,10 +442,18 @@ def run_navigation(cfg: NavigationEval, out_dir: str | Path, shard: tuple[int, i
     return log.path
 
 
+def _search_of(planner: Any) -> str | None:
+    """``"16x2:4"``: the CEM search a row planned with (None for the baseline and the policy)."""
+    c = getattr(planner, "config", None)
+    return f"{c.samples}x{c.iterations}:{c.elites}" if isinstance(c, CEMConfig) else None
+
+
 def _describe(cfg: NavigationEval) -> dict[str, Any]:
     d = asdict(cfg)
-    # a row without its own init or proposer is described as before those options existed, so older runs resume
-    d["methods"] = [{k: v for k, v in asdict(m).items() if k not in ("init", "propose") or v is not None}
+    # a row without its own init, search, scorer or proposer is described as before those options existed, so older
+    # runs resume
+    d["methods"] = [{k: v for k, v in asdict(m).items()
+                     if k not in ("init", "propose", "search", "image_scorer") or v is not None}
                     for m in cfg.methods]
     return d
 

@@ -197,8 +197,8 @@ class CEM:
             # A model that knows where each candidate really ends up (the oracle stops at walls)
             # reports those waypoints; scorers then judge the reached poses, not the commanded ones.
             imagination = Imagination(rgb=out["rgb"], waypoints=out.get("waypoints", waypoints), pose=pose,
-                                      depth=out.get("depth"),
-                                      latents=out.get("latents"), current=context[-1])
+                                      depth=out.get("depth"), latents=out.get("latents"), current=context[-1],
+                                      collided=out.get("collided"))
             costs = self._check_costs(scorer, scorer.score(imagination, goal_state), n)  # (N,)
             model_s, scorer_s = model_s + t1 - t0, scorer_s + time.perf_counter() - t1
             records.append(IterationRecord(candidates.copy(), waypoints, costs))

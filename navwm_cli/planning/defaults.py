@@ -13,9 +13,26 @@ from __future__ import annotations
 from typing import Any, Final
 
 from navwm_cli.config import PlanningSection
+from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import CEMConfig
 
 PLANNER: Final = PlanningSection()
+
+
+def parse_search(text: str, what: str = "--cem") -> tuple[int, int, int | None]:
+    """``"16x2:4"`` -> (samples 16, iterations 2, elites 4); ``"32x3"`` -> (32, 3, None): elites then
+    follow the planning section's rule (``min(elites, samples)``). ``what`` names the input in the error."""
+    head, colon, elites = str(text).strip().partition(":")
+    samples, _, iterations = head.partition("x")
+    try:
+        n, k, e = int(samples), int(iterations), int(elites) if colon else None
+    except ValueError:
+        n = k = 0
+        e = None
+    if n < 1 or k < 1 or (e is not None and not 1 <= e <= n):
+        raise PlanningError(f"{what} {text!r}: expected SAMPLESxITERATIONS[:ELITES] with 1 <= ELITES <= SAMPLES, "
+                            "e.g. 32x3 or 16x2:4")
+    return n, k, e
 
 
 def cem_config(planning: PlanningSection = PLANNER, samples: int | None = None, iterations: int | None = None,
@@ -30,4 +47,4 @@ def cem_config(planning: PlanningSection = PLANNER, samples: int | None = None, 
                      elites=planning.elites_for(samples, elites), **kw)
 
 
-__all__ = ["PLANNER", "PlanningSection", "cem_config"]
+__all__ = ["PLANNER", "PlanningSection", "cem_config", "parse_search"]

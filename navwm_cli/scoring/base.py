@@ -55,6 +55,8 @@ class Imagination:
     depth: np.ndarray | None = None  # (N, L, H, W) metres, when the world model imagines depth
     latents: Any = None  # (N, C, L, h, w) torch latents, when a world model produced them
     current: np.ndarray | None = None  # (H, W, 3) uint8: the observed current frame
+    collided: np.ndarray | None = None  # (N, L) bool: steps at which a candidate touched an obstacle, when the
+    # model knows (the oracle drives the simulator; a learned world model reports nothing here)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -65,6 +67,7 @@ class Imagination:
             self.rgb[index], self.waypoints[index], self.pose,
             None if self.depth is None else self.depth[index],
             None if self.latents is None else self.latents[index], self.current,
+            None if self.collided is None else self.collided[index],
         )
 
     def path_odom(self) -> np.ndarray:

@@ -8,10 +8,10 @@ from navwm_cli.scoring.distance import DistanceScorer
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
 from navwm_cli.scoring.lpips import LPIPSScorer
 from navwm_cli.scoring.point import PointScorer
-from navwm_cli.scoring.terms import TERMS, AvoidSeen, Clearance, Revisit
+from navwm_cli.scoring.terms import TERMS, AvoidSeen, Clearance, Contact, Revisit
 from navwm_cli.scoring.textimage import TextImageScorer
 
 SCORERS = [LPIPSScorer, LatentL2Scorer, DistanceScorer, PointScorer, TextImageScorer]  # goal scorers
 
-__all__ = ["SCORERS", "TERMS", "AvoidSeen", "Clearance", "DistanceScorer", "LPIPSScorer", "LatentL2Scorer",
+__all__ = ["SCORERS", "TERMS", "AvoidSeen", "Clearance", "Contact", "DistanceScorer", "LPIPSScorer", "LatentL2Scorer",
            "PointScorer", "Revisit", "TextImageScorer"]

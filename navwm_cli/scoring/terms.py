@@ -20,6 +20,12 @@ like one, and is combined with a scorer in the one way scorers combine, a weight
   obstacle the robot's real depth frames have shown (the ``point`` scorer's
   :class:`~navwm_cli.scoring.memory.DepthMap`), to its end. A world model's imagined depth may not
   stop it at a wall; the map of what was really seen does.
+- ``contact``: the fraction of a candidate's steps from its first contact with an obstacle to its
+  end, where the model reports contacts (``Imagination.collided``: the oracle, which drives the
+  simulator, does); 0 for a model that reports none, as every learned world model. A cost that
+  reads frames alone rates a candidate pinned against a wall out of view by its frozen frames,
+  which can look near the goal; the oracle then plans to push on (docs/results.md). With this term
+  the oracle's cost knows what its futures know.
 
 The ``point`` scorer keeps its own obstacle term (the paper's central-depth clearance, with depth
 from a depth provider where the world model imagines none); it is part of that scorer's cost.
@@ -162,4 +168,20 @@ class AvoidSeen(EpisodeTerm):
         return hit.mean(axis=1)
 
 
-TERMS = [Clearance, Revisit, AvoidSeen]
+class Contact(EpisodeTerm):
+    """The share of each candidate's steps, from its first reported contact on (0 without reports)."""
+
+    scorer_id: ClassVar[str] = "contact"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        pass
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        if imagination.collided is None:
+            return np.zeros(len(imagination))
+        hit = np.maximum.accumulate(np.asarray(imagination.collided, dtype=bool), axis=1)  # (N, L) from the first on
+        return hit.mean(axis=1)
+
+
+TERMS = [Clearance, Revisit, AvoidSeen, Contact]

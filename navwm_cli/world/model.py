@@ -52,6 +52,11 @@ def _to_tensor(x: Any, device: torch.device) -> torch.Tensor:
 Noise = torch.Generator | list[tuple[torch.Generator, int]] | None
 
 
+#: Bytes of starting noise a :class:`WorldModel` keeps between calls (:meth:`WorldModel.imagine`): a plan
+#: step's candidates at CEM 32 x 3 of the 64 px pixel codec need three tensors of about 24 MB.
+NOISE_CACHE_BYTES = 128 * 2**20
+
+
 def _noise(shape: tuple[int, ...], generator: Noise, device: torch.device) -> torch.Tensor:
     if isinstance(generator, list):
         if sum(n for _, n in generator) != shape[0]:
@@ -80,6 +85,9 @@ class WorldModel:
         # The output is the warp wherever the warp is valid (model.prior_composite; models/prior.py).
         self.composite = bool(cfg.model.prior_composite)
         self.prior_fill = cfg.model.prior_fill  # what the warp's holes hold in the prior (models/prior.py)
+        # (seed, shape) -> the starting noise that seed draws: the planner asks for the same few seeds at every
+        # plan step, and drawing them cost 5% of a posterior-mean plan step on 2 CPU cores (imagine_parts.py)
+        self._noise_cache: dict[tuple[int, tuple[int, ...]], torch.Tensor] = {}
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True,
@@ -146,15 +154,31 @@ class WorldModel:
         d = torch.tensor(np.asarray(depth, dtype=np.float32), device=self.device)
         return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg, fill=self.prior_fill)
 
+    def seeded_noise(self, seed: int, shape: tuple[int, ...]) -> torch.Tensor:
+        """The starting noise ``torch.Generator().manual_seed(seed)`` draws for ``shape``, kept between calls
+        (at most :data:`NOISE_CACHE_BYTES`, oldest out first). The same tensor comes back each time: read only."""
+        key = (int(seed), tuple(int(n) for n in shape))
+        x = self._noise_cache.pop(key, None)
+        if x is None:
+            x = _noise(key[1], torch.Generator(device=self.device).manual_seed(key[0]), self.device)
+        self._noise_cache[key] = x  # newest last
+        while sum(v.numel() * v.element_size() for v in self._noise_cache.values()) > NOISE_CACHE_BYTES:
+            if len(self._noise_cache) == 1:
+                self._noise_cache.clear()  # one tensor over the budget is not kept
+                break
+            del self._noise_cache[next(iter(self._noise_cache))]
+        return x
+
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
-                generator: Noise, temperature: float = 1.0, flow: bool = False) -> torch.Tensor:
+                generator: Noise, temperature: float = 1.0, flow: bool = False,
+                noise: torch.Tensor | None = None) -> torch.Tensor:
         param = self.cfg.objective.parameterization
         if not 0.0 <= temperature <= 1.0:
             raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
         if mean:
             if param != "data":
                 raise ConfigError("the 'mean' sampler needs a model trained with objective.parameterization=data")
-            x0 = _noise(shape, generator, self.device)
+            x0 = noise if noise is not None else _noise(shape, generator, self.device)
             t = torch.zeros(shape[0], device=self.device)
             d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
             return self.model(x0, t, d, **cond)
@@ -173,7 +197,7 @@ class WorldModel:
     def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
                         steps: int = 1, generator: Noise = None, mean: bool = False,
                         temperature: float = 1.0, flow: bool = False,
-                        prior: GeometricPrior | None = None) -> torch.Tensor:
+                        prior: GeometricPrior | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
 
         ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
@@ -185,6 +209,8 @@ class WorldModel:
         data parameterisation its 1-step result equals ``mean``; more steps trade PSNR for sharpness.
         Asking for more steps than ``1 / d_min`` integrates the flow too (those step sizes were
         never trained). ``prior`` is required by models with the geometric prior (:meth:`prior`).
+        ``noise``: the posterior mean's starting noise of a one-pass model, drawn by the caller
+        (:meth:`seeded_noise`) instead of from ``generator``.
         """
         N, L = actions.shape[:2]
         if offsets is None:
@@ -197,7 +223,7 @@ class WorldModel:
             if prior is not None:
                 cond["prior"] = prior.channels()
             shape = (N, context.shape[1], L, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature, flow)
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow, noise)
             if self.composite and prior is not None and delta:
                 return prior.composite(x)
             base = prior.warp if prior is not None else context[:, :, -1:]
@@ -231,11 +257,15 @@ class WorldModel:
         prior = None
         if self.geometric_prior:
             prior = self.prior(context_images[:, -1], None if context_depth is None else context_depth[:, -1], acts)
+        noise = None
         if isinstance(seed, int | np.integer):
             gen: Noise = torch.Generator(device=self.device).manual_seed(int(seed))
+            if mean and not self.autoregressive:  # one draw of one shape: the same tensor as drawn from gen
+                noise = self.seeded_noise(int(seed), (N, context.shape[1], acts.shape[1], *context.shape[-2:]))
         else:  # [(seed, rows), ...]: each segment of the batch its own noise (navwm_cli/serve/batching.py)
             gen = [(torch.Generator(device=self.device).manual_seed(int(s)), int(n)) for s, n in seed]
-        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior)  # (N, C, L, h, w)
+        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior,
+                                   noise)  # (N, C, L, h, w)
         L = fut.shape[2]
         rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
         out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
