@@ -95,7 +95,8 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     ("extra", "message"),
     [(["--metrics", "psnr,fdi"], "--metrics 'psnr,fdi': unknown fdi"),
-     ([], "nowhere: no checkpoint there")],
+     ([], "nowhere: no checkpoint there"),
+     (["--mean-samples", "2"], "--mean-samples 2: averages posterior means, so needs --mean")],
 )
 def test_bad_options_are_one_line(tiny_dataset, extra, message):
     r = navwm("evaluate", "generation", "--checkpoint", "nowhere", "--data", str(tiny_dataset), *extra, check=False)
@@ -109,6 +110,8 @@ def test_checkpoints_must_share_their_windows(tiny_run, tiny_dataset, tmp_path):
         evaluate_generation([tiny_run, other], [tiny_dataset], tmp_path / "o", ["psnr"])
     with pytest.raises(ConfigError, match="--limit must be a positive number of windows, got 0"):
         evaluate_generation([tiny_run], [tiny_dataset], tmp_path / "o", ["psnr"], limit=0)
+    with pytest.raises(ConfigError, match="--mean-samples 4: averages posterior means, so needs --mean"):
+        evaluate_generation([tiny_run], [tiny_dataset], tmp_path / "o", ["psnr"], mean_samples=4)
 
 
 def test_set_metrics_per_index_pooled_and_per_clip(tiny_dataset):

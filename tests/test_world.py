@@ -84,6 +84,26 @@ def test_the_posterior_mean_keeps_its_seeded_noise_between_calls(sim_dataset, mo
     assert not wm._noise_cache  # a tensor over the whole budget is not kept
 
 
+def test_the_posterior_mean_of_several_noises_is_the_average_of_their_passes(sim_dataset):
+    frames, depth, actions = _window(sim_dataset)
+    torch.manual_seed(0)
+    wm = _world_model(prior=True, zero_out=False)
+    batch = np.repeat(frames, 2, axis=0), np.repeat(actions, 2, axis=0), np.repeat(depth, 2, axis=0)
+    one = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=3, mean=True)["latents"]
+    four = wm.imagine(batch[0], batch[1], context_depth=batch[2], seed=3, mean=True, mean_samples=4)["latents"]
+    # by hand: the K x N noise rows, row k N + n for window n, through one pass each, averaged
+    ctx = wm.encode(batch[0][:, 0], batch[2][:, 0])[:, :, None]
+    acts = torch.as_tensor(batch[1], dtype=torch.float32)
+    prior = wm.prior(batch[0][:, -1], batch[2][:, -1], acts)
+    noise = torch.randn((8, *one.shape[1:]), generator=torch.Generator().manual_seed(3))
+    passes = [wm.imagine_latents(ctx, acts, mean=True, prior=prior, noise=noise[2 * k:2 * k + 2]) for k in range(4)]
+    torch.testing.assert_close(four, torch.stack(passes).mean(0), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(one, passes[0], atol=1e-6, rtol=1e-6)  # the first N rows are K = 1's noise
+    assert not torch.allclose(one, four, atol=1e-4)
+    with pytest.raises(ConfigError, match="mean_samples must be >= 1"):
+        wm.imagine(batch[0], batch[1], context_depth=batch[2], mean=True, mean_samples=0)
+
+
 def test_a_composite_model_is_the_warp_where_the_warp_is_valid(sim_dataset):
     """model.prior_composite: the network's change lands only in the warp's holes, whatever its weights."""
     from navwm_cli.evaluation.generation import valid_pixels

@@ -28,6 +28,7 @@ def generation(
     every: Annotated[int, typer.Option("--every", help="One window every N frames of each test trajectory.")] = 8,
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
     mean: Annotated[bool, typer.Option("--mean", help="One pass at t=0: the models' posterior means instead of shortcut samples.")] = False,
+    mean_samples: Annotated[int, typer.Option("--mean-samples", help="With --mean: average each posterior mean over this many starting noises (one batched pass of that many times the windows).")] = 1,
     composite: Annotated[bool, typer.Option("--composite", help="Also each geometric-prior checkpoint with model.prior_composite on (the warp wherever it is valid), as NAME+composite.")] = False,
     metrics: Annotated[str, typer.Option("--metrics", help="Comma-separated: psnr,ssim,lpips,dreamsim,fid,fvd.")] = "psnr,ssim,lpips,dreamsim,fid,fvd",
     lpips_alexnet: Annotated[PathOpt, typer.Option("--lpips-alexnet", help="alexnet-owt-7be5be79.pth (default: torch hub checkpoints dir).", show_default=False)] = None,
@@ -65,7 +66,8 @@ def generation(
 
         report = evaluate_generation(checkpoint, data, out_dir, names, weights, limit=limit, every=every,
                                      steps=steps, mean=mean, seed=seed, device=device, batch=batch, samples=samples,
-                                     progress=progress, split=split, splits_root=splits, composite=composite)
+                                     progress=progress, split=split, splits_root=splits, composite=composite,
+                                     mean_samples=mean_samples)
     result = report.to_dict()
     if json_:
         print_json(result)

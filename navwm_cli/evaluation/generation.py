@@ -143,16 +143,19 @@ class Method:
 
 
 def world_model_method(checkpoint: str | Path, name: str | None = None, device: str = "cpu", steps: int = 1,
-                       mean: bool = False, seed: int = 0, composite: bool | None = None) -> tuple[Method, Any]:
+                       mean: bool = False, seed: int = 0, composite: bool | None = None,
+                       mean_samples: int = 1) -> tuple[Method, Any]:
     """A Method imagining with the world model at ``checkpoint``; also returns the WorldModel.
-    ``composite`` overrides its ``model.prior_composite`` (True: the warp wherever the warp is valid)."""
+    ``composite`` overrides its ``model.prior_composite`` (True: the warp wherever the warp is valid);
+    ``mean_samples`` averages the posterior mean over that many starting noises."""
     from navwm_cli.world.model import WorldModel
 
     wm = WorldModel.from_checkpoint(checkpoint, device=device, composite=composite)
     codec_params = sum(p.numel() for p in wm.codec.parameters()) if hasattr(wm.codec, "parameters") else 0
 
     def predict(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
-        return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean, context_depth=depth)["rgb"]
+        return wm.imagine(context, actions, steps=steps, seed=seed, mean=mean, context_depth=depth,
+                          mean_samples=mean_samples)["rgb"]
 
     params = getattr(wm.model, "parameter_count", None) or sum(p.numel() for p in wm.model.parameters())
     return Method(name or checkpoint_name(checkpoint), predict, params, codec_params, str(checkpoint)), wm
@@ -535,12 +538,13 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
                         seed: int = 0, device: str = "cpu", batch: int = 16, samples: int = 4,
                         latency_runs: int = 5, progress: Callable[[int, int], None] | None = None,
                         split: str = "test", splits_root: str | Path | None = None,
-                        composite: bool = False) -> GenerationReport:
+                        composite: bool = False, mean_samples: int = 1) -> GenerationReport:
     """``navwm evaluate generation``: copy-the-current-frame, warp and each checkpoint on the same windows.
 
     With depth, the ``warp`` and ``warp-fill`` controls join, and every method is also scored inside and
     outside the warp's holes. ``composite`` adds, beside each checkpoint with the geometric prior that
     does not already keep the warp, the same weights with ``model.prior_composite`` on (``NAME+composite``).
+    ``mean_samples`` (with ``mean``): each model's posterior mean averaged over that many starting noises.
 
     Writes ``grid.png`` (rows samples; columns context, ground truth, each method) and
     ``generation.json`` (the report) to ``out_dir``.
@@ -551,12 +555,15 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         raise ConfigError(f"--limit must be a positive number of windows, got {limit}")
     if steps < 1:
         raise ConfigError(f"--steps must be >= 1, got {steps}")
+    if mean_samples < 1 or (mean_samples > 1 and not mean):
+        raise ConfigError(f"--mean-samples {mean_samples}: averages posterior means, so needs --mean and a count >= 1")
     methods, models = [Method("copy-current-frame", copy_baseline, reads_actions=False)], []
     for ck in checkpoints:
         label, sep, path = str(ck).partition("=")
         if not sep or not label or "/" in label:  # a plain path (which may itself contain "=" after a "/")
             label, path = None, str(ck)
-        method, wm = world_model_method(path, name=label, device=device, steps=steps, mean=mean, seed=seed)
+        method, wm = world_model_method(path, name=label, device=device, steps=steps, mean=mean, seed=seed,
+                                        mean_samples=mean_samples)
         taken = {m.name for m in methods}
         base, k = method.name, 2
         while method.name in taken:
@@ -565,7 +572,7 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         models.append((ck, wm))
         if composite and wm.geometric_prior and not wm.composite:
             methods.append(world_model_method(path, name=f"{method.name}+composite", device=device, steps=steps,
-                                              mean=mean, seed=seed, composite=True)[0])
+                                              mean=mean, seed=seed, composite=True, mean_samples=mean_samples)[0])
     ref_ck, ref = models[0]
     for ck, wm in models[1:]:
         if window_config(wm) != window_config(ref):
@@ -580,8 +587,9 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
                              latency_runs=latency_runs, progress=progress, fov_deg=ref.cfg.robot.fov_deg)
     report.settings = {"steps": steps, "mean": mean, "seed": seed, "every": every, "limit": limit, "device": device,
                        "split": split, "splits": None if splits_root is None else str(splits_root), "depth": ds.with_depth,
-                       "sampler": "posterior mean" if mean else f"{steps}-step shortcut",
-                       "composite": composite}
+                       "sampler": ("posterior mean" + (f" of {mean_samples} noises" if mean_samples > 1 else "")
+                                   if mean else f"{steps}-step shortcut"),
+                       "composite": composite, "mean_samples": mean_samples}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     from PIL import Image

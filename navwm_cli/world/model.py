@@ -171,17 +171,23 @@ class WorldModel:
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
                 generator: Noise, temperature: float = 1.0, flow: bool = False,
-                noise: torch.Tensor | None = None) -> torch.Tensor:
+                noise: torch.Tensor | None = None, mean_samples: int = 1) -> torch.Tensor:
         param = self.cfg.objective.parameterization
         if not 0.0 <= temperature <= 1.0:
             raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
         if mean:
             if param != "data":
                 raise ConfigError("the 'mean' sampler needs a model trained with objective.parameterization=data")
-            x0 = noise if noise is not None else _noise(shape, generator, self.device)
-            t = torch.zeros(shape[0], device=self.device)
-            d = torch.full((shape[0],), self.cfg.objective.d_min, device=self.device)
-            return self.model(x0, t, d, **cond)
+            K, N = int(mean_samples), shape[0]
+            if K < 1:
+                raise ConfigError(f"mean_samples must be >= 1 (starting noises averaged), got {mean_samples}")
+            x0 = noise if noise is not None else _noise((K * N, *shape[1:]), generator, self.device)
+            if K > 1:  # every row K times, each with its own noise, in one batched pass
+                cond = {k: v.repeat(K, *([1] * (v.ndim - 1))) for k, v in cond.items()}
+            t = torch.zeros(K * N, device=self.device)
+            d = torch.full((K * N,), self.cfg.objective.d_min, device=self.device)
+            out = self.model(x0, t, d, **cond)
+            return out if K == 1 else out.view(K, N, *out.shape[1:]).mean(0)
         x0 = _noise(shape, generator, self.device) * temperature
         model = self.model
         # Steps finer than d_min were never trained; they get the flow-matching conditioning d_min.
@@ -197,7 +203,8 @@ class WorldModel:
     def imagine_latents(self, context: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor | None = None,
                         steps: int = 1, generator: Noise = None, mean: bool = False,
                         temperature: float = 1.0, flow: bool = False,
-                        prior: GeometricPrior | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+                        prior: GeometricPrior | None = None, noise: torch.Tensor | None = None,
+                        mean_samples: int = 1) -> torch.Tensor:
         """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
 
         ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
@@ -210,7 +217,10 @@ class WorldModel:
         Asking for more steps than ``1 / d_min`` integrates the flow too (those step sizes were
         never trained). ``prior`` is required by models with the geometric prior (:meth:`prior`).
         ``noise``: the posterior mean's starting noise of a one-pass model, drawn by the caller
-        (:meth:`seeded_noise`) instead of from ``generator``.
+        (:meth:`seeded_noise`) instead of from ``generator``. ``mean_samples`` K: the posterior mean
+        averaged over K starting noises (one pass of K x N rows; ``noise`` then has K x N rows, the
+        first N those of K = 1). The network does not ignore its noise at t = 0, so one pass is an
+        estimate of the mean, and the average of K is a closer one (docs/results.md).
         """
         N, L = actions.shape[:2]
         if offsets is None:
@@ -223,7 +233,7 @@ class WorldModel:
             if prior is not None:
                 cond["prior"] = prior.channels()
             shape = (N, context.shape[1], L, *context.shape[-2:])
-            x = self._sample(shape, cond, steps, mean, generator, temperature, flow, noise)
+            x = self._sample(shape, cond, steps, mean, generator, temperature, flow, noise, mean_samples)
             if self.composite and prior is not None and delta:
                 return prior.composite(x)
             base = prior.warp if prior is not None else context[:, :, -1:]
@@ -241,7 +251,8 @@ class WorldModel:
 
     def imagine(self, context_images: np.ndarray, actions: np.ndarray, offsets: np.ndarray | None = None,
                 steps: int = 1, context_depth: np.ndarray | None = None, seed: int | list[tuple[int, int]] = 0,
-                mean: bool = False, temperature: float = 1.0, flow: bool = False) -> dict[str, Any]:
+                mean: bool = False, temperature: float = 1.0, flow: bool = False,
+                mean_samples: int = 1) -> dict[str, Any]:
         """context_images (N, Tc, H, W, 3) uint8, actions (N, L, 4), context_depth (N, Tc, H, W) metres
         -> rgb (N, L, H, W, 3) uint8 [+ depth (N, L, H, W)] and latents (N, C, L, h, w).
 
@@ -261,11 +272,12 @@ class WorldModel:
         if isinstance(seed, int | np.integer):
             gen: Noise = torch.Generator(device=self.device).manual_seed(int(seed))
             if mean and not self.autoregressive:  # one draw of one shape: the same tensor as drawn from gen
-                noise = self.seeded_noise(int(seed), (N, context.shape[1], acts.shape[1], *context.shape[-2:]))
+                noise = self.seeded_noise(int(seed), (mean_samples * N, context.shape[1], acts.shape[1],
+                                                      *context.shape[-2:]))
         else:  # [(seed, rows), ...]: each segment of the batch its own noise (navwm_cli/serve/batching.py)
             gen = [(torch.Generator(device=self.device).manual_seed(int(s)), int(n)) for s, n in seed]
         fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior,
-                                   noise)  # (N, C, L, h, w)
+                                   noise, mean_samples)  # (N, C, L, h, w)
         L = fut.shape[2]
         rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
         out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
