@@ -246,6 +246,13 @@ def test_generate_and_plan_give_a_prior_model_its_depth(sim_dataset, tmp_path):
     run, traj = str(tmp_path / "run"), sim_dataset / "traj_00000"
     r = navwm("generate", "--checkpoint", run, "--trajectory", str(traj), "--mean", "--out", str(tmp_path / "g1"), "--json")
     assert json.loads(r.stdout)["frames"] == 11
+    r8 = navwm("generate", "--checkpoint", run, "--trajectory", str(traj), "--mean", "--mean-samples", "8",
+               "--out", str(tmp_path / "g8"), "--json")
+    assert json.loads(r8.stdout)["frames"] == 11
+    assert json.loads(r8.stdout)["psnr_mean"] != json.loads(r.stdout)["psnr_mean"]  # the average of 8 passes
+    bad = navwm("generate", "--checkpoint", "warp", "--trajectory", str(traj), "--mean", "--mean-samples", "2",
+                "--out", str(tmp_path / "gw"), check=False)
+    assert bad.returncode == 1 and "averages a learned model's posterior means" in bad.stderr
     Image.open(traj / "0.jpg").save(tmp_path / "now.png")
     np.save(tmp_path / "now.npy", np.load(traj / "depth.npz")["depth"][0].astype(np.float32))
     bad = navwm("generate", "--checkpoint", run, "--image", str(tmp_path / "now.png"), "--velocities", "0.3,0.2",

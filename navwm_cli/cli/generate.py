@@ -22,6 +22,7 @@ def generate(
     start: Annotated[int, typer.Option("--start", help="Current frame index in --trajectory.")] = 0,
     steps: Annotated[int, typer.Option("--steps", help="Sampling steps (1 = one-step).")] = 1,
     mean: Annotated[bool, typer.Option("--mean", help="One pass at t=0: the model's posterior mean instead of a shortcut sample.")] = False,
+    mean_samples: Annotated[int, typer.Option("--mean-samples", help="With --mean: average the posterior mean over this many starting noises (one batched pass).")] = 1,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -33,7 +34,8 @@ def generate(
     load_planning(config, set_)  # checked like every command's; generation itself reads only its flags
 
     result = generate_frames(checkpoint, out_dir, image=image, waypoints=waypoints, velocities=velocities,
-                             trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean, depth_file=depth)
+                             trajectory=trajectory, start=start, steps=steps, seed=seed, mean=mean, depth_file=depth,
+                             mean_samples=mean_samples)
     if json_:
         print_json(result)
         return

@@ -37,7 +37,8 @@ from navwm_cli.metrics import GENERATION_METRICS as METRICS
 from navwm_cli.metrics import HIGHER_IS_BETTER, MetricError
 from navwm_cli.metrics.image import psnr
 
-__all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "comparison_grid",
+__all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "check_mean_samples",
+           "comparison_grid",
            "copy_baseline", "derangement", "evaluate", "evaluate_generation", "load_metrics", "psnr", "test_windows",
            "valid_pixels", "warp_fill_method", "warp_method", "world_model_method"]
 
@@ -140,6 +141,12 @@ class Method:
     codec_parameters: int = 0  # image <-> latent codec parameters
     checkpoint: str | None = None
     reads_actions: bool = True  # also scored with permuted actions (the action gain); copy does not read them
+
+
+def check_mean_samples(mean_samples: int, mean: bool) -> None:
+    """``--mean-samples K`` averages K posterior means: K >= 1, and K > 1 only with ``--mean``."""
+    if mean_samples < 1 or (mean_samples > 1 and not mean):
+        raise ConfigError(f"--mean-samples {mean_samples}: averages posterior means, so needs --mean and a count >= 1")
 
 
 def world_model_method(checkpoint: str | Path, name: str | None = None, device: str = "cpu", steps: int = 1,
@@ -555,8 +562,7 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
         raise ConfigError(f"--limit must be a positive number of windows, got {limit}")
     if steps < 1:
         raise ConfigError(f"--steps must be >= 1, got {steps}")
-    if mean_samples < 1 or (mean_samples > 1 and not mean):
-        raise ConfigError(f"--mean-samples {mean_samples}: averages posterior means, so needs --mean and a count >= 1")
+    check_mean_samples(mean_samples, mean)
     methods, models = [Method("copy-current-frame", copy_baseline, reads_actions=False)], []
     for ck in checkpoints:
         label, sep, path = str(ck).partition("=")

@@ -14,7 +14,7 @@ from PIL import Image
 from navwm_cli.data import format as fmt
 from navwm_cli.data.windows import relative_actions
 from navwm_cli.errors import DataError
-from navwm_cli.evaluation.generation import psnr
+from navwm_cli.evaluation.generation import check_mean_samples, psnr
 
 
 def parse_velocities(text: str, horizon: int, dt: float) -> np.ndarray:
@@ -64,16 +64,24 @@ def poses_to_actions(poses: np.ndarray) -> np.ndarray:
 
 def generate_frames(checkpoint: str | Path, out_dir: Path, image: Path | None = None, waypoints: Path | None = None,
                     velocities: str | None = None, trajectory: Path | None = None, start: int = 0, steps: int = 1,
-                    seed: int = 0, mean: bool = False, depth_file: Path | None = None) -> dict[str, Any]:
+                    seed: int = 0, mean: bool = False, depth_file: Path | None = None,
+                    mean_samples: int = 1) -> dict[str, Any]:
     """``navwm generate``: the frames a model spec (:mod:`navwm_cli.planning.registry`) imagines for an
-    action sequence given in metres (a model trained on normalised actions gets them in its own units)."""
+    action sequence given in metres (a model trained on normalised actions gets them in its own units).
+    ``mean_samples`` (with ``mean``): the posterior mean averaged over that many starting noises."""
     from navwm_cli.planning.registry import ORACLES, ModelSpecError, load_model, parse_model
 
     spec = parse_model(str(checkpoint))
     if spec.kind in (*ORACLES, "policy"):
         raise ModelSpecError(f"--checkpoint {spec}: generate imagines with a world model (shipped[:NAME], a run or "
                              "exported directory, a checkpoint file, warp, copy or blind=SPEC)")
+    check_mean_samples(mean_samples, mean)
     model = load_model(spec, steps=steps, mean=mean)  # a WorldModelAdapter: metres in, the model's units inside
+    if mean_samples > 1:
+        if spec.kind not in ("world-model", "blind"):  # warp and copy have no posterior to average
+            raise ModelSpecError(f"--checkpoint {spec}: --mean-samples averages a learned model's posterior means; "
+                                 f"{spec.kind} has none")
+        model.mean_samples = mean_samples
     wm = model.world_model
     L, size = wm.cfg.data.horizon, wm.image_size
     truth = depth = None

@@ -72,6 +72,7 @@ class WorldModelAdapter:
         self.world_model = world_model
         self.steps = int(steps)
         self.mean = bool(mean)  # imagine the posterior mean (WorldModel.imagine(mean=True)) instead of a sample
+        self.mean_samples = 1  # with mean: averaged over this many starting noises (WorldModel.imagine)
         self.action_scale = float(action_scale) if action_scale is not None else 1.0
         self._dt = stride / float(cfg.robot.fps)
 
@@ -105,6 +106,8 @@ class WorldModelAdapter:
         actions = np.asarray(actions, dtype=np.float32).copy()  # (N, L, 4)
         actions[..., :2] /= self.action_scale
         extra = {} if context_depth is None else {"context_depth": np.ascontiguousarray(context_depth)}
+        if self.mean_samples != 1:
+            extra["mean_samples"] = self.mean_samples
         return self.world_model.imagine(np.ascontiguousarray(context), actions, steps=self.steps, seed=seed,
                                         mean=self.mean, **extra)
 
