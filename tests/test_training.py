@@ -264,8 +264,13 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     port = 29500 + os.getpid() % 1000
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
                         str(main)], capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=240)
-    assert r.returncode == 0, r.stderr[-3000:]
-    rows = sorted(p.read_text().split()[1:] for p in (tmp_path / "run").glob("result-*.txt"))
+    written = list((tmp_path / "run").glob("result-*.txt"))
+    # Under load, gloo can abort a rank at exit, after destroy_process_group ("terminate called without an
+    # active exception", exit code -6: a teardown race in torch, seen once in 2026-12 on 2 busy cores). Both
+    # ranks have written their results by then, and those are what this test checks.
+    teardown_abort = "terminate called without an active exception" in r.stderr and len(written) == 2
+    assert r.returncode == 0 or teardown_abort, r.stderr[-3000:]
+    rows = sorted(p.read_text().split()[1:] for p in written)
     assert [row[0] for row in rows] == ["0", "1"]
     assert all(int(row[1]) == 2 for row in rows)  # each rank trains half of the global batch of 4
     assert rows[0][2] != rows[1][2]  # ... on different windows
