@@ -108,7 +108,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         if image is not None:
             raise PlanningError(f"--image is not used with --checkpoint {spec.kind} (the current frame is rendered at --pose)")
         if depth_file is not None:
-            raise PlanningError("--depth is not used with --checkpoint oracle (the depth is rendered at --pose)")
+            raise PlanningError(f"--depth is not used with --checkpoint {spec.kind} (the depth is rendered at --pose)")
         env = make_env(scene)
         env.set_pose(parse_numbers(pose, 3, "--pose"))
     model = load_model(spec, env=env, mean=mean)

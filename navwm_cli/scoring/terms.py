@@ -66,6 +66,11 @@ def nearest_obstacle_penalty(depth: np.ndarray, clearance: float = 0.5, camera_h
     return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
 
 
+def share_from_first(hits: np.ndarray) -> np.ndarray:
+    """(N, L) bool per step -> (N,): the share of each row's steps from its first hit on (0 with none)."""
+    return np.maximum.accumulate(hits, axis=1).mean(axis=1)
+
+
 class EpisodeTerm(GoalScorer):
     """Base of the goal-free terms: ``score`` ignores the goal, ``encode_goal`` returns None.
 
@@ -164,8 +169,7 @@ class AvoidSeen(EpisodeTerm):
     def penalty(self, imagination: Imagination) -> np.ndarray:
         if not self.map.occupied.any():
             return np.zeros(len(imagination))
-        hit = np.maximum.accumulate(self.map.entering(imagination.path_odom()), axis=1)  # (N, L) from the first hit on
-        return hit.mean(axis=1)
+        return share_from_first(self.map.entering(imagination.path_odom()))
 
 
 class Contact(EpisodeTerm):
@@ -180,8 +184,7 @@ class Contact(EpisodeTerm):
     def penalty(self, imagination: Imagination) -> np.ndarray:
         if imagination.collided is None:
             return np.zeros(len(imagination))
-        hit = np.maximum.accumulate(np.asarray(imagination.collided, dtype=bool), axis=1)  # (N, L) from the first on
-        return hit.mean(axis=1)
+        return share_from_first(np.asarray(imagination.collided, dtype=bool))
 
 
 TERMS = [Clearance, Revisit, AvoidSeen, Contact]

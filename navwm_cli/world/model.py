@@ -18,6 +18,7 @@ after sampling.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +89,7 @@ class WorldModel:
         # (seed, shape) -> the starting noise that seed draws: the planner asks for the same few seeds at every
         # plan step, and drawing them cost 5% of a posterior-mean plan step on 2 CPU cores (imagine_parts.py)
         self._noise_cache: dict[tuple[int, tuple[int, ...]], torch.Tensor] = {}
+        self._noise_lock = threading.Lock()  # `navwm serve --workers N` plans on one model from N threads
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True,
@@ -158,15 +160,16 @@ class WorldModel:
         """The starting noise ``torch.Generator().manual_seed(seed)`` draws for ``shape``, kept between calls
         (at most :data:`NOISE_CACHE_BYTES`, oldest out first). The same tensor comes back each time: read only."""
         key = (int(seed), tuple(int(n) for n in shape))
-        x = self._noise_cache.pop(key, None)
-        if x is None:
-            x = _noise(key[1], torch.Generator(device=self.device).manual_seed(key[0]), self.device)
-        self._noise_cache[key] = x  # newest last
-        while sum(v.numel() * v.element_size() for v in self._noise_cache.values()) > NOISE_CACHE_BYTES:
-            if len(self._noise_cache) == 1:
-                self._noise_cache.clear()  # one tensor over the budget is not kept
-                break
-            del self._noise_cache[next(iter(self._noise_cache))]
+        with self._noise_lock:
+            x = self._noise_cache.pop(key, None)
+            if x is None:
+                x = _noise(key[1], torch.Generator(device=self.device).manual_seed(key[0]), self.device)
+            self._noise_cache[key] = x  # newest last
+            while sum(v.numel() * v.element_size() for v in self._noise_cache.values()) > NOISE_CACHE_BYTES:
+                if len(self._noise_cache) == 1:
+                    self._noise_cache.clear()  # one tensor over the budget is not kept
+                    break
+                del self._noise_cache[next(iter(self._noise_cache))]
         return x
 
     def _sample(self, shape: tuple[int, ...], cond: dict[str, Any], steps: int, mean: bool,
