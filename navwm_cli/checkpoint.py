@@ -224,18 +224,24 @@ def model_card(ck: Checkpoint, weights: dict[str, torch.Tensor], half: bool, sou
     cfg, model = ck.config.get("navwm", {}), ck.config.get("model", {})
     train, arch = cfg.get("train", {}), model.get("arch", "?")
     params = sum(v.numel() for v in weights.values())
-    name = (cfg.get("policy", {}).get("name") if arch == "gnm" else cfg.get("model", {}).get("name")) or arch
-    datasets = ck.config.get("datasets") or ck.config.get("policy", {}).get("datasets") or ["(not recorded)"]
+    name = (cfg.get("policy" if arch == "gnm" else "critic" if arch == "critic" else "model", {}).get("name")
+            or arch)
+    datasets = (ck.config.get("datasets") or ck.config.get("policy", {}).get("datasets")
+                or ck.config.get("critic", {}).get("datasets") or ["(not recorded)"])
     lines = [f"# {name} ({arch})", "",
              f"- parameters: {params:,}; weights: EMA, {'float16' if half else 'float32'}",
              f"- trained: step {ck.step} of {train.get('steps', '?')}, batch {train.get('batch_size', '?')}, "
              f"lr {train.get('lr', '?')}, seed {train.get('seed', '?')}",
              f"- frames: {cfg.get('robot', {}).get('image_size', '?')} px",
-             "- data: " + ", ".join(str(d) for d in datasets)]
+             "- data: " + ", ".join(dataset_label(d) for d in datasets)]
     if arch == "gnm":
         p = cfg.get("policy", {})
         lines.append(f"- goal network: waypoint step {p.get('waypoint_spacing')} frames, distances up to "
                      f"{p.get('max_distance')} steps, ViNT sampling and loss (alpha {p.get('alpha')})")
+    elif arch == "critic":
+        c = ck.config.get("critic", {})
+        lines.append(f"- goal-progress critic: {c.get('states', '?')} start states, candidates imagined by "
+                     f"{', '.join(c.get('imaginers', [])) or '?'}; text goals through {c.get('text_encoder', '?')}")
     else:
         o, m = cfg.get("objective", {}), cfg.get("model", {})
         lines.append(f"- world model: codec {ck.config.get('codec', {}).get('codec', m.get('codec'))}, objective "
@@ -287,6 +293,18 @@ def source_label(given: str | Path, found: Path) -> str:
     return found.name
 
 
+def dataset_label(given: str | Path) -> str:
+    """How an export names a training dataset: relative to the working directory when it lies below
+    it, else its own name, so that no absolute path of the training machine ships."""
+    path = Path(given)
+    if not path.is_absolute():
+        return path.as_posix()
+    try:
+        return path.relative_to(Path.cwd()).as_posix()
+    except ValueError:
+        return path.name
+
+
 def prepare_export_dir(out: str | Path, force: bool, names: tuple[str, ...]) -> Path:
     """``out``, created; a non-empty one only with ``force`` (then only ``names`` will be replaced there)."""
     out = Path(out)
@@ -314,6 +332,9 @@ def export_checkpoint(path: str | Path, out: str | Path, half: bool = True, forc
     out = prepare_export_dir(out, force, EXPORT_FILES)
     source = source_label(path, ck.path)
     config = {**ck.config, "exported_from": source, "dtype": "float16" if half else "float32"}
+    for holder in (config, config.get("policy"), config.get("critic")):
+        if isinstance(holder, dict) and isinstance(holder.get("datasets"), list):
+            holder["datasets"] = [dataset_label(d) for d in holder["datasets"]]
     tmp = {name: out / f"{TMP_PREFIX}{name}.{os.getpid()}" for name in EXPORT_FILES}
     save_file(weights, tmp["model.safetensors"])
     tmp["config.json"].write_text(json.dumps(config, indent=1, default=str))

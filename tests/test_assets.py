@@ -27,7 +27,7 @@ def _strings(value):
 
 
 def test_every_asset_is_checked():
-    assert NAMES == ["gnm-tiny-apartments", "textimage-tiny-apartments", "unet3d-cpu-apartments",
+    assert NAMES == ["critic-apartments", "gnm-tiny-apartments", "textimage-tiny-apartments", "unet3d-cpu-apartments",
                      "unet3d-cpu-composite-apartments", "unet3d-cpu-fast-apartments", "unet3d-cpu-rgb-apartments"]
 
 
@@ -45,7 +45,8 @@ def test_an_asset_records_no_absolute_path(name):
 def test_an_asset_says_which_scenes_command_and_step_made_it(name):
     config = json.loads((ASSETS / name / "config.json").read_text())
     card = (ASSETS / name / "MODEL_CARD.md").read_text()
-    assert config["collected_with"].startswith(("navwm collect --scenes ", "navwm language train --scenes "))
+    assert config["collected_with"].startswith(("navwm collect --scenes ", "navwm language train --scenes ",
+                                                "navwm critic collect --scenes "))
     assert config["exported_from"] == f"runs/{config['exported_from'].split('/')[1]}/checkpoints/step_{config['step']:08d}"
     assert f"step {config['step']} of the run `runs/" in card and "apartment-10 to apartment-29" in card
     assert "(not recorded)" not in card
@@ -68,3 +69,8 @@ def test_the_shipped_models_load():
 
     encoder = TextImageEncoder.from_checkpoint("shipped:textimage-tiny-apartments")
     assert sum(p.numel() for p in encoder.model.parameters()) == 537_057
+    from navwm_cli.world.critic import Critic
+
+    critic = Critic.from_checkpoint()  # the shipped one, the critic scorer's default
+    assert sum(p.numel() for p in critic.model.parameters()) == 1_250_122
+    assert critic.text_encoder_spec == "shipped:textimage-tiny-apartments"

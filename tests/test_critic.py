@@ -140,7 +140,22 @@ def test_critic_evaluate_ranks_every_judge_beside_the_controls(critic_data, tmp_
     for row in result["rows"]:
         assert -1 <= row["spearman"] <= 1 or math.isnan(row["spearman"])
         assert row["regret"] >= 0 and 0 <= row["top1"] <= 1
+        assert row["regret_lo"] <= row["regret"] <= row["regret_hi"]
     assert {r["imaginer"] for r in result["contact_auc"]} == {"warp", "oracle"}
+
+
+def test_the_rank_intervals_resample_whole_states():
+    from navwm_cli.metrics.critic import rank_quality
+
+    rng = np.random.default_rng(0)
+    labels = rng.random((60, 8))
+    states = np.repeat(np.arange(20), 3)  # three goals of each state
+    perfect = rank_quality(labels * 2 + 1, labels, states)
+    assert perfect["spearman"] == perfect["spearman_lo"] == perfect["spearman_hi"] == 1.0
+    assert perfect["regret"] == perfect["regret_hi"] == 0.0
+    noise = rank_quality(rng.random((60, 8)), labels, states)
+    assert noise["spearman_lo"] < 0 < noise["spearman_hi"] and noise["spearman_hi"] - noise["spearman_lo"] < 0.5
+    assert "spearman_lo" not in rank_quality(labels, labels)  # no states given, no interval
 
 
 def test_critic_check_names_a_damaged_file(critic_data, tmp_path):

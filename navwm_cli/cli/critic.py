@@ -109,7 +109,7 @@ def evaluate(
     import json
 
     from navwm_cli.config import RobotSection
-    from navwm_cli.evaluation.critic import evaluate_judges, pooled, recipe_judges
+    from navwm_cli.evaluation.critic import evaluate_judges, recipe_judges
     from navwm_cli.world.critic import SHIPPED_CRITIC
 
     specs = dict(s.partition("=")[::2] if "=" in s else (Path(s).name or s, s) for s in (critic or [SHIPPED_CRITIC]))
@@ -118,7 +118,6 @@ def evaluate(
         task = bar.add_task("judging", total=None)
         result = evaluate_judges(list(data), recipe_judges(specs), RobotSection(),
                                  progress=lambda done, total: bar.update(task, completed=done, total=total))
-    result["pooled"] = pooled(result["rows"])
     result["data"] = [str(d) for d in data]
     result["critics"] = specs
     if out_dir is not None:
@@ -127,11 +126,14 @@ def evaluate(
     if json_:
         print_json(result)
         return
-    out.print(f"{result['states']} start states of {len(data)} data directories; every figure within one state and goal")
+    out.print(f"{result['states']} start states of {len(data)} data directories; every figure within one state and "
+              "goal; [95 % interval] resampling whole start states")
     out.print("| judge | goal | imagined by | spearman | regret (m) | top-1 | groups |")
     out.print("|---|---|---|---|---|---|---|")
     for r in [*result["pooled"], *result["rows"]]:
-        out.print(f"| {r['judge']} | {r['kind']} | {r['imaginer']} | {r['spearman']:.3f} | {r['regret']:.3f} | "
+        out.print(f"| {r['judge']} | {r['kind']} | {r['imaginer']} | {r['spearman']:.3f} "
+                  f"[{r.get('spearman_lo', float('nan')):.2f}, {r.get('spearman_hi', float('nan')):.2f}] | "
+                  f"{r['regret']:.3f} [{r.get('regret_lo', float('nan')):.2f}, {r.get('regret_hi', float('nan')):.2f}] | "
                   f"{r['top1']:.2f} | {r['groups']} |")
     for r in result["contact_auc"]:
         out.print(f"contact AUC of {r['judge']} on {r['imaginer']}: {r['auc']:.3f}")

@@ -70,6 +70,8 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                for name, specs in judges.items() for kind, spec in specs.items()}
     costs: dict[tuple[str, str, str], list[np.ndarray]] = {}
     labels: dict[tuple[str, str], list[np.ndarray]] = {}
+    states: dict[tuple[str, str], list[int]] = {}  # each group's start state, for the intervals
+    state_id = 0
     contact: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     rng = np.random.default_rng(seed)
     for done, path in enumerate(files):
@@ -77,6 +79,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
         imaginers = [str(v) for v in z["imaginers"]]
         S, N = z["frames"].shape[0], z["frames"].shape[2]
         for s in range(S):
+            state_id += 1
             touched = z["collided"][s].any(-1)  # (N,)
             for m, imaginer in enumerate(imaginers):
                 depth = z["frame_depth"][s, m].astype(np.float32)
@@ -88,6 +91,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                     for g in range(G):
                         truth = z[f"label_{kind}"][s, g].astype(np.float64)
                         labels.setdefault((kind, imaginer), []).append(truth)
+                        states.setdefault((kind, imaginer), []).append(state_id)
                         for (name, k), scorer in scorers.items():
                             if k != kind:
                                 continue
@@ -109,28 +113,20 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                         contact.setdefault((name, imaginer), []).append((p, touched))
         if progress is not None:
             progress(done + 1, len(files))
-    rows = []
+    rows, everywhere = [], {}
     for (name, kind, imaginer), parts in sorted(costs.items()):
-        q = rank_quality(np.stack(parts), np.stack(labels[(kind, imaginer)]))
+        q = rank_quality(np.stack(parts), np.stack(labels[(kind, imaginer)]), np.array(states[(kind, imaginer)]), seed=seed)
         rows.append({"judge": name, "kind": kind, "imaginer": imaginer, **q})
+        acc = everywhere.setdefault((name, kind), ([], [], []))
+        acc[0].extend(parts), acc[1].extend(labels[(kind, imaginer)]), acc[2].extend(states[(kind, imaginer)])
+    # each judge and kind over every imagining model, resampling whole states (a state's models together)
+    pooled = [{"judge": name, "kind": kind, "imaginer": "all",
+               **rank_quality(np.stack(c), np.stack(t), np.array(ids), seed=seed)}
+              for (name, kind), (c, t, ids) in sorted(everywhere.items())]
     aucs = [{"judge": name, "imaginer": imaginer,
              "auc": auc(np.concatenate([p for p, _ in v]), np.concatenate([t for _, t in v]))}
             for (name, imaginer), v in sorted(contact.items())]
-    states = sum(load_state_file(f)["rgb"].shape[0] for f in files) if files else 0
-    return {"rows": rows, "contact_auc": aucs, "files": len(files), "states": states}
+    n_states = sum(load_state_file(f)["rgb"].shape[0] for f in files) if files else 0
+    return {"rows": rows, "pooled": pooled, "contact_auc": aucs, "files": len(files), "states": n_states}
 
 
-def pooled(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each judge and kind over every imagining model (the groups' figures averaged by their counts)."""
-    out: dict[tuple[str, str], dict[str, Any]] = {}
-    for r in rows:
-        key = (r["judge"], r["kind"])
-        acc = out.setdefault(key, {"judge": r["judge"], "kind": r["kind"], "imaginer": "all", "groups": 0,
-                                   "spearman": 0.0, "regret": 0.0, "top1": 0.0})
-        for k in ("spearman", "regret", "top1"):
-            acc[k] += r[k] * r["groups"]
-        acc["groups"] += r["groups"]
-    for acc in out.values():
-        for k in ("spearman", "regret", "top1"):
-            acc[k] /= max(acc["groups"], 1)
-    return list(out.values())
