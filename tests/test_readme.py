@@ -1,6 +1,7 @@
-"""The README's command examples against the code: every `navwm` line of its ```bash blocks parses
-(the command exists, every flag is one of its options, required ones are given), and the ones that
-run in seconds on tiny inputs run as written, so a README that drifts from the code fails here."""
+"""The README's and the guide's command examples against the code: every `navwm` line of their
+```bash blocks parses (the command exists, every flag is one of its options, required ones are
+given), and the ones that run in seconds on tiny inputs run as written, so docs that drift from
+the code fail here."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from PIL import Image
 
 from .helpers import navwm
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = (README, ROOT / "docs" / "guide.md")  # the files whose commands are checked
 
 #: Lines not checked, each with why. Everything else that starts with `navwm` is parsed.
 EXEMPT = {
@@ -35,10 +38,10 @@ RUN = (
 )
 
 
-def commands() -> list[str]:
-    """Every command of the README's ```bash blocks: continuations joined, comments and a trailing & cut."""
+def commands(docs: tuple[Path, ...] = DOCS) -> list[str]:
+    """Every command of the ```bash blocks of ``docs``: continuations joined, comments and a trailing & cut."""
     found, block = [], None
-    for line in README.read_text(encoding="utf-8").splitlines():
+    for line in (line for doc in docs for line in doc.read_text(encoding="utf-8").splitlines()):
         if block is None:
             block = [] if line.strip() == "```bash" else None
             continue
@@ -81,12 +84,14 @@ def parse(argv: list[str]) -> None:
 
 def test_the_readme_has_the_commands_this_test_knows():
     cmds = commands()
-    assert len(cmds) > 30  # the command-line block was found
+    assert len(cmds) > 30  # the guide's command-line block was found
     missing = [c for c in [*EXEMPT, *RUN] if c not in cmds]
-    assert not missing, f"README no longer has (update tests/test_readme.py): {missing}"
+    assert not missing, f"README or docs/guide.md no longer has (update tests/test_readme.py): {missing}"
+    readme = commands((README,))
+    assert "bash .ci/env pytest" in readme and "bash .ci/env navwm demo" in readme  # the two commands
 
 
-@pytest.mark.parametrize("cmd", [c for c in commands() if c not in EXEMPT])
+@pytest.mark.parametrize("cmd", [c for c in dict.fromkeys(commands()) if c not in EXEMPT])
 def test_every_readme_command_parses(cmd):
     words = shlex.split(cmd)
     while words and re.fullmatch(r"[A-Z_]+=\S*", words[0]):  # NAVWM_TOKEN=... navwm serve
@@ -119,3 +124,11 @@ def test_a_drifted_command_fails_to_parse():
     with pytest.raises(Unparsable, match="no-such-command"):
         parse(["data", "no-such-command"])
     parse(["evaluate", "navigation", "--method", "oracle", "--wm-sample", "--samples", "4"])
+
+
+def test_the_readme_is_one_screen_with_its_picture_and_headline():
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) < 200
+    pictures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert pictures and all((ROOT / p).is_file() for p in pictures)
+    assert "headline methods=" in text  # the generated table (tests/test_evaluate_tables.py checks its figures)

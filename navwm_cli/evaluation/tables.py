@@ -15,7 +15,7 @@ splits each cell into the long routes (through the topological memory) and the d
 (:func:`~navwm_cli.evaluation.report.with_routes`). ``headline methods=A,B,...`` is the README's
 table: SR with its 95% interval of each named method (rows, in that order) in every cell of the
 records, which here may be a glob over several files (``apartments-v1-test-*.jsonl.gz``); a method's
-episode in two files must say the same, or the table is refused. :func:`regenerate` rewrites every marked
+episode in two files must say the same, or the table is refused (rows it does not name are not read). :func:`regenerate` rewrites every marked
 table of a document from its records; ``navwm evaluate tables DOC`` writes it, and with ``--check``
 (as the test suite runs it on docs/results.md) only says which tables differ.
 """
@@ -88,11 +88,14 @@ def _files(pattern: Path) -> list[Path]:
     return [pattern]
 
 
-def _union(files: list[Path]) -> list[dict]:
-    """The records of several files, each (method, episode) once; two files that disagree on one are refused."""
+def _union(files: list[Path], methods: set[str] | None = None) -> list[dict]:
+    """The records of several files (of ``methods`` only, when given), each (method, episode) once; two
+    files that disagree on one are refused."""
     seen: dict[tuple[str, str], tuple[dict, Path]] = {}
     for f in files:
         for r in load_records(f):
+            if methods is not None and r["method"] not in methods:
+                continue
             key = (r["method"], r["episode_id"])
             if key in seen:
                 before, where = seen[key]
@@ -107,10 +110,12 @@ def _union(files: list[Path]) -> list[dict]:
 def render(table: MarkedTable) -> str:
     """What ``table`` must say, from its records."""
     files = _files(table.records)
-    records = _union(files) if len(files) > 1 else load_records(files[0])
     if table.kind == "headline":
+        methods = [m for m in table.options.get("methods", "").split(",") if m]
+        records = _union(files, set(methods) or None)
         check_one_run(records)
-        return headline_markdown(records, [m for m in table.options.get("methods", "").split(",") if m])
+        return headline_markdown(records, methods)
+    records = _union(files) if len(files) > 1 else load_records(files[0])
     check_one_run(records)
     if table.options.get("routes") == "split":
         records = with_routes(records)
