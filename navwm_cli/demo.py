@@ -21,7 +21,8 @@ SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
     "samples": (None, 8), "iterations": (None, 2), "max_steps": (48, 8), "gifs": (1, 0),  # None: planning's
 }
-METHODS = ("finetuned={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
+#: The rows of stage 3, in the order of the README's headline table; ``wm-ft`` is the fine-tuned model.
+METHODS = ("wm-ft={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
 
 
 @dataclass

@@ -188,18 +188,22 @@ def test_episodes_command(tmp_path):
 
 def test_demo_quick(tmp_path):
     """Every stage of the demo runs: collect, fine-tune the shipped model, evaluate, report."""
-    r = navwm("demo", "--quick", "--out", str(tmp_path / "demo"))
+    r = navwm("demo", "--quick", "--out", str(tmp_path / "demo"), env={"COLUMNS": "80"})
     assert "data check: ok" in r.stdout
     demo = tmp_path / "demo"
     assert (demo / "data" / "apartment-7" / "preview.png").exists()
     assert (demo / "finetune" / "checkpoints" / "latest").exists()
     records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
     assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
-        [(m, t) for m in ("finetuned", "blind", "warp", "oracle", "baseline") for t in ("image", "point", "language")]
+        [(m, t) for m in ("wm-ft", "blind", "warp", "oracle", "baseline") for t in ("image", "point", "language")]
         + [("policy", "image")])  # the goal-network policy has image goals only
     report = json.loads((demo / "navigation" / "report.json").read_text())
-    assert report["methods"] == ["finetuned", "blind", "warp", "oracle", "policy", "baseline"]
-    assert "closed-loop navigation" in r.stdout and "finetun" in r.stdout and "langua" in r.stdout  # cut to fit
+    assert report["methods"] == ["wm-ft", "blind", "warp", "oracle", "policy", "baseline"]  # the headline's order
+    table = r.stdout[r.stdout.index("closed-loop navigation"):]
+    assert "\u2026" not in table and "..." not in table  # nothing cut at 80 columns
+    rows = [line.split() for line in table.splitlines() if line.split()[:1] in (["image"], ["point"], ["language"])]
+    assert len(rows) == 16 and all(len(row) == 10 and row[4].startswith("[") and row[5].endswith("]") for row in rows)
+    assert "1 episode(s) a cell tell these methods apart little" in r.stdout
 
 
 def test_an_out_that_is_a_file_gets_one_line_not_a_traceback(tmp_path):

@@ -10,11 +10,12 @@ import time
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.navigation import NavigationEval, episode_list, parse_method, run_navigation
 from navwm_cli.evaluation.records import RecordLog, load_records, parse_shard
-from navwm_cli.evaluation.report import build_report
+from navwm_cli.evaluation.report import LEGEND_PX, PLOT_MIN_PX, build_report
 from navwm_cli.metrics.navigation import spl, summarize
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.baselines import RandomWalk, StraightToPoint
@@ -225,7 +226,12 @@ def test_run_records_every_pair_once_and_reports(tmp_path):
     assert report["methods"] == ["oracle", "baseline"]
     md = (tmp_path / "report.md").read_text()
     assert "| oracle |" in md and "| baseline |" in md and "point SPL" in md
-    assert len(list((tmp_path / "plots").glob("*.png"))) == 2
+    plots = sorted((tmp_path / "plots").glob("*.png"))
+    assert len(plots) == 2
+    with Image.open(plots[0]) as plot:  # the map at least 600 px, the legend in a panel of its own beside it
+        assert max(plot.width - LEGEND_PX, plot.height) >= PLOT_MIN_PX >= 600
+        legend = np.asarray(plot.convert("RGB"))[:, -LEGEND_PX + 5:]
+        assert (legend == 255).all(axis=-1).mean() > 0.8 and not (legend == 255).all()  # white, with text
     assert list((tmp_path / "gifs" / "oracle").glob("*.gif"))  # baselines imagine nothing: no GIF
     # resuming into the same --out: other planner settings are refused, a subset of methods is fine
     with pytest.raises(ConfigError, match=r"other settings: cem .*iterations': 2.*iterations': 3.*another --out"):

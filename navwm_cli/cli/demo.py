@@ -50,13 +50,14 @@ def demo(
     nav = evaluation(d)
     total = episode_count(nav)
     out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image, point and language goals; "
-              "world model, its blind control, warp, oracle, the shipped goal-network policy on image goals, "
-              "no-model baseline)")
+              "wm-ft: the fine-tuned world model, its blind control, warp, oracle, the shipped goal-network "
+              "policy on image goals, no-model baseline)")
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=total, info="")
         run_navigation(nav, d.nav_dir, progress=lambda record, done, total: bar.update(
             tid, completed=done, info=f"{record['method']} {record['task']} {'ok' if record['success'] else 'fail'}"))
     out.print("[bold]4/4[/bold] report")
     out.print(report_table(build_report(d.nav_dir)))
+    out.print(f"{nav.episodes} episode(s) a cell tell these methods apart little; the README has 50 a cell.")
     out.print(f"report: {d.nav_dir / 'report.md'}   plots: {d.nav_dir / 'plots'}   gifs: {d.nav_dir / 'gifs'}")
     out.print(f"data: {d.data_dir} (preview.png, contact_sheet.png)   world model: {d.run_dir}")

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from rich import box
 from rich.table import Table
 
 from navwm_cli.cli.options import (
@@ -127,11 +128,13 @@ def _protocol_eval(ctx: typer.Context, name: str, split: str, methods: list, tie
 
 def report_table(result: dict) -> Table:
     """The report's Table 2 for the terminal: a row per method and cell (task, or task-tier), with
-    SR and SPL and their 95% intervals and seconds per plan step."""
+    SR and SPL and their 95% intervals and seconds per plan step; narrow enough that a six-method,
+    three-task table fits 80 columns whole (no name or interval cut)."""
     summary = result["summary"]
     cells = list(dict.fromkeys(k for by in summary.values() for k in by if "/" not in k))
-    table = Table(title="closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else ""))
-    for col in ("cell", "method", "episodes", "SR [95%]", "SPL [95%]", "s/step"):
+    title = "closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else "")
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, caption="n = episodes")
+    for col in ("cell", "method", "n", "SR [95%]", "SPL [95%]", "s/step"):
         table.add_column(col, justify="left" if col in ("cell", "method") else "right", no_wrap=True)
     for c in cells:
         for m in result["methods"]:

@@ -246,8 +246,14 @@ def build_report(out_dir: str | Path, plots: bool = True, sources: list[str | Pa
     return report
 
 
+PLOT_MIN_PX = 600  # the longer side of an episode plot's map, at least
+LEGEND_PX = 230  # the legend panel beside the map
+
+
 def _plot_episodes(plot_dir: Path, records: list[dict[str, Any]], methods: list[str]) -> None:
-    """One top-down picture per episode: every method's path in its own colour, start and goal."""
+    """One top-down picture per episode: the map (its longer side at least ``PLOT_MIN_PX``) with every
+    method's path in its own colour, start and goal, and beside it a legend: each method's colour,
+    whether it reached the goal, its SPL and steps."""
     from PIL import Image, ImageDraw
 
     from navwm_cli.errors import SimError
@@ -266,11 +272,21 @@ def _plot_episodes(plot_dir: Path, records: list[dict[str, Any]], methods: list[
             continue
         rs = sorted(rs, key=lambda r: methods.index(r["method"]))
         trajectories = [np.asarray(r["trajectory"]) for r in rs]
+        x0, y0, x1, y1 = spec.bounds
+        px_per_m = max(40.0, PLOT_MIN_PX / (max(x1 - x0, y1 - y0) + 0.6))  # 0.6: the map's two margins
         img = render_topdown(spec, trajectories, poses=[trajectories[0][0]], goals=[rs[0]["goal_pose"]],
-                             colours=[colour[r["method"]] for r in rs], labels=False)
-        picture = Image.fromarray(img)
+                             colours=[colour[r["method"]] for r in rs], labels=False, px_per_m=px_per_m)
+        line = 16
+        height = max(img.shape[0], (len(rs) + 3) * line)
+        picture = Image.new("RGB", (img.shape[1] + LEGEND_PX, height), (255, 255, 255))
+        picture.paste(Image.fromarray(img), (0, 0))
         draw = ImageDraw.Draw(picture)
-        for k, r in enumerate(rs):
-            mark = "ok" if r["success"] else "x"
-            draw.text((4, 4 + 12 * k), f"{r['method']} {mark} SPL {r['spl']:.2f}", fill=colour[r["method"]])
+        x = img.shape[1] + 10
+        draw.text((x, 6), episode_id, fill=(20, 20, 20))
+        for k, r in enumerate(rs, start=2):
+            y = 6 + line * k
+            draw.rectangle([x, y + 3, x + 14, y + 9], fill=colour[r["method"]])
+            mark = "reached" if r["success"] else "failed"
+            draw.text((x + 20, y), f"{r['method']}: {mark}, SPL {r['spl']:.2f}, {r['steps']} steps", fill=(20, 20, 20))
+        draw.text((x, 6 + line * (len(rs) + 2)), "arrow: start   cross: goal", fill=(90, 90, 90))
         picture.save(plot_dir / f"{episode_id}.png")
