@@ -95,10 +95,11 @@ def answers(kind: str) -> dict[str, str]:
     """Every case's cell against a server with the ``kind`` HTTP layer."""
     import uvicorn
 
+    from navwm_cli.config import PlanningSection
     from navwm_cli.serve.app import ServeConfig, create_app
     from navwm_cli.serve.http import uvicorn_config
 
-    config = ServeConfig(checkpoint="warp", token=TOKEN, samples=4, iterations=1)
+    config = ServeConfig(checkpoint="warp", token=TOKEN, planning=PlanningSection(samples=4, iterations=1))
     app = create_app(config)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

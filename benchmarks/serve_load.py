@@ -23,6 +23,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.plugins import make_env
 from navwm_cli.serve.app import Planner, ServeConfig, running_server
 from navwm_cli.serve.client import NavwmClient, ServerError
@@ -84,8 +85,8 @@ def main() -> None:
         for label, extra in (("1 worker, queue 8", {}), (f"{n} workers, micro-batch", {"workers": n, "micro_batch": True})):
             if n == 1 and extra:
                 continue
-            config = ServeConfig(checkpoint=args.checkpoint, token=TOKEN, samples=args.samples,
-                                 iterations=args.iterations, timeout_s=600, queue=8,
+            config = ServeConfig(checkpoint=args.checkpoint, token=TOKEN, timeout_s=600, queue=8,
+                                 planning=PlanningSection(samples=args.samples, iterations=args.iterations),
                                  max_sessions=max(64, n), **extra)
             r = run(config, n, args.plans, scenes)
             print(f"| {n} | {label} | {r['p50']:.2f} | {r['p99']:.2f} | {r['throughput']:.2f} | {r['plans']} | "

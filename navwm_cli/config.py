@@ -156,13 +156,11 @@ class CriticSection:
 class PlanningSection:
     """How a plan step searches and drives: ``plan``, ``evaluate navigation``, ``serve`` and ``demo``.
 
-    The defaults are the setting measured in closed loop (docs/results.md): the search from "A search
-    that fits 1.5 s: CEM 16 x 2" (2026-12-17; 1.03-1.24 s per plan step of the shipped model on 2 CPU
-    cores, image-goal success 0.50 and point-goal 1.00 on 5 unseen apartments), posterior means as in
-    every published closed-loop figure, the image recipe from "Closed loop on five unseen apartments"
-    and the language recipe from "The language recipe, chosen on validation apartments". The benchmark
-    protocol ``apartments-v1`` is built from them and a test pins them: changing one means a new
-    protocol version.
+    This is the one place of the planner's defaults: ``CEMConfig()``, ``MPCConfig()``, the server and
+    the benchmark protocol ``apartments-v1`` read them from here (a test pins them, and changing one
+    means a new protocol version). docs/results.md has what they reach; docs/notebook.md the runs that
+    chose each ("A search that fits 1.5 s: CEM 16 x 2", "The language recipe, chosen on validation
+    apartments").
     """
 
     samples: int = 16  # CEM candidates imagined and scored per iteration
@@ -170,6 +168,7 @@ class PlanningSection:
     elites: int = 4  # CEM elites refitted each iteration; with fewer samples, every sample is one (min(elites, samples))
     init: Literal["anchor", "random"] = "anchor"  # CEM's first iteration: the anchor grid, or Gaussian around zero
     execute_steps: int = 4  # MPC: commands driven per plan step before re-planning
+    max_steps: int = 60  # MPC: the step budget of one drive to a goal, in control steps (4 = 1 s); the protocol's tiers set their own
     wm_mean: bool = True  # world models imagine their posterior mean (one pass), not a sample
     image_scorer: str = "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"  # image goals (no weights to download)
     text_scorer: str = "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"  # language goals (navwm's own encoder)

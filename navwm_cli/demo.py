@@ -19,7 +19,7 @@ from typing import Any
 #: (full, --quick) sizes of each stage.
 SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
-    "samples": (None, 8), "iterations": (None, 2), "max_steps": (48, 8), "gifs": (1, 0),  # None: planning's
+    "samples": (None, 8), "iterations": (None, 2), "max_steps": (None, 8), "gifs": (1, 0),  # None: planning's
 }
 #: The rows of stage 3, in the order of the README's headline table; ``wm-ft`` is the fine-tuned model.
 METHODS = ("wm-ft={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
@@ -97,7 +97,8 @@ def evaluation(demo: Demo) -> Any:
         scorers={"image": planning.image_scorer, "point": planning.point_scorer, "language": planning.text_scorer},
         wm_mean=planning.wm_mean, gifs=size["gifs"],
         cem=cem_config(planning, samples=size["samples"], iterations=size["iterations"]),
-        mpc=MPCConfig(execute_steps=planning.execute_steps, max_steps=size["max_steps"]), max_distance=3.0,
+        mpc=MPCConfig(execute_steps=planning.execute_steps, max_steps=size["max_steps"] or planning.max_steps),
+        max_distance=3.0,
         image_size=demo.cfg.robot.image_size)
 
 

@@ -215,3 +215,24 @@ def test_an_out_that_is_a_file_gets_one_line_not_a_traceback(tmp_path):
         assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
         assert f"{blocker}: File exists (a file is in the way of a directory" in " ".join(r.stderr.split())
     assert blocker.read_text() == "not a directory"
+
+
+def test_one_name_per_flag_and_the_old_spellings_still_parse(tmp_path):
+    """--init, --execute-steps, --text-scorer (and serve's --image-scorer...) are the names; --planner,
+    --execute, --language-scorer and --scorer-* still work for one release, hidden from --help."""
+    helps = {cmd: " ".join(navwm(*cmd.split(), "--help", env={"COLUMNS": "200"}).stdout.split())
+             for cmd in ("evaluate navigation", "serve")}
+    for name in ("--init", "--execute-steps", "--image-scorer", "--text-scorer", "--point-scorer"):
+        assert name in helps["evaluate navigation"], name
+    for name in ("--execute-steps", "--image-scorer", "--text-scorer", "--point-scorer"):
+        assert name in helps["serve"], name
+    for old in ("--planner", "--execute ", "--language-scorer", "--scorer-text", "--scorer-image"):
+        assert all(old not in h for h in helps.values()), old
+    out = tmp_path / "nav"
+    navwm("evaluate", "navigation", "--method", "baseline", "--task", "point", "--episodes", "1", "--max-steps", "4",
+          "--planner", "random", "--execute", "2", "--language-scorer", "point", "--out", str(out), "--json")
+    record = json.loads((out / "records.jsonl").read_text().splitlines()[0])
+    assert record["steps"] <= 4
+    r = navwm("evaluate", "navigation", "--protocol", "apartments-v1", "--method", "baseline", "--planner", "random",
+              "--out", str(tmp_path / "p"), check=False)
+    assert r.returncode == 1 and "--planner: fixed by --protocol" in r.stderr

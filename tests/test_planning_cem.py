@@ -28,8 +28,9 @@ FRAME = np.zeros((4, 4, 3), np.uint8)
 
 
 def run(init="anchor", seed=0, iterations=5, goal=(0.9, 0.7), **kw):
+    """A 32-sample search (unless ``samples`` says otherwise) of ``iterations`` rounds."""
     model, scorer = SpyModel(), EndpointScorer()
-    cfg = CEMConfig(init=init, seed=seed, iterations=iterations, **kw)
+    cfg = CEMConfig(init=init, seed=seed, iterations=iterations, **{"samples": 32, **kw})
     return CEM(cfg).plan(model, FRAME, scorer.encode_goal(goal), scorer), model, scorer
 
 
@@ -85,7 +86,8 @@ def test_warm_start_joins_the_first_iteration_and_shifts():
     np.testing.assert_array_equal(warm[:7], first.velocities[4:])
     np.testing.assert_array_equal(warm[7:], np.repeat(first.velocities[-1:], 4, axis=0))
     model, scorer = SpyModel(), EndpointScorer()
-    again = CEM(CEMConfig(iterations=1)).plan(model, FRAME, np.array([0.9, 0.7]), scorer, warm_start=first.velocities)
+    again = CEM(CEMConfig(iterations=1, samples=32)).plan(model, FRAME, np.array([0.9, 0.7]), scorer,
+                                                         warm_start=first.velocities)
     assert model.batches == [33]
     assert again.cost <= first.cost + 1e-12  # the previous winner is among the candidates
 

@@ -218,11 +218,12 @@ def test_an_evaluation_row_with_proposals_counts_the_plans_they_won(tmp_path):
 
 def test_a_served_model_with_proposals_gives_image_sessions_a_proposer():
     pytest.importorskip("starlette")
+    from navwm_cli.config import PlanningSection
     from navwm_cli.serve.app import Planner, ServeConfig
     from navwm_cli.serve.protocol import Goal
 
-    planner = Planner(ServeConfig(checkpoint="warp+policy=shipped:gnm-tiny-apartments", token="t", samples=8,
-                                  iterations=2))
+    planner = Planner(ServeConfig(checkpoint="warp+policy=shipped:gnm-tiny-apartments", token="t",
+                                  planning=PlanningSection(samples=8)))
     assert planner.info()["proposals"] == "shipped:gnm-tiny-apartments"
     goal = np.zeros((64, 64, 3), np.uint8)
     assert planner.session(Goal("image", goal), seed=0).proposer.goal_state is not None

@@ -17,7 +17,8 @@ from .test_planning_cli import LastFrameL2, navwm_plan, tiny_dataset, train_tiny
 
 
 def test_the_planning_section_is_the_measured_planner_and_the_one_source_of_it():
-    """docs/results.md, "A search that fits 1.5 s: CEM 16 x 2": 16 x 2, 4 elites, 4 commands, posterior means."""
+    """The planning section (docs/notebook.md, "A search that fits 1.5 s: CEM 16 x 2": 16 x 2, 4 elites, 4
+    commands, posterior means) is the one source of every planner default: CEMConfig, MPCConfig, serve, the protocol."""
     from navwm_cli.evaluation.protocol import APARTMENTS_V1
     from navwm_cli.planning.cem import CEMConfig
     from navwm_cli.planning.command import DEFAULT_SCORERS, WEIGHT_FREE_IMAGE_SCORER, WEIGHT_FREE_TEXT_SCORER
@@ -32,10 +33,27 @@ def test_the_planning_section_is_the_measured_planner_and_the_one_source_of_it()
     assert (str(WEIGHT_FREE_IMAGE_SCORER), str(WEIGHT_FREE_TEXT_SCORER)) == (p.image_scorer, p.text_scorer)
     c = APARTMENTS_V1.cem
     assert (c.samples, c.iterations, c.elites, APARTMENTS_V1.execute_steps) == (16, 2, 4, 4)
-    s = ServeConfig()
-    assert (s.samples, s.iterations, s.execute_steps, s.wm_mean) == (16, 2, 4, True)
+    assert ServeConfig().planning == p
     # one elites rule: CEMConfig's default is the planning section's min(4, samples), as the CLI's
     assert CEMConfig(samples=32).elites == 4 and CEMConfig(samples=3).elites == 3
+
+
+def test_cem_and_mpc_defaults_are_the_planning_section():
+    from navwm_cli.evaluation.navigation import NavigationEval, parse_method
+    from navwm_cli.planning.cem import CEMConfig
+    from navwm_cli.planning.defaults import cem_config
+    from navwm_cli.planning.mpc import MPCConfig
+    from navwm_cli.planning.session import PlanSession
+
+    p = Config().planning
+    assert CEMConfig() == cem_config(p)
+    assert (CEMConfig().samples, CEMConfig().iterations, CEMConfig().elites, CEMConfig().init) == (
+        p.samples, p.iterations, p.elites, p.init)
+    assert (MPCConfig().execute_steps, MPCConfig().max_steps) == (p.execute_steps, p.max_steps)
+    nav = NavigationEval(methods=[parse_method("baseline")])
+    assert nav.cem == CEMConfig() and nav.mpc == MPCConfig() and nav.init == p.init
+    assert nav.scorers == {"image": p.image_scorer, "point": p.point_scorer, "language": p.text_scorer}
+    assert PlanSession(None, None, None, None, None).execute_steps == p.execute_steps
 
 
 def test_planning_keys_and_values_are_checked_by_name(tmp_path):

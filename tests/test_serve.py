@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from PIL import Image
 pytest.importorskip("starlette")
 pytest.importorskip("uvicorn")
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.planning import CEM, CEMConfig
 from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
 from navwm_cli.planning.models import geometric_model
@@ -25,12 +27,17 @@ from navwm_cli.serve.robot import drive_episode, episode_goal_message
 from navwm_cli.sim import make_env
 from navwm_cli.sim.tasks import make_episodes
 
+from .helpers import navwm
+
 TOKEN = "test-token-123"
 SMALL = {"samples": 8, "iterations": 2, "execute_steps": 4}
 
 
 def config(**kw) -> ServeConfig:
-    return ServeConfig(**{"checkpoint": "warp", "token": TOKEN, **SMALL, **kw})
+    """A ServeConfig on ``warp``; planning keys (samples, iterations, wm_mean...) go to its planning section."""
+    keys = {f.name for f in fields(PlanningSection)}
+    planning = replace(kw.pop("planning", PlanningSection()), **{**SMALL, **{k: kw.pop(k) for k in list(kw) if k in keys}})
+    return ServeConfig(**{"checkpoint": "warp", "token": TOKEN, "planning": planning, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +74,10 @@ def test_the_server_refuses_to_start_without_auth_or_off_loopback():
     ServeConfig(checkpoint="warp", no_auth=True, host="127.0.0.1").check()
     with pytest.raises(ServeError, match="--scene"):
         ServeConfig(checkpoint="oracle", token="x").check()
-    with pytest.raises(ServeError, match=r"--elites must be between 1 and --samples \(8\), got 9"):
-        ServeConfig(checkpoint="warp", token="x", samples=8, elites=9).check()
+    with pytest.raises(ServeError, match=r"planning.elites must be >= 1, got 0"):
+        ServeConfig(checkpoint="warp", token="x", planning=PlanningSection(samples=8, elites=0)).check()
+    r = navwm("serve", "--checkpoint", "warp", "--no-auth", "--samples", "8", "--elites", "9", check=False)
+    assert r.returncode == 1 and "elites must be between 1 and samples (8), got 9" in r.stderr
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +113,7 @@ def test_auth_refusals(client, env):
     assert info["model"] == "warp" and info["cem"]["samples"] == 8 and info["unavailable"] == {}
     assert "textimage" in info["scorers"]["text"]  # language goals with the shipped encoder, no downloads
     assert info["cem"]["elites"] == 4  # min(4, samples) unless --elites (the planner's defaults)
-    assert ServeConfig().samples == 16 and ServeConfig().iterations == 2  # the measured 16 x 2
+    assert ServeConfig().planning == PlanningSection()  # the planner's settings come from one place
 
 
 def test_a_good_plan(client, env):
@@ -642,3 +651,18 @@ def test_a_client_that_disconnects_mid_body_is_one_log_line(caplog):
 def test_a_served_world_model_plans_on_its_posterior_mean_by_default():
     assert Planner(config(checkpoint="shipped")).info()["wm_mean"] is True
     assert Planner(config(checkpoint="shipped", wm_mean=False)).info()["wm_mean"] is False
+
+
+def test_a_4_3_model_is_served_at_its_own_height_and_width():
+    """An RGB-only 48 x 64 model: frames are decoded, goals encoded and plans made at (h, w), not (w, w)."""
+    from navwm_cli.serve.app import Timer
+
+    planner = Planner(config(checkpoint="shipped:unet3d-cpu-rgb-apartments", samples=4, iterations=1))
+    assert planner.image_size == (48, 64) and planner.info()["image_size"] == "48x64"
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)  # a camera's 4:3 frame, twice the model's size
+    body = {"observation": observation(frame), "goal": {"kind": "image", "image": encode_image(frame[::-1])}}
+    request = planner.decode_plan_request(json.dumps(body).encode())
+    assert request.observation.rgb.shape == (48, 64, 3) and request.goal.value.shape == (48, 64, 3)
+    reply = planner.plan_request(json.dumps(body).encode(), Timer())
+    assert len(reply["commands"]) == int(planner.model.horizon) and reply["cost"] is not None

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.errors import NavwmError
 from navwm_cli.serve.app import Planner, RobotSession, ServeConfig, Timer
 from navwm_cli.serve.protocol import (
@@ -41,7 +42,7 @@ SIZE = 64
 
 @pytest.fixture(scope="module")
 def planner() -> Planner:
-    return Planner(ServeConfig(checkpoint="warp", token="fuzz", samples=4, iterations=1, execute_steps=4))
+    return Planner(ServeConfig(checkpoint="warp", token="fuzz", planning=PlanningSection(samples=4, iterations=1)))
 
 
 def _encoded(im: Image.Image, fmt: str, **kw: Any) -> bytes:

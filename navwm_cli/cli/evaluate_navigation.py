@@ -12,8 +12,10 @@ from rich.table import Table
 from navwm_cli.cli.options import (
     ConfigOpt,
     ElitesOpt,
+    ExecuteStepsOpt,
     IterationsOpt,
     JsonOpt,
+    OldExecuteOpt,
     OutOpt,
     SamplesOpt,
     SetOpt,
@@ -24,9 +26,9 @@ from navwm_cli.cli.render import out, print_json, progress_bar
 from navwm_cli.planning.defaults import PLANNER, cem_config
 
 # Settings a protocol fixes: with --protocol, giving any of them is an error, not silently ignored.
-PROTOCOL_FIXED = ("planner", "seed", "image_scorer", "point_scorer", "language_scorer", "samples", "elites",
-                  "iterations", "execute", "max_steps", "min_distance", "max_distance", "topomap_distance",
-                  "wm_steps", "wm_mean")
+PROTOCOL_FIXED = ("init", "seed", "image_scorer", "point_scorer", "text_scorer", "samples", "elites",
+                  "iterations", "execute_steps", "max_steps", "min_distance", "max_distance", "topomap_distance",
+                  "wm_steps", "wm_mean", "old_planner", "old_language_scorer", "old_execute")
 
 
 def navigation(
@@ -36,16 +38,16 @@ def navigation(
     task: Annotated[list[str], typer.Option("--task", help="image, point or language (repeatable).")] = ["image", "point"],  # noqa: B006
     scenes: Annotated[list[str], typer.Option("--scenes", help="Evaluation scenes, e.g. apartment-7 (repeatable).")] = ["apartment-7"],  # noqa: B006
     episodes: Annotated[int, typer.Option("--episodes", help="Episodes per scene and task.")] = 10,
-    planner: Annotated[Optional[str], typer.Option("--planner", help=f"CEM initialisation: anchor or random (default: planning.init, {PLANNER.init}).", show_default=False)] = None,
+    init: Annotated[Optional[str], typer.Option("--init", help=f"CEM initialisation: anchor or random (default: planning.init, {PLANNER.init}).", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
     image_scorer: Annotated[Optional[str], typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options; default: planning.image_scorer, the weight-free recipe).", show_default=False)] = None,
     point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer; default: planning.point_scorer, point).", show_default=False)] = None,
-    language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", help="Language-goal scorer spec (as --image-scorer; default: planning.text_scorer, the weight-free textimage recipe).", show_default=False)] = None,
+    text_scorer: Annotated[Optional[str], typer.Option("--text-scorer", help="Language-goal scorer spec (as --image-scorer; default: planning.text_scorer, the weight-free textimage recipe).", show_default=False)] = None,
     samples: SamplesOpt = None,
     elites: ElitesOpt = None,
     iterations: IterationsOpt = None,
-    execute: Annotated[Optional[int], typer.Option("--execute", help=f"Commands driven per plan step before re-planning (default: planning.execute_steps, {PLANNER.execute_steps}).", show_default=False)] = None,
-    max_steps: Annotated[int, typer.Option("--max-steps", help="Step budget per episode (4 steps = 1 s).")] = 60,
+    execute_steps: ExecuteStepsOpt = None,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", help=f"Step budget per episode, 4 steps = 1 s (default: planning.max_steps, {PLANNER.max_steps}).", show_default=False)] = None,
     min_distance: Annotated[float, typer.Option("--min-distance", help="Shortest geodesic start-goal distance, m.")] = 1.0,
     max_distance: Annotated[float, typer.Option("--max-distance", help="Longest geodesic start-goal distance, m.")] = 4.0,
     topomap_distance: Annotated[float, typer.Option("--topomap-distance", help="Image routes longer than this (m) use a topological memory.")] = 2.5,
@@ -59,6 +61,9 @@ def navigation(
     config: ConfigOpt = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
+    old_planner: Annotated[Optional[str], typer.Option("--planner", hidden=True)] = None,  # deprecated: --init
+    old_language_scorer: Annotated[Optional[str], typer.Option("--language-scorer", hidden=True)] = None,  # --text-scorer
+    old_execute: OldExecuteOpt = None,  # deprecated: --execute-steps
 ) -> None:
     """Closed-loop episodes for every method on the same seeded episodes; one JSON line each, resumable.
 
@@ -80,14 +85,16 @@ def navigation(
     else:
         if tier or getattr(ctx.get_parameter_source("split"), "name", "") == "COMMANDLINE":
             raise ConfigError(f"--{'tier' if tier else 'split'} needs --protocol (tiers and splits are a protocol's)")
-        init = planner or planning.init
+        init = init or old_planner or planning.init
+        execute_steps = execute_steps or old_execute
         cfg = NavigationEval(
             methods=[parse_method(m) for m in method], tasks=list(task), scenes=list(scenes), episodes=episodes,
             seed=seed, init=init, scorers={"image": image_scorer or planning.image_scorer,
                                            "point": point_scorer or planning.point_scorer,
-                                           "language": language_scorer or planning.text_scorer},
+                                           "language": text_scorer or old_language_scorer or planning.text_scorer},
             cem=cem_config(planning, samples, iterations, elites, init=init),
-            mpc=MPCConfig(execute_steps=planning.execute_steps if execute is None else execute, max_steps=max_steps),
+            mpc=MPCConfig(execute_steps=planning.execute_steps if execute_steps is None else execute_steps,
+                          max_steps=planning.max_steps if max_steps is None else max_steps),
             min_distance=min_distance, max_distance=max_distance, topomap_distance=topomap_distance,
             wm_steps=wm_steps, wm_mean=planning.wm_mean if wm_mean is None else wm_mean, gifs=gifs)
     part = parse_shard(shard)
@@ -116,7 +123,8 @@ def _protocol_eval(ctx: typer.Context, name: str, split: str, methods: list, tie
     from navwm_cli.evaluation.protocol import get_protocol
 
     given = {k for k in ctx.params if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"}
-    fixed = [f"--{k.replace('_', '-')}" for k in PROTOCOL_FIXED if k in given]
+    spelled = {"old_planner": "planner", "old_language_scorer": "language-scorer", "old_execute": "execute"}
+    fixed = [f"--{spelled.get(k, k.replace('_', '-'))}" for k in PROTOCOL_FIXED if k in given]
     if fixed:
         raise ConfigError(f"{', '.join(fixed)}: fixed by --protocol {name}; drop it, or run without --protocol")
     p = ctx.params

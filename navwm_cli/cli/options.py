@@ -34,6 +34,10 @@ IterationsOpt = Annotated[Optional[int], typer.Option("--iterations", help=f"CEM
                                                       f"planning.iterations, {PLANNER.iterations}).", show_default=False)]
 ElitesOpt = Annotated[Optional[int], typer.Option("--elites", help=f"CEM elites (default: min(planning.elites, samples), "
                                                   f"min({PLANNER.elites}, samples)).", show_default=False)]
+ExecuteStepsOpt = Annotated[Optional[int], typer.Option("--execute-steps", help="Commands driven per plan step before "
+                                                        f"re-planning (default: planning.execute_steps, "
+                                                        f"{PLANNER.execute_steps}).", show_default=False)]
+OldExecuteOpt = Annotated[Optional[int], typer.Option("--execute", hidden=True)]  # deprecated: --execute-steps
 WmMeanOpt = Annotated[Optional[bool], typer.Option("--wm-mean/--wm-sample", help="World models imagine their posterior "
                                                    "mean (one pass) or a sample (default: planning.wm_mean, the mean).",
                                                    show_default=False)]

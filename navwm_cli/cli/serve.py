@@ -4,14 +4,24 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from navwm_cli.cli.options import ConfigOpt, ElitesOpt, IterationsOpt, SamplesOpt, SetOpt, WmMeanOpt, load_planning
+from navwm_cli.cli.options import (
+    ConfigOpt,
+    ElitesOpt,
+    ExecuteStepsOpt,
+    IterationsOpt,
+    SamplesOpt,
+    SetOpt,
+    WmMeanOpt,
+    load_planning,
+)
 from navwm_cli.cli.render import out
-from navwm_cli.planning.defaults import PLANNER
+from navwm_cli.planning.defaults import PLANNER, cem_config
 
 
 def serve(
@@ -45,25 +55,25 @@ def serve(
     samples: SamplesOpt = None,
     iterations: IterationsOpt = None,
     elites: ElitesOpt = None,
-    execute_steps: Annotated[Optional[int], typer.Option("--execute-steps", help="Commands a robot drives per plan "
-                                                               "(the warm start shifts by this; default: "
-                                                               f"planning.execute_steps, {PLANNER.execute_steps}).",
-                                                               show_default=False)] = None,
+    execute_steps: ExecuteStepsOpt = None,
     wm_mean: WmMeanOpt = None,
-    scorer_image: Annotated[Optional[str], typer.Option("--scorer-image", help="Image-goal scorer spec "
+    image_scorer: Annotated[Optional[str], typer.Option("--image-scorer", help="Image-goal scorer spec "
                                                               "(default: planning.image_scorer, the weight-free "
                                                               "recipe).")] = None,
-    scorer_text: Annotated[Optional[str], typer.Option("--scorer-text", help="Text-goal scorer spec (default: "
+    text_scorer: Annotated[Optional[str], typer.Option("--text-scorer", help="Text-goal scorer spec (default: "
                                                              "planning.text_scorer, the weight-free textimage "
                                                              "recipe).")] = None,
-    scorer_point: Annotated[Optional[str], typer.Option("--scorer-point", help="Point-goal scorer spec "
+    point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec "
                                                               "(default: planning.point_scorer, point).")] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    old_image: Annotated[Optional[str], typer.Option("--scorer-image", hidden=True)] = None,  # deprecated: --image-scorer
+    old_text: Annotated[Optional[str], typer.Option("--scorer-text", hidden=True)] = None,  # deprecated: --text-scorer
+    old_point: Annotated[Optional[str], typer.Option("--scorer-point", hidden=True)] = None,  # deprecated: --point-scorer
 ) -> None:
     """Serve plans to robots: POST /v1/plan, a WebSocket session per robot at /v1/session, GET /v1/info.
 
-    A scorer named with --scorer-* (or changed in the configuration's planning section) must build,
+    A scorer named with --image-scorer, --text-scorer or --point-scorer (or changed in the configuration's planning section) must build,
     or the server does not start; an unnamed default that cannot leaves its goal kind unavailable,
     as /v1/info says."""
     from navwm_cli.serve.app import ServeConfig, ServeError
@@ -80,17 +90,17 @@ def serve(
     elif os.environ.get("NAVWM_TOKEN"):
         token = os.environ["NAVWM_TOKEN"].strip()
     planning = load_planning(config, set_)
-    flags = {"image": scorer_image, "text": scorer_text, "point": scorer_point}
+    flags = {"image": image_scorer or old_image, "text": text_scorer or old_text, "point": point_scorer or old_point}
     named = {k: flags[k] or spec for k, spec in planning.scorers.items() if flags[k] or spec != PLANNER.scorers[k]}
+    cem = cem_config(planning, samples, iterations, elites)  # a flag wins over the section; checked here
+    planning = replace(planning, samples=cem.samples, iterations=cem.iterations, elites=cem.elites,
+                       execute_steps=planning.execute_steps if execute_steps is None else execute_steps,
+                       wm_mean=planning.wm_mean if wm_mean is None else wm_mean)
     serve_config = ServeConfig(checkpoint=checkpoint, scene=scene, host=host, port=port, token=token, no_auth=no_auth,
                                workers=workers, queue=queue, timeout_s=timeout, max_body_bytes=max_body,
                                max_sessions=max_sessions, max_route_frames=max_route_frames,
                                max_message_pixels=max_message_pixels, header_timeout_s=header_timeout,
-                               body_timeout_s=body_timeout,
-                               micro_batch=micro_batch, samples=planning.samples if samples is None else samples,
-                               iterations=planning.iterations if iterations is None else iterations, elites=elites,
-                               execute_steps=planning.execute_steps if execute_steps is None else execute_steps,
-                               wm_mean=planning.wm_mean if wm_mean is None else wm_mean, planning=planning, scorers=named)
+                               body_timeout_s=body_timeout, micro_batch=micro_batch, planning=planning, scorers=named)
     serve_config.check()
     out.print(f"navwm serve: loading {checkpoint}; then listening on http://{host}:{port} "
               f"({'no auth' if no_auth else 'bearer token'}; Ctrl-C, SIGTERM or SIGHUP drains and stops)")

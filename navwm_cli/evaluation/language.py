@@ -32,6 +32,7 @@ from navwm_cli.sim.captions import (
     instruction,
     view_objects,
 )
+from navwm_cli.sim.robot import RobotConfig
 
 
 @dataclass
@@ -44,7 +45,7 @@ class GoalViews:
     frames: dict[str, np.ndarray]  # source -> (K, H, W, 3) uint8
 
 
-def goal_views(scene: str, model: Any = None, seed: int = 0, image_size: int = 64) -> GoalViews:
+def goal_views(scene: str, model: Any = None, seed: int = 0, image_size: Any = RobotConfig.image_size) -> GoalViews:
     """Rendered goal views of ``scene`` (and, with ``model``, its imagined ones: "mean", "sample")."""
     from navwm_cli.plugins import make_env
 

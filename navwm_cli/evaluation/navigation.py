@@ -25,7 +25,7 @@ localisation picks on long routes (:mod:`navwm_cli.planning.proposals`); such a 
 tasks as its world model alone does, and its records count ``proposal_plans``, the plans a
 proposal won. A method may end in
 ``,init=anchor`` or ``,init=random``: that row's CEM starts from that initialisation instead of the
-evaluation's (``--planner``, or the protocol's anchors), so an ablation's arms run side by side
+evaluation's (``--init``, or the protocol's anchors), so an ablation's arms run side by side
 on the same episodes (``--method wm=shipped --method wm-random=shipped,init=random``); likewise
 ``,cem=SAMPLESxITERATIONS[:ELITES]`` gives a row its own search (``wm-32x3=shipped,cem=32x3:5``
 beside the protocol's 16 x 2), and every record says the ``search`` it planned with. Episodes come from :func:`~navwm_cli.sim.tasks.make_episodes`
@@ -74,6 +74,7 @@ from navwm_cli.planning.registry import (
 )
 from navwm_cli.scoring.base import ScorerError
 from navwm_cli.scoring.spec import ScorerSpec
+from navwm_cli.sim.robot import RobotConfig
 from navwm_cli.sim.tasks import TASKS, Episode, align_to_path, make_episodes
 
 METHOD_KINDS = ("baseline", *KINDS)  # the registry's model kinds, and the task's no-model baseline
@@ -200,16 +201,17 @@ class NavigationEval:
     scenes: list[str] = field(default_factory=lambda: ["apartment-7"])
     episodes: int = 10  # per scene and task
     seed: int = 0  # the episode lists' seed
-    init: str = "anchor"  # CEM initialisation
-    scorers: dict[str, str] = field(default_factory=lambda: {"image": DEFAULT_SCORERS["image"], "point": "point",
+    init: str = PLANNER.init  # CEM initialisation
+    scorers: dict[str, str] = field(default_factory=lambda: {"image": DEFAULT_SCORERS["image"],
+                                                             "point": DEFAULT_SCORERS["point"],
                                                              "language": DEFAULT_SCORERS["text"]})
     cem: CEMConfig = field(default_factory=cem_config)
-    mpc: MPCConfig = field(default_factory=lambda: MPCConfig(execute_steps=PLANNER.execute_steps, max_steps=60))
+    mpc: MPCConfig = field(default_factory=MPCConfig)  # the planning section's commands per plan and step budget
     min_distance: float = 1.0  # geodesic start-goal distance range, metres
     max_distance: float = 4.0
     topomap_distance: float = 2.5  # image routes longer than this use a topological memory
     topomap_every: int = 4  # traversal frames per map node
-    image_size: int | str = 64  # frames rendered for the oracle and baselines (world models bring their own)
+    image_size: int | str = RobotConfig.image_size  # frames rendered for the oracle and baselines (world models bring their own)
     wm_steps: int = 1  # shortcut sampling steps of world-model methods
     wm_mean: bool = PLANNER.wm_mean  # world models imagine their posterior mean instead of a sample
     gifs: int = 0  # episodes per method and task recorded as GIFs (real view | imagined best future)
@@ -229,7 +231,7 @@ class NavigationEval:
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if self.init not in INITS:
-            raise ConfigError(f"--planner {self.init!r}: expected {' or '.join(INITS)}")
+            raise ConfigError(f"--init {self.init!r}: expected {' or '.join(INITS)}")
         self.cem.init = self.init
         self.cem.validate()
         from navwm_cli.sim.tiers import TIERS

@@ -43,6 +43,7 @@ from navwm_cli.planning.cem import CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.mpc import MPCConfig
+from navwm_cli.sim.robot import RobotConfig
 
 SPLITS = ("validation", "test")
 
@@ -66,11 +67,11 @@ class Protocol:
     cem: CEMConfig
     execute_steps: int  # commands driven per plan step
     scorers: dict[str, str] = field(default_factory=dict)  # task -> scorer spec
-    wm_mean: bool = True  # world models plan on their posterior means
+    wm_mean: bool = PLANNER.wm_mean  # world models plan on their posterior means
     wm_steps: int = 1
     topomap_distance: float = 2.5
     topomap_every: int = 4
-    image_size: int | str = 64
+    image_size: int | str = RobotConfig.image_size
 
     def scenes(self, split: str) -> tuple[str, ...]:
         if split not in SPLITS:

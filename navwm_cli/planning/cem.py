@@ -46,10 +46,11 @@ PER_CANDIDATE = ("rgb", "depth", "latents", "poses", "collided")  # model output
 class CEMConfig:
     """How one plan step searches."""
 
-    samples: int = 32  # N, candidates imagined and scored per iteration
-    elites: int | None = None  # the cheapest candidates each iteration refits the Gaussian to; None: min(planning.elites, samples), min(4, samples)
-    iterations: int = 5  # rounds of sample -> imagine -> score -> refit
-    init: Literal["anchor", "random"] = "anchor"  # first round: the anchor grid, or Gaussian around zero
+    # The search's defaults are the planning section's (navwm_cli/config.py), written there once.
+    samples: int = PlanningSection.samples  # N, candidates imagined and scored per iteration
+    elites: int | None = None  # the cheapest candidates each iteration refits the Gaussian to; None: min(planning.elites, samples)
+    iterations: int = PlanningSection.iterations  # rounds of sample -> imagine -> score -> refit
+    init: Literal["anchor", "random"] = PlanningSection.init  # first round: the anchor grid, or Gaussian around zero
     init_std: float = 0.5  # std of the random init, as a fraction of the limits (v: max_v, w: max_w)
     min_std: float = 0.05  # floor on the refitted std, same units, so the search never collapses
     keep_best: bool = True  # the best candidate so far replaces one sample each round: cost never rises

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.metrics.navigation import spl as spl_of
 from navwm_cli.planning.actions import PlanningError
 from navwm_cli.planning.cem import PlanResult
@@ -34,8 +35,8 @@ PlanHook = Callable[[PlanResult, np.ndarray], None]
 class MPCConfig:
     """How plans are executed."""
 
-    execute_steps: int = 4  # k, commands driven from each plan before re-planning
-    max_steps: int = 100  # step budget, in control steps (1 / fps s each)
+    execute_steps: int = PlanningSection.execute_steps  # k, commands driven from each plan before re-planning
+    max_steps: int = PlanningSection.max_steps  # step budget, in control steps (1 / fps s each)
     warm_start: bool = True  # seed each plan with the previous plan's unexecuted tail
     stop_on_collision: bool = False  # end the episode (unsuccessfully) at the first contact
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.planning.cem import PlanResult
 from navwm_cli.scoring.base import observe_scorer, reset_scorer
 
@@ -33,7 +34,8 @@ class PlanSession:
     the raw goal too, and its proposal for the current frame joins every plan's candidates.
     """
 
-    def __init__(self, model: Any, scorer: Any, planner: Any, goal_state: Any, robot: Any, execute_steps: int = 4,
+    def __init__(self, model: Any, scorer: Any, planner: Any, goal_state: Any, robot: Any,
+                 execute_steps: int = PlanningSection.execute_steps,
                  warm_start: bool = True, navigator: Any = None, seed: int = 0, proposer: Any = None) -> None:
         self.model, self.scorer, self.planner, self.robot = model, scorer, planner, robot
         self.goal_state = goal_state

@@ -45,14 +45,14 @@ import logging
 import threading
 import time
 from collections.abc import AsyncIterator, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from navwm_cli.config import PlanningSection
 from navwm_cli.errors import NavwmError
-from navwm_cli.planning.defaults import PLANNER, cem_config
+from navwm_cli.planning.service import GoalError, PlanService, ServiceError
 from navwm_cli.serve.protocol import (
     GOAL_KINDS,
     MAX_MESSAGE_PIXELS,
@@ -87,12 +87,7 @@ class ServeConfig:
     checkpoint: str = "shipped"  # a model spec (navwm_cli/planning/registry.py): shipped[:NAME], a directory, warp, copy, blind=SPEC, or oracle (with scene)
     scene: str | None = None  # the embedded scene the oracle renders
     scorers: dict[str, str | None] = field(default_factory=dict)  # a spec per goal kind the user named (must build)
-    planning: PlanningSection = field(default_factory=PlanningSection)  # CEM init and each goal kind's default scorer (may not build)
-    samples: int = PLANNER.samples  # the planning section's defaults (navwm_cli/config.py)
-    iterations: int = PLANNER.iterations
-    elites: int | None = None  # None: min(planning.elites, samples)
-    execute_steps: int = PLANNER.execute_steps
-    wm_mean: bool = PLANNER.wm_mean  # a learned world model imagines its posterior mean (else a sample)
+    planning: PlanningSection = field(default_factory=PlanningSection)  # the search, commands per plan, posterior means, each goal kind's default scorer (may not build)
     workers: int = 1  # plans running at once (threads)
     queue: int = 8  # plans waiting beyond the running ones before 429
     timeout_s: float = 30.0  # a plan slower than this answers 503
@@ -118,15 +113,15 @@ class ServeConfig:
                                  "(give a token with --token-file or NAVWM_TOKEN)")
         elif not self.token:
             raise ServeError("no auth token: give --token-file FILE or set NAVWM_TOKEN (or --no-auth on 127.0.0.1)")
+        p = self.planning
         for name, value, low in (("--workers", self.workers, 1), ("--queue", self.queue, 0),
-                                 ("--samples", self.samples, 1), ("--iterations", self.iterations, 1),
-                                 ("--execute-steps", self.execute_steps, 1), ("--max-sessions", self.max_sessions, 1),
+                                 ("planning.samples", p.samples, 1), ("planning.iterations", p.iterations, 1),
+                                 ("planning.elites", p.elites, 1), ("planning.execute_steps", p.execute_steps, 1),
+                                 ("--max-sessions", self.max_sessions, 1),
                                  ("--max-route-frames", self.max_route_frames, 0),
                                  ("--max-message-pixels", self.max_message_pixels, 1)):
             if value < low:
                 raise ServeError(f"{name} must be >= {low}, got {value}")
-        if self.elites is not None and not 1 <= self.elites <= self.samples:
-            raise ServeError(f"--elites must be between 1 and --samples ({self.samples}), got {self.elites}")
         for name, seconds in (("--timeout", self.timeout_s), ("--header-timeout", self.header_timeout_s),
                               ("--body-timeout", self.body_timeout_s)):
             if seconds <= 0:
@@ -160,141 +155,46 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
-class Planner:
-    """The loaded model and scorer prototypes (the objects that hold weights), and the work of every request."""
+class Planner(PlanService):
+    """The service of :mod:`navwm_cli.planning.service` behind the server: micro-batching, and the work
+    of every request (parse, decode, plan), each error a :class:`RequestError` naming its field."""
 
     def __init__(self, config: ServeConfig) -> None:
-        from navwm_cli.planning.cem import CEM
-
         self.config = config
-        self.env: Any = None
-        self.model = self._load_model(config)
-        from navwm_cli.planning.registry import load_proposer
-
-        self.proposer = load_proposer(config.checkpoint, self.model)  # MODEL+policy=SPEC: image goals get proposals
-        self.cem_config = cem_config(config.planning, config.samples, config.iterations, config.elites)
-        self.cem = CEM(self.cem_config)
+        try:
+            super().__init__(config.checkpoint, config.planning, config.scorers, config.scene)
+        except ServiceError as e:
+            raise ServeError(str(e)) from None
         self.batcher = None
-        if config.micro_batch and self._learned:
+        if config.micro_batch and self.learned:
             from navwm_cli.serve.batching import MicroBatcher
 
             self.batcher = MicroBatcher(self.model, wait_s=config.batch_wait_s)
-        self.scorers: dict[str, Any] = {}
-        self.specs: dict[str, str] = {}  # the spec each goal kind's scorer was built from
-        self.unavailable: dict[str, str] = {}
-        for kind in GOAL_KINDS:
-            self._build_scorer(kind)
-        if not self.scorers:
-            raise ServeError(f"no goal scorer could be built: {self.unavailable}")
-        self.env_lock = threading.Lock()  # the oracle's one scene is rendered by one plan at a time
-
-    @property
-    def _learned(self) -> bool:
-        from navwm_cli.planning.registry import parse_model
-
-        return parse_model(self.config.checkpoint).learned
-
-    def _load_model(self, config: ServeConfig) -> Any:
-        """The model spec's model, through the registry (the oracle renders ``scene``'s final frames)."""
-        from navwm_cli.planning.registry import ORACLES, load_model, parse_model
-
-        if parse_model(config.checkpoint).kind in ORACLES:
-            from navwm_cli.plugins import make_env
-
-            self.env = make_env(config.scene)
-        return load_model(config.checkpoint, env=self.env, mean=config.wm_mean, final_frame_only=True)
-
-    def _build_scorer(self, kind: str) -> None:
-        """Build ``kind``'s scorer: the one the user named (which must build) or the default (which may not)."""
-        from navwm_cli.planning.command import resolve_scorer
-
-        # The default scorer of a goal kind (the planning section's: the weight-free recipes, point) may
-        # fail to build (a plugin's missing weights); a scorer named by the user must build, or no start.
-        named = self.config.scorers.get(kind)
-        spec = named or self.config.planning.scorers[kind]
-        try:
-            scorer = resolve_scorer(named, kind, self.config.planning)
-            if kind in ("image", "text"):  # load the weights now: encode a goal once
-                scorer.encode_goal(np.zeros((self.image_size,) * 2 + (3,), np.uint8) if kind == "image" else "a door")
-        except (NavwmError, OSError) as e:
-            reason = str(e).splitlines()[0]
-            if named:
-                raise ServeError(f"the {kind} scorer {named!r} cannot be built: {reason}") from None
-            self.unavailable[kind] = reason
-            return
-        self.scorers[kind], self.specs[kind] = scorer, str(spec)
-
-    @property
-    def image_size(self) -> int:
-        return int(self.model.image_size)
-
-    @property
-    def robot(self) -> Any:
-        from navwm_cli.config import RobotSection as RobotConfig
-
-        if self.env is not None:
-            return self.env.robot
-        cfg = getattr(getattr(self.model, "world_model", None), "cfg", None)
-        return cfg.robot if cfg is not None else RobotConfig()
 
     def info(self) -> dict[str, Any]:
         import torch
 
         import navwm_cli
-        from navwm_cli.planning.registry import parse_model
 
-        return {"model": self.config.checkpoint, "scene": self.config.scene, "image_size": self.image_size,
-                "horizon": int(self.model.horizon), "dt": float(self.model.dt),
-                "runtime": getattr(getattr(getattr(self.model, "world_model", None), "model", None), "runtime", "torch"),
-                "scorers": dict(self.specs),
-                "proposals": parse_model(self.config.checkpoint).propose,  # the proposing goal network, or None
-                "unavailable": self.unavailable, "cem": asdict(self.cem_config),
-                "execute_steps": self.config.execute_steps, "micro_batch": self.batcher is not None,
-                "wm_mean": bool(getattr(self.model, "mean", False)),
-                "limits": self.config.limits,
+        return {**super().info(), "micro_batch": self.batcher is not None, "limits": self.config.limits,
                 "versions": {"navwm": getattr(navwm_cli, "__version__", "?"), "torch": torch.__version__,
                              "numpy": np.__version__}}
 
-    def session(self, goal: Goal, seed: int, route: list[np.ndarray] | None = None) -> Any:
+    def session(self, goal: Goal, seed: int, route: list[np.ndarray] | None = None) -> Any:  # type: ignore[override]
         """A new robot session towards ``goal`` (its own episode memories, the prototype's networks)."""
-        from navwm_cli.planning.session import PlanSession
-        from navwm_cli.scoring.base import ScorerError, episode_copy
-
-        if goal.kind not in self.scorers:
-            raise RequestError("goal.kind", f"no {goal.kind} scorer on this server "
-                               f"({self.unavailable.get(goal.kind, 'not configured')})")
-        scorer = episode_copy(self.scorers[goal.kind])
-        navigator = None
-        if route:
-            if goal.kind != "image":
-                raise RequestError("route", "a topological route is for image goals only")
-            from navwm_cli.planning.topomap import TopoNavigator
-
-            navigator = TopoNavigator.for_route([*route, goal.value], scorer)
-        model = self.batcher.bind() if self.batcher is not None else self.model
-        proposer = None
-        if self.proposer is not None and goal.kind == "image":
-            proposer = self.proposer.fresh()
-            if route:
-                proposer.set_route([*route, goal.value])
-        session = PlanSession(model, scorer, self.cem, None, self.robot, self.config.execute_steps,
-                              warm_start=True, navigator=navigator, seed=seed, proposer=proposer)
+        model = self.batcher.bind() if self.batcher is not None else None
         try:
-            session.set_goal(goal.value)
-        except ScorerError as e:  # a goal the scorer cannot read (a sentence with no word it knows)
-            message = str(e).splitlines()[0]
+            return super().session(goal.kind, goal.value, seed, route, model=model)
+        except GoalError as e:
+            message = e.message
             if isinstance(goal.value, str):  # quote the client's sentence cut short
                 message = message.replace(repr(goal.value), shown(goal.value))
-            raise RequestError(f"goal.{goal.kind}", message) from None
-        return session
+            raise RequestError(e.field, message) from None
 
-    def plan(self, session: Any, observation: Any, world_pose: np.ndarray | None = None,
+    def plan(self, session: Any, observation: Any, world_pose: np.ndarray | None = None,  # type: ignore[override]
              warm_start: np.ndarray | None = None) -> Any:
         """One plan step of ``session``."""
-        with self.env_lock if self.env is not None else contextlib.nullcontext():
-            if self.env is not None:  # the oracle renders from the robot's true pose in its scene
-                self.env.set_pose(world_pose)
-            return session.plan(observation.rgb, observation.depth, observation.pose, warm_start)
+        return super().plan(session, observation.rgb, observation.depth, observation.pose, world_pose, warm_start)
 
     def check_world_pose(self, message: dict[str, Any]) -> np.ndarray | None:
         """The oracle needs the robot's true pose in its scene (``world_pose``); others ignore it."""

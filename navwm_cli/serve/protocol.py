@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from navwm_cli.data.format import resize_depth
+from navwm_cli.data.format import fit_image, resize_depth
 from navwm_cli.errors import NavwmError
 
 GOAL_KINDS = ("image", "text", "point")
@@ -262,17 +262,15 @@ def _b64(text: str, field: str) -> bytes:
         raise RequestError(field, "is not valid base64") from None
 
 
-def decode_image(text: Any, size: int, field: str, budget: PixelBudget | None = None) -> np.ndarray:
-    """base64 JPEG/PNG -> (size, size, 3) uint8, resized as ``data.format.load_image`` resizes."""
+def decode_image(text: Any, size: Any, field: str, budget: PixelBudget | None = None) -> np.ndarray:
+    """base64 JPEG/PNG -> (H, W, 3) uint8 for frames of ``size`` (an int, ``"HEIGHTxWIDTH"`` or (h, w)),
+    centre-cropped to its aspect and resized as ``data.format.load_image`` does."""
     if not isinstance(text, str):
         raise RequestError(field, f"must be a base64 string of JPEG or PNG bytes, got {type(text).__name__}")
     raw = _b64(text, field)
     try:
         with _open_image(raw, field, budget, ("JPEG", "PNG")) as im:
-            im = im.convert("RGB")
-            if im.size != (size, size):
-                im = im.resize((size, size), Image.BICUBIC)
-            return np.asarray(im)
+            return np.asarray(fit_image(im.convert("RGB"), size))
     except (UnidentifiedImageError, OSError, Image.DecompressionBombError, SyntaxError, ValueError):
         raise RequestError(field, "cannot be decoded as JPEG or PNG") from None
 
@@ -284,7 +282,7 @@ def encode_image(rgb: np.ndarray, fmt: str = "PNG", quality: int = 90) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def decode_route(value: Any, size: int, budget: PixelBudget, max_frames: int = MAX_ROUTE_FRAMES,
+def decode_route(value: Any, size: Any, budget: PixelBudget, max_frames: int = MAX_ROUTE_FRAMES,
                  field: str = "route") -> list[np.ndarray]:
     """A list of base64 images (a prior traversal, goal last) -> frames; at most ``max_frames``."""
     if value is None:
@@ -296,8 +294,8 @@ def decode_route(value: Any, size: int, budget: PixelBudget, max_frames: int = M
     return [decode_image(r, size, f"{field}[{i}]", budget) for i, r in enumerate(value)]
 
 
-def decode_depth(body: Any, size: int, field: str, budget: PixelBudget | None = None) -> np.ndarray:
-    """``{"f32": ..., "shape": [H, W]}`` or ``{"png16_mm": ...}`` -> (size, size) float32 metres."""
+def decode_depth(body: Any, size: Any, field: str, budget: PixelBudget | None = None) -> np.ndarray:
+    """``{"f32": ..., "shape": [H, W]}`` or ``{"png16_mm": ...}`` -> (H, W) float32 metres at the frames' ``size``."""
     if not isinstance(body, dict):
         raise RequestError(field, 'must be {"f32": base64, "shape": [H, W]} or {"png16_mm": base64}')
     form = next((f for f in DEPTH_FIELDS if f in body), None)
@@ -354,7 +352,7 @@ class Goal:
     value: Any  # (H, W, 3) uint8, a sentence, or (2,) odometry-frame metres
 
 
-def decode_goal(body: Any, size: int, field: str = "goal", budget: PixelBudget | None = None) -> Goal:
+def decode_goal(body: Any, size: Any, field: str = "goal", budget: PixelBudget | None = None) -> Goal:
     if body is None:
         raise RequestError(field, "missing")
     kind = _get(body, "kind", f"{field}.kind", str)
@@ -378,7 +376,7 @@ class Observation:
     pose: np.ndarray  # (3,) odometry
 
 
-def decode_observation(body: Any, size: int, field: str = "observation", pose_required: bool = False,
+def decode_observation(body: Any, size: Any, field: str = "observation", pose_required: bool = False,
                        budget: PixelBudget | None = None) -> Observation:
     if body is None:
         raise RequestError(field, "missing")

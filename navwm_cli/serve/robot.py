@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.config import PlanningSection
 from navwm_cli.planning.mpc import Drive, episode_goal, odometry_pose
 from navwm_cli.sim.tasks import Episode, goal_distance
 
@@ -30,8 +31,8 @@ def episode_goal_message(env: Any, episode: Episode) -> dict[str, Any]:
     return text_goal(goal)
 
 
-def drive_episode(client: Any, env: Any, episode: Episode, seed: int = 0, execute_steps: int = 4,
-                  max_steps: int = 60, realtime: bool = False, send_world_pose: bool = False) -> dict[str, Any]:
+def drive_episode(client: Any, env: Any, episode: Episode, seed: int = 0,
+                  execute_steps: int = PlanningSection.execute_steps, max_steps: int = PlanningSection.max_steps, realtime: bool = False, send_world_pose: bool = False) -> dict[str, Any]:
     """Drive ``episode`` in ``env`` through a server session; returns the outcome and the trajectory.
 
     The robot's side is :class:`~navwm_cli.planning.mpc.Drive`, as in the in-process evaluation;

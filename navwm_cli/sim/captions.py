@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from navwm_cli.errors import SimError
+from navwm_cli.sim.robot import RobotConfig
 from navwm_cli.sim.scene import FURNITURE, PALETTE, ROOM_ORDER, ApartmentSpec
 from navwm_cli.sim.tasks import INSTRUCTIONS
 
@@ -216,7 +217,7 @@ def _poses(env: Any, n: int, rng: np.random.Generator) -> list[np.ndarray]:
     return poses
 
 
-def render_views(scene: str, n: int, seed: int, image_size: int = 64) -> Views:
+def render_views(scene: str, n: int, seed: int, image_size: Any = RobotConfig.image_size) -> Views:
     """``n`` rendered frames of ``scene`` and what each shows."""
     from navwm_cli.sim.env import make_env
 

@@ -4,7 +4,10 @@ the robot's camera."""
 
 from __future__ import annotations
 
+from typing import Any
+
 from navwm_cli.errors import SimError
+from navwm_cli.sim.robot import RobotConfig
 from navwm_cli.sim.scene import DOOR_HEIGHT, WALL_HALF_THICKNESS, WALL_HEIGHT, ApartmentSpec, Room, SceneObject
 
 
@@ -106,8 +109,8 @@ def _floor_texture(room: Room, index: int) -> tuple[str, str]:
     return t, m
 
 
-def to_mjcf(spec: ApartmentSpec, image_size: int = 64, fovy_deg: float = 90.0,
-            camera_height: float = 0.5, ceiling: bool = True) -> str:
+def to_mjcf(spec: ApartmentSpec, image_size: Any = RobotConfig.image_size, fovy_deg: float = RobotConfig.fov_deg,
+            camera_height: float = RobotConfig.camera_height, ceiling: bool = True) -> str:
     """MJCF for the apartment with a mocap ``robot`` body carrying the ``eye`` camera.
 
     Rendering is tuned for software OpenGL: no shadows, no multisampling, one point light
