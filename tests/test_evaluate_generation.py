@@ -17,7 +17,6 @@ from navwm_cli.evaluation.generation import (
     SetMetric,
     benchmark,
     copy_baseline,
-    evaluate,
     evaluate_generation,
     load_metrics,
     world_model_method,
@@ -67,17 +66,27 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
         assert set(m["action_gain"]) == {"psnr", "ssim", "lpips"}
         assert len(m["action_gain"]["psnr"]["per_index"]) == 11
 
-    # the same windows through the quick PSNR path, independently
+    # the same windows scored here, independently of the benchmark's loop
+    def psnr_per_index(predict, ds, idx, shuffle_actions=False):
+        actions = np.stack([ds.spec(i).actions for i in idx])  # (windows, L, 4)
+        perm = gen.derangement(len(idx)) if shuffle_actions else np.arange(len(idx))
+        scores = []
+        for k, i in enumerate(idx):
+            item, Tc = ds[i], ds.cfg.context
+            depth = item["depth"][None, :Tc].astype(np.float32) if ds.with_depth else None
+            pred = predict(item["frames"][None, :Tc], actions[perm[k]][None], depth)  # (1, L, H, W, 3)
+            scores.append(gen.psnr(pred, item["frames"][None, Tc:])[0])  # (L,)
+        return np.mean(scores, axis=0)
+
     method, wm = world_model_method(tiny_run)
     ds, idx = gen.test_windows([tiny_dataset], wm.cfg.data, wm.image_size)
     assert model["parameters"] == sum(p.numel() for p in wm.model.parameters()) == method.parameters
     for row, predict in [(copy, copy_baseline), (model, method.predict), (warp, gen.warp_method(wm.cfg).predict)]:
-        quick = evaluate(predict, ds, idx, row["method"])
-        np.testing.assert_allclose(row["metrics"]["psnr"]["per_index"], quick.psnr_per_index, atol=1e-3)
+        quick = psnr_per_index(predict, ds, idx)
+        np.testing.assert_allclose(row["metrics"]["psnr"]["per_index"], quick, atol=1e-3)
         if row is not copy:  # the action gain is exactly true minus permuted, on the same windows
-            wrong = evaluate(predict, ds, idx, row["method"], shuffle_actions=True)
-            np.testing.assert_allclose(row["action_gain"]["psnr"]["per_index"],
-                                       np.subtract(quick.psnr_per_index, wrong.psnr_per_index), atol=2e-3)
+            wrong = psnr_per_index(predict, ds, idx, shuffle_actions=True)
+            np.testing.assert_allclose(row["action_gain"]["psnr"]["per_index"], quick - wrong, atol=2e-3)
     assert copy["metrics"]["lpips"]["per_index"][0] < model["metrics"]["lpips"]["per_index"][0]  # untrained model
 
     grid = np.asarray(Image.open(out / "grid.png"))

@@ -11,8 +11,7 @@ its cost). Each method that reads actions is also run with the actions permuted 
 another window's, says whether it follows its commands at all. A model that predicts the
 average future scores the same either way.
 
-``evaluate`` is the quick PSNR-only pass (``benchmarks/quick_eval.py``); ``benchmark`` runs
-every metric of ``navwm_cli.metrics`` per future-frame index, the parameter count and the
+``benchmark`` (what ``navwm evaluate generation`` runs) computes every metric of ``navwm_cli.metrics`` per future-frame index, the parameter count and the
 latency, and keeps a few samples for a comparison grid (``comparison_grid``). The protocols are
 in ``docs/metrics.md``.
 """
@@ -38,9 +37,9 @@ from navwm_cli.metrics import HIGHER_IS_BETTER, MetricError
 from navwm_cli.metrics.image import psnr
 from navwm_cli.sim.robot import image_size_value, normalize_image_size
 
-__all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "benchmark", "check_mean_samples",
+__all__ = ["GenerationReport", "Method", "MetricWeights", "benchmark", "check_mean_samples",
            "comparison_grid",
-           "copy_baseline", "derangement", "evaluate", "evaluate_generation", "floor_warp_method", "load_metrics", "psnr",
+           "copy_baseline", "derangement", "evaluate_generation", "floor_warp_method", "load_metrics", "psnr",
            "test_windows",
            "valid_pixels", "warp_fill_method", "warp_method", "world_model_method"]
 
@@ -48,18 +47,6 @@ __all__ = ["GenerationReport", "GenerationResult", "Method", "MetricWeights", "b
 Predict = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], np.ndarray]
 LATE = slice(5, None)  # future frames 6-11: where following the actions matters most
 SPLITS = ("test", "train", "all")
-
-
-@dataclass
-class GenerationResult:
-    method: str
-    psnr_per_index: list[float]  # mean PSNR of future frame k (k = 1..L)
-    windows: int
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def mean_psnr(self) -> float:
-        return float(np.mean(self.psnr_per_index))
 
 
 def _has_depth(root: Path) -> bool:
@@ -106,24 +93,6 @@ def derangement(n: int, seed: int = 0) -> np.ndarray:
     perm = np.empty(n, dtype=np.int64)
     perm[order] = np.roll(order, 1)
     return perm
-
-
-def evaluate(predict: Predict, ds: WindowDataset, idx: list[int], method: str, batch: int = 16,
-             shuffle_actions: bool = False) -> GenerationResult:
-    """Mean PSNR per future frame of ``predict`` on the windows ``idx``; with ``shuffle_actions`` each
-    window gets another window's actions (:func:`derangement`)."""
-    scores = []
-    Tc = ds.cfg.context
-    actions_all = np.stack([ds.spec(i).actions for i in idx])  # (windows, L, 4)
-    perm = derangement(len(idx)) if shuffle_actions else np.arange(len(idx))
-    done = 0
-    for frames, _actions, depth in _window_batches(ds, idx, batch):
-        acts = actions_all[perm[done:done + len(frames)]]
-        pred = predict(frames[:, :Tc], acts, depth)  # (N, L, H, W, 3)
-        scores.append(psnr(pred, frames[:, Tc:]))  # (N, L)
-        done += len(frames)
-    s = np.concatenate(scores)  # (windows, L)
-    return GenerationResult(method, s.mean(0).round(3).tolist(), len(s))
 
 
 def copy_baseline(context: np.ndarray, actions: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:

@@ -13,7 +13,7 @@ and split they ran, and the report refuses to mix them.
 - **training** (never evaluated on): apartments 10-29, the data of every shipped model
   (``navwm_cli/assets/*/README.md``: ``navwm collect --scenes 10-29``); also apartment-7, on which the
   first world models were trained and which ``navwm demo`` fine-tunes on, and apartments 101-105,
-  the fine-tuning scenes of ``benchmarks/nav_protocol.py``'s ablations.
+  kept out of every split for fine-tuning ablations.
 - **validation**: apartments 0-6, 8 and 9. None was trained on, but all were looked at: the 16 x 2
   search and the weight-free image recipe were chosen on 0-4, the shipped checkpoint on 5-6, and the
   iCEM trial ran on 5, 6, 8 and 9. That is what a validation split is for.
