@@ -28,10 +28,11 @@ The checks:
 - *declaration*: ``scorer_id`` is a non-empty string, ``goal_kind`` one of ``image``, ``text``,
   ``point`` (or ``any`` for an episode term); a scorer of several kinds (``goal_kinds``) is checked
   once per kind, bound to it, and its results are named ``costs (text)`` and so on;
-- *options* (where the class declares ``Options``): a frozen :class:`~navwm_cli.scoring.ScorerOptions`
+- *options*: where the class declares ``Options``, a frozen :class:`~navwm_cli.scoring.ScorerOptions`
   dataclass whose defaults are valid; an unknown option and a value of the wrong type (``abc``
   for a number or a flag, a value outside ``choices``) are each one ``ScorerError`` naming the
-  scorer, the option and the value;
+  scorer, the option and the value. Without ``Options``, its options are its constructor's keyword
+  arguments, and one it does not take is one ``ScorerError`` naming the scorer and the option;
 - *costs*: ``score(imagination, encode_goal(goal))`` is a float array of shape (N,), all finite;
 - *goal is cheapest*: a candidate that reaches the goal costs less than every random candidate.
   For an image goal its imagined frames are the goal image; for a point goal its trajectory ends
@@ -158,11 +159,14 @@ def check_declaration(scorer: Any) -> None:
 
 
 def check_options(cls: type) -> None:
-    """``cls.Options`` (where declared) builds with its defaults and refuses bad values naming scorer, option, value."""
+    """``cls.Options`` (where declared) builds with its defaults and refuses bad values naming scorer, option, value;
+    without ``Options``, an ``ID:key=value`` option its constructor does not take is refused with one error
+    naming the scorer and the option (:func:`check_constructor_options`)."""
     from navwm_cli.scoring.options import ScorerOptions, describe
 
     options = getattr(cls, "Options", None)
     if options is None:
+        check_constructor_options(cls)
         return
     if not (isinstance(options, type) and issubclass(options, ScorerOptions) and dataclasses.is_dataclass(options)):
         raise _fail(cls, "options", "Options must be a dataclass subclassing navwm_cli.scoring.ScorerOptions")
@@ -180,6 +184,25 @@ def check_options(cls: type) -> None:
         if info.type.startswith("str") and not f.metadata.get("choices"):
             continue  # any string is a valid value
         _expect_refusal(cls, options, {info.name: BAD_VALUE}, (sid, info.name, BAD_VALUE))
+
+
+def check_constructor_options(cls: type) -> None:
+    """A scorer without ``Options``: its ``ID:key=value`` options reach its constructor as keyword arguments
+    (``scoring.spec.instantiate``, as the command line builds it), so an option it does not take must come
+    back as one :class:`ScorerError` naming the scorer and the option, not another exception. A constructor
+    that takes any keyword (``**kwargs``) checks its own options."""
+    from navwm_cli.scoring.spec import instantiate
+
+    sid = str(getattr(cls, "scorer_id", ""))
+    try:
+        instantiate(cls, {"no_such_option": "1"})
+    except ScorerError as exc:
+        if sid not in str(exc) or "no_such_option" not in str(exc):
+            raise _fail(cls, "options", f"the error for the unknown option no_such_option=1 does not name the scorer "
+                                        f"and the option: {exc}") from exc
+    except Exception as exc:
+        raise _fail(cls, "options", f"the unknown option no_such_option=1 raised {type(exc).__name__}: {exc} "
+                                    "(expected one ScorerError naming the scorer and the option)") from exc
 
 
 def _expect_refusal(cls: type, options: Any, raw: dict[str, str], named: tuple[str, ...]) -> None:
@@ -258,8 +281,6 @@ def text_example(scorer: Any, example: TextExample | None = None) -> TextExample
 def not_applicable(scorer: Any, check: str, example: TextExample | None = None) -> str | None:
     """Why ``check`` does not apply to ``scorer`` (an instance), or None when it does."""
     kind = getattr(scorer, "goal_kind", None)
-    if check == "options" and getattr(type(scorer), "Options", None) is None:
-        return f"{_name(scorer)} declares no Options"
     if check == "goal_is_cheapest" and kind == "any":
         return f"{_name(scorer)} is an episode term: it has no goal"
     if check == "goal_is_cheapest" and kind == "text" and text_example(scorer, example) is None:
