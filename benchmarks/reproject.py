@@ -1,5 +1,5 @@
-"""Milliseconds per call of ``reproject`` and ``warp_with_fill`` against the reference implementation they
-replaced (kept in ``tests/test_geometry.py``), on the planner's batch, in one run (a script, not a test).
+"""Milliseconds per call of ``reproject`` and ``warp_with_fill`` against their reference implementation
+(in ``tests/test_geometry.py``), on the planner's batch, in one run (a script, not a test).
 
     python benchmarks/reproject.py [--threads 1] [--repeats 15] [--batch 33] [--poses 11]
 

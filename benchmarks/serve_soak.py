@@ -1,7 +1,7 @@
 """Soak test of `navwm serve`: one robot's WebSocket session for thousands of plans, the server's RSS every 100.
 
     python benchmarks/serve_soak.py --plans 2000                      # this checkout's navwm serve
-    python benchmarks/serve_soak.py --plans 300 --repo ../old-navwm    # another checkout, for comparison
+    python benchmarks/serve_soak.py --plans 300 --repo PATH    # the navwm_cli of another source tree, for comparison
 
 The server is the real command (`navwm serve --checkpoint warp`, a token file, loopback), run as
 a subprocess of this script; its resident memory is read from /proc. The robot is an embedded

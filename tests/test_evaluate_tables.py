@@ -12,7 +12,7 @@ from navwm_cli.evaluation.tables import marked_tables, render
 from tests.helpers import navwm
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "navwm_cli" / "assets").glob("*/README.md"))]
 
 
 def test_every_generated_table_in_the_docs_equals_its_records():

@@ -34,7 +34,7 @@ episodes whose geodesic distance exceeds ``topomap_distance`` navigate through a
 memory built from an expert traversal of the route (its frames every ``topomap_every`` steps,
 the goal image last), as NoMaD and NWM evaluate long image-goal routes.
 
-``tiers`` (a protocol's, :mod:`~navwm_cli.evaluation.protocol`) replace the single distance range:
+``tiers`` (a protocol's, :mod:`~navwm_cli.evaluation.protocol`) take the place of the single distance range:
 each tier has its own geodesic range, step budget and episode generator
 (:mod:`navwm_cli.sim.tiers`), and every record then says its ``tier``, and its ``protocol`` and
 ``split`` when a protocol set them.

@@ -8,7 +8,7 @@ Settings are tuned on ``validation``; tables are computed on ``test``. A change 
 a new version (``apartments-v2``), never an edit of ``apartments-v1``: records say which protocol
 and split they ran, and the report refuses to mix them.
 
-``apartments-v1`` (decided 2026-12-18; docs/decisions.md, "The benchmark protocol"):
+``apartments-v1`` (docs/decisions.md, "The benchmark protocol"):
 
 - **training** (never evaluated on): apartments 10-29, the data of every shipped model
   (``navwm_cli/assets/*/README.md``: ``navwm collect --scenes 10-29``); also apartment-7, on which the
@@ -21,7 +21,7 @@ and split they ran, and the report refuses to mix them.
   out as a margin: nothing records whether exploratory runs looked at them).
 - tasks image, point and language (the weight-free text recipe: the shipped text-image encoder,
   chosen on validation apartments 5, 6, 8, 9); tiers ``easy`` (1-4 m, 60
-  steps: the tier of every earlier table) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
+  steps) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
   room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free

@@ -1,7 +1,7 @@
 """The one-step video world model: a 3D U-Net that predicts all future frames in one pass.
 
 Re-implements the world model of "An Efficient and Multi-Modal Navigation System with One-Step
-World Model" (Shen et al., 2026; robotnav-bot/NOW), with two changes the issue tracker asked for:
+World Model" (Shen et al., 2026; robotnav-bot/NOW), with two changes:
 
 * every frame's spatial tokens cross-attend to the WHOLE sequence of action tokens (NOW gives
   each frame only its own waypoint as a single key, which reduces cross-attention to a bias),
