@@ -72,7 +72,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=33, help="candidates per imagination (CEM samples + the warm start)")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    env = make_env(args.scene, image_size=64)
+    env = make_env(args.scene)  # the robot's default frames
     env.set_pose(env.sample_free_pose(np.random.default_rng(0), clearance=0.4))
     frame = env.render()
     rows: dict[str, dict[str, float]] = {}

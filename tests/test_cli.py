@@ -202,6 +202,7 @@ def test_demo_quick(tmp_path):
     table = r.stdout[r.stdout.index("closed-loop navigation"):]
     assert "\u2026" not in table and "..." not in table  # nothing cut at 80 columns
     rows = [line.split() for line in table.splitlines() if line.split()[:1] in (["image"], ["point"], ["language"])]
+    assert [row[0] for row in rows][::5] == ["image", "image", "point", "language"]  # the headline's task order
     assert len(rows) == 16 and all(len(row) == 10 and row[4].startswith("[") and row[5].endswith("]") for row in rows)
     assert "1 episode(s) a cell tell these methods apart little" in r.stdout
 

@@ -22,7 +22,7 @@ DOCS = (README, ROOT / "docs" / "guide.md")  # the files whose commands are chec
 
 #: Lines not checked, each with why. Everything else that starts with `navwm` is parsed.
 EXEMPT = {
-    "bash .ci/env navwm demo": "sets up a virtual environment, then a 12-minute run; tests/test_cli.py runs demo --quick",
+    "bash .ci/env navwm demo": "sets up a virtual environment, then a run of minutes; tests/test_cli.py runs demo --quick",
     "bash .ci/env pytest": "the whole test suite",
     "navwm evaluate navigation ... --shard 0/4 --out out/nav": "'...' stands for the flags of the line above",
     "NAVWM_TOKEN=change-me python examples/robot_loop.py --scene apartment-3 --task point":

@@ -138,8 +138,11 @@ def report_table(result: dict) -> Table:
     """The report's Table 2 for the terminal: a row per method and cell (task, or task-tier), with
     SR and SPL and their 95% intervals and seconds per plan step; narrow enough that a six-method,
     three-task table fits 80 columns whole (no name or interval cut)."""
+    from navwm_cli.sim.tasks import TASKS
+
     summary = result["summary"]
     cells = list(dict.fromkeys(k for by in summary.values() for k in by if "/" not in k))
+    cells.sort(key=lambda c: TASKS.index(c.split("-")[0]) if c.split("-")[0] in TASKS else len(TASKS))  # the headline's
     title = "closed-loop navigation" + (f" ({', '.join(result['protocol'])})" if result.get("protocol") else "")
     table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, caption="n = episodes")
     for col in ("cell", "method", "n", "SR [95%]", "SPL [95%]", "s/step"):
