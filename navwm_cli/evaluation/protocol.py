@@ -8,12 +8,12 @@ Settings are tuned on ``validation``; tables are computed on ``test``. A change 
 a new version (``apartments-v2``), never an edit of ``apartments-v1``: records say which protocol
 and split they ran, and the report refuses to mix them.
 
-``apartments-v1`` (decided 2026-12-18; docs/decisions.md, "The benchmark protocol"):
+``apartments-v1`` (docs/decisions.md, "The benchmark protocol"):
 
 - **training** (never evaluated on): apartments 10-29, the data of every shipped model
   (``navwm_cli/assets/*/README.md``: ``navwm collect --scenes 10-29``); also apartment-7, on which the
   first world models were trained and which ``navwm demo`` fine-tunes on, and apartments 101-105,
-  the fine-tuning scenes of ``benchmarks/nav_protocol.py``'s ablations.
+  kept out of every split for fine-tuning ablations.
 - **validation**: apartments 0-6, 8 and 9. None was trained on, but all were looked at: the 16 x 2
   search and the weight-free image recipe were chosen on 0-4, the shipped checkpoint on 5-6, and the
   iCEM trial ran on 5, 6, 8 and 9. That is what a validation split is for.
@@ -21,7 +21,7 @@ and split they ran, and the report refuses to mix them.
   out as a margin: nothing records whether exploratory runs looked at them).
 - tasks image, point and language (the weight-free text recipe: the shipped text-image encoder,
   chosen on validation apartments 5, 6, 8, 9); tiers ``easy`` (1-4 m, 60
-  steps: the tier of every earlier table) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
+  steps) and ``hard`` (:mod:`navwm_cli.sim.tiers`: 4-8 m, another
   room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
@@ -43,6 +43,7 @@ from navwm_cli.planning.cem import CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.mpc import MPCConfig
+from navwm_cli.sim.robot import RobotConfig
 
 SPLITS = ("validation", "test")
 
@@ -66,11 +67,11 @@ class Protocol:
     cem: CEMConfig
     execute_steps: int  # commands driven per plan step
     scorers: dict[str, str] = field(default_factory=dict)  # task -> scorer spec
-    wm_mean: bool = True  # world models plan on their posterior means
+    wm_mean: bool = PLANNER.wm_mean  # world models plan on their posterior means
     wm_steps: int = 1
     topomap_distance: float = 2.5
     topomap_every: int = 4
-    image_size: int | str = 64
+    image_size: int | str = RobotConfig.image_size
 
     def scenes(self, split: str) -> tuple[str, ...]:
         if split not in SPLITS:
