@@ -164,7 +164,9 @@ def test_pretrain_finetune_generate_cli(sim_data, tmp_path):
     assert exp["step"] == 2 and sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["MODEL_CARD.md", "config.json",
                                                                                           "model.safetensors"]
     card = (tmp_path / "exp" / "MODEL_CARD.md").read_text()
-    assert "# unet3d-tiny (unet3d)" in card and "step 2 of 2" in card and str(sim_data / "apartment-2") in card
+    assert "# unet3d-tiny (unet3d)" in card and "step 2 of 2" in card and "- data: apartment-2" in card
+    # the training machine's absolute dataset paths stay out of the export (the name of one outside the cwd)
+    assert str(sim_data) not in card and str(sim_data) not in (tmp_path / "exp" / "config.json").read_text()
     assert "objective shortcut" in card and "float16" in card
     (tmp_path / "exp" / "README.md").write_text("the model card")  # a folder with more than navwm wrote
     refused = navwm("export", "--checkpoint", str(fine), "--out", str(tmp_path / "exp"), check=False)
