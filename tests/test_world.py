@@ -98,7 +98,7 @@ def test_the_posterior_mean_of_several_noises_is_the_average_of_their_passes(sim
     noise = torch.randn((8, *one.shape[1:]), generator=torch.Generator().manual_seed(3))
     passes = [wm.imagine_latents(ctx, acts, mean=True, prior=prior, noise=noise[2 * k:2 * k + 2]) for k in range(4)]
     torch.testing.assert_close(four, torch.stack(passes).mean(0), atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(one, passes[0], atol=1e-6, rtol=1e-6)  # the first N rows are K = 1's noise
+    torch.testing.assert_close(one, passes[0], atol=1e-5, rtol=1e-5)  # the first N rows are K = 1's noise
     assert not torch.allclose(one, four, atol=1e-4)
     with pytest.raises(ConfigError, match="mean_samples must be >= 1"):
         wm.imagine(batch[0], batch[1], context_depth=batch[2], mean=True, mean_samples=0)

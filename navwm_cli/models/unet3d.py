@@ -391,6 +391,39 @@ class UNet3D(nn.Module):
             h = h + torch.cat([ctx.view(B, Tc, *h.shape[2:]), fut], dim=1)  # a context frame is its own warp
         return h.reshape(B * (Tc + L), *h.shape[2:])
 
+    def check_inputs(self, x_t: torch.Tensor, t: torch.Tensor, d: torch.Tensor, context: torch.Tensor,
+                     actions: torch.Tensor, offsets: torch.Tensor | None, prior: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`forward`'s inputs checked (a :class:`ModelError` naming both values); the offsets (B, L)."""
+        cfg = self.config
+        offsets = check_inputs(x_t, t, d, context, actions, offsets, in_channels=cfg.in_channels,
+                               context_frames=cfg.context_frames, horizon=cfg.horizon)
+        if cfg.prior_channels and (prior is None or prior.shape != (x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])):
+            got = "none" if prior is None else tuple(prior.shape)
+            raise ModelError(f"this model reads a geometric prior of shape (B, {cfg.prior_channels}, L, H, W) = "
+                             f"{(x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])}; got {got}")
+        if not cfg.prior_channels and prior is not None:
+            raise ModelError("this model was built without a geometric prior (prior_channels=0) but got one")
+        return offsets
+
+    def conditioning(self, t: torch.Tensor, d: torch.Tensor, actions: torch.Tensor, offsets: torch.Tensor,
+                     context_frames: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every frame's conditioning: t d (B,), actions (B, L, 4), offsets (B, L) -> emb (B, T, 4*C0) of
+        each frame's ResBlocks, action tokens (B, L, Dc), frame offset features (B, T, C0), times (B, T)."""
+        B, Tc = actions.shape[0], context_frames
+        T = Tc + actions.shape[1]
+        ctx_times = torch.arange(1 - Tc, 1, device=actions.device).expand(B, Tc)  # (B, Tc): last context at 0
+        times = torch.cat([ctx_times.to(offsets.dtype), offsets], dim=1).float()  # (B, Tc+L)
+        emb = torch.cat([self.t_embed(t), self.d_embed(d)], dim=1)  # (B, 4*C0)
+        tokens = self.action_embed(actions) + self.offset_embed(offsets.float())  # (B, L, Dc)
+        frame_emb = sinusoidal_embedding(times, self.frame_dim).to(tokens.dtype)  # (B, T, C0)
+        if self.frame_cond is not None:
+            identity = actions.new_tensor([0.0, 0.0, 1.0, 0.0]).expand(B, Tc, 4)  # context frames: no motion
+            ctx_tokens = self.action_embed(identity) + self.offset_embed(ctx_times.float())  # (B, Tc, Dc)
+            per_frame = emb[:, None] + self.frame_cond(torch.cat([ctx_tokens, tokens], dim=1))  # (B, T, 4*C0)
+        else:
+            per_frame = emb[:, None].expand(B, T, emb.shape[1])  # (B, T, 4*C0)
+        return per_frame, tokens, frame_emb, times
+
     def forward(
         self,
         x_t: torch.Tensor,
@@ -403,33 +436,12 @@ class UNet3D(nn.Module):
     ) -> torch.Tensor:
         """x_t (B, C, L, H, W) noisy futures, t d (B,), context (B, C, Tc, H, W), actions (B, L, 4), offsets (B, L),
         prior (B, Cp, L, H, W) when the model was built with prior_channels = Cp."""
-        cfg = self.config
-        offsets = check_inputs(x_t, t, d, context, actions, offsets, in_channels=cfg.in_channels,
-                               context_frames=cfg.context_frames, horizon=cfg.horizon)
-        if cfg.prior_channels and (prior is None or prior.shape != (x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])):
-            got = "none" if prior is None else tuple(prior.shape)
-            raise ModelError(f"this model reads a geometric prior of shape (B, {cfg.prior_channels}, L, H, W) = "
-                             f"{(x_t.shape[0], cfg.prior_channels, *x_t.shape[2:])}; got {got}")
-        if not cfg.prior_channels and prior is not None:
-            raise ModelError("this model was built without a geometric prior (prior_channels=0) but got one")
-        B, L = x_t.shape[0], x_t.shape[2]
-        Tc = context.shape[2]
-        ctx_times = torch.arange(1 - Tc, 1, device=x_t.device).expand(B, Tc)  # (B, Tc): last context at 0
-        times = torch.cat([ctx_times.to(offsets.dtype), offsets], dim=1).float()  # (B, Tc+L)
-
-        T = Tc + L
-        emb = torch.cat([self.t_embed(t), self.d_embed(d)], dim=1)  # (B, 4*C0)
-        tokens = self.action_embed(actions) + self.offset_embed(offsets.float())  # (B, L, Dc)
-        frame_emb = sinusoidal_embedding(times, self.frame_dim).to(tokens.dtype)  # (B, T, C0)
-        if self.frame_cond is not None:
-            identity = actions.new_tensor([0.0, 0.0, 1.0, 0.0]).expand(B, Tc, 4)  # context frames: no motion
-            ctx_tokens = self.action_embed(identity) + self.offset_embed(ctx_times.float())  # (B, Tc, Dc)
-            per_frame = emb[:, None] + self.frame_cond(torch.cat([ctx_tokens, tokens], dim=1))  # (B, T, 4*C0)
-        else:
-            per_frame = emb[:, None].expand(B, T, emb.shape[1])  # (B, T, 4*C0)
-        emb = per_frame.reshape(B * T, -1)  # (B*T, 4*C0): every frame's own conditioning
+        offsets = self.check_inputs(x_t, t, d, context, actions, offsets, prior)
+        Tc, T = context.shape[2], context.shape[2] + x_t.shape[2]
+        emb, tokens, frame_emb, times = self.conditioning(t, d, actions, offsets, Tc)
+        emb = emb.flatten(0, 1)  # (B*T, 4*C0): every frame's own conditioning
         tokens = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc): every frame sees every action
-        frame_emb = frame_emb.reshape(B * T, -1)  # (B*T, C0)
+        frame_emb = frame_emb.flatten(0, 1)  # (B*T, C0)
 
         x = self._embed_input(x_t, context, prior)  # (B*T, C0, H, W)
 

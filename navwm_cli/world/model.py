@@ -14,16 +14,24 @@ With ``model.predict_delta`` the model's data are the change of each future late
 the current frame's latent, or, for models with the geometric prior, the latents of the current
 frame reprojected into each future pose (``models/prior.py``); predicted changes are added back
 after sampling.
+
+The network runs through a *runtime*: ``fast`` (the default on CPUs: the same weights channels-last
+with fused norms, the current frame's features computed once for all candidates, ``world/fast.py``)
+or ``eager`` (the network module as training built it). Both compute the same function to float32
+rounding. ``NAVWM_RUNTIME=eager`` picks the eager one wherever a command loads a checkpoint; an
+exported TorchScript or ONNX directory is its own runtime.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from torch.autograd.profiler import record_function
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint, load_weights_into
 from navwm_cli.codecs import Codec, images_from_uint8, images_to_uint8
@@ -32,15 +40,36 @@ from navwm_cli.errors import ConfigError, NavwmError
 from navwm_cli.models import build_model
 from navwm_cli.models.cdit import relative_to_previous
 from navwm_cli.models.prior import GeometricPrior, floor_depth, geometric_prior
+from navwm_cli.models.unet3d import UNet3D
 from navwm_cli.objectives import sample
 
 ONE_PASS, AUTOREGRESSIVE = "one-step-video", "autoregressive-frame"
+#: How the network runs (module docstring): ``fast`` where it applies (a unet3d on the CPU), else ``eager``.
+RUNTIMES = ("fast", "eager")
+#: The stages of :meth:`WorldModel.imagine`, each a profiler label (``benchmarks/plan_step.py --profile``).
+STAGES = ("encode", "prior", "network", "decode")
+#: The environment variable that names the runtime of every checkpoint a command loads (default: fast).
+RUNTIME_ENV = "NAVWM_RUNTIME"
 #: The action of a frame that does not move: (x, y, cos phi, sin phi) of the identity pose.
 IDENTITY_ACTION = (0.0, 0.0, 1.0, 0.0)
 
 
 class WorldModelError(NavwmError):
     """A world model was asked for something its checkpoint cannot do (e.g. a prior without depth)."""
+
+
+def default_runtime() -> str:
+    """``$NAVWM_RUNTIME`` if set, else ``fast``; anything else is a :class:`~navwm_cli.errors.ConfigError`."""
+    runtime = os.environ.get(RUNTIME_ENV, "").strip() or RUNTIMES[0]
+    if runtime not in RUNTIMES:
+        raise ConfigError(f"{RUNTIME_ENV}={runtime!r}: expected one of {', '.join(RUNTIMES)}")
+    return runtime
+
+
+def shared_rows(x: np.ndarray) -> bool:
+    """Whether every row of ``x`` (N, ...) is the first (a broadcast of one frame, as the planner hands over)."""
+    x = np.asarray(x)
+    return len(x) > 1 and (x.strides[0] == 0 or bool(np.array_equal(x, np.broadcast_to(x[:1], x.shape))))
 
 
 def _to_tensor(x: Any, device: torch.device) -> torch.Tensor:
@@ -70,8 +99,18 @@ class WorldModel:
     """A trained world model: ``imagine(context frames, actions) -> future frames``."""
 
     def __init__(self, model: torch.nn.Module, codec: Codec, cfg: Config, device: torch.device | str = "cpu",
-                 action_scale: float | None = None) -> None:
+                 action_scale: float | None = None, runtime: str | None = None) -> None:
         self.device = torch.device(device)
+        runtime = default_runtime() if runtime is None else runtime
+        if runtime not in RUNTIMES:
+            raise ConfigError(f"runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
+        # The fast runtime runs a unet3d on the CPU (world/fast.py); anything else runs as it is.
+        self.runtime = "fast" if runtime == "fast" and isinstance(model, UNet3D) and self.device.type == "cpu" \
+            else "eager"
+        if self.runtime == "fast":
+            from navwm_cli.world.fast import FastUNet3D
+
+            model = FastUNet3D(model)
         # Metres per action unit when trained with data.normalize (the data's metric_waypoint_spacing;
         # checkpoint config "action_scale"); None: actions in metres, or not recorded.
         self.action_scale = action_scale
@@ -95,11 +134,12 @@ class WorldModel:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: torch.device | str = "cpu", ema: bool = True,
-                        composite: bool | None = None) -> WorldModel:
+                        composite: bool | None = None, runtime: str | None = None) -> WorldModel:
         """A checkpoint, run directory or exported directory (weights, TorchScript or ONNX graph).
 
         ``composite`` overrides the checkpoint's ``model.prior_composite``: True keeps the warp wherever
-        it is valid, so a model trained without it can be measured with it."""
+        it is valid, so a model trained without it can be measured with it. ``runtime``: one of
+        :data:`RUNTIMES` (default ``$NAVWM_RUNTIME``, else ``fast``); a graph runs in its own."""
         from navwm_cli.config import load_config_dict
         from navwm_cli.plugins import make_codec
 
@@ -120,7 +160,12 @@ class WorldModel:
         if composite is not None:
             cfg.model.prior_composite = bool(composite)
             check_config(cfg)
-        return cls(model, codec, cfg, device, ck.config.get("action_scale"))
+        return cls(model, codec, cfg, device, ck.config.get("action_scale"), runtime)
+
+    def with_runtime(self, runtime: str) -> WorldModel:
+        """The same model (weights, codec, configuration) through another of :data:`RUNTIMES`."""
+        net = self.model.net if self.runtime == "fast" else self.model
+        return WorldModel(net, self.codec, self.cfg, self.device, self.action_scale, runtime)
 
     @property
     def image_size(self) -> int | str:
@@ -152,7 +197,8 @@ class WorldModel:
     @torch.no_grad()
     def prior(self, current: np.ndarray, depth: np.ndarray | None, actions: torch.Tensor) -> GeometricPrior:
         """The geometric prior of current frames (N, H, W, 3) uint8 with depth (N, H, W) metres (ignored by a
-        model whose prior reprojects through a level floor, ``model.prior_depth="floor"``)."""
+        model whose prior reprojects through a level floor, ``model.prior_depth="floor"``) for actions (N, L, 4);
+        one current frame (1, H, W, 3) serves all N rows of actions."""
         if self.cfg.model.prior_depth == "floor":
             h, w = current.shape[1:3]
             depth = floor_depth(h, w, self.cfg.robot.fov_deg, self.cfg.robot.camera_height).expand(len(current), h, w)
@@ -163,6 +209,12 @@ class WorldModel:
                                   "(shipped:unet3d-cpu-rgb-apartments)")
         rgb = images_from_uint8(current).to(self.device)  # (N, 3, H, W)
         d = torch.tensor(np.asarray(depth, dtype=np.float32), device=self.device)
+        N, L = actions.shape[:2]
+        if len(rgb) == 1 < N:  # one current frame for every candidate: its back-projection once, N L poses
+            p = geometric_prior(self.codec, rgb, d, actions.reshape(1, N * L, -1), self.cfg.robot.fov_deg,
+                                fill=self.prior_fill)
+            return GeometricPrior(warp=p.warp.unflatten(2, (N, L)).movedim(2, 0)[:, 0],
+                                  valid=p.valid.unflatten(2, (N, L)).movedim(2, 0)[:, 0])  # (N, ., L, h, w)
         return geometric_prior(self.codec, rgb, d, actions, self.cfg.robot.fov_deg, fill=self.prior_fill)
 
     def seeded_noise(self, seed: int, shape: tuple[int, ...]) -> torch.Tensor:
@@ -173,6 +225,8 @@ class WorldModel:
             x = self._noise_cache.pop(key, None)
             if x is None:
                 x = _noise(key[1], torch.Generator(device=self.device).manual_seed(key[0]), self.device)
+                if self.runtime == "fast" and x.ndim == 5:  # the same values, stored frame by frame (world/fast.py)
+                    x = x.contiguous(memory_format=torch.channels_last_3d)
             self._noise_cache[key] = x  # newest last
             while sum(v.numel() * v.element_size() for v in self._noise_cache.values()) > NOISE_CACHE_BYTES:
                 if len(self._noise_cache) == 1:
@@ -185,6 +239,8 @@ class WorldModel:
                 generator: Noise, temperature: float = 1.0, flow: bool = False,
                 noise: torch.Tensor | None = None, mean_samples: int = 1) -> torch.Tensor:
         param = self.cfg.objective.parameterization
+        if self.runtime != "fast":  # only the fast runtime takes one context row for the whole batch
+            cond = {**cond, "context": cond["context"].expand(shape[0], *cond["context"].shape[1:])}
         if not 0.0 <= temperature <= 1.0:
             raise ConfigError(f"temperature must be in [0, 1] (the scale of the starting noise), got {temperature}")
         if mean:
@@ -194,8 +250,8 @@ class WorldModel:
             if K < 1:
                 raise ConfigError(f"mean_samples must be >= 1 (starting noises averaged), got {mean_samples}")
             x0 = noise if noise is not None else _noise((K * N, *shape[1:]), generator, self.device)
-            if K > 1:  # every row K times, each with its own noise, in one batched pass
-                cond = {k: v.repeat(K, *([1] * (v.ndim - 1))) for k, v in cond.items()}
+            if K > 1:  # every row K times, each with its own noise, in one batched pass (one shared context stays one)
+                cond = {k: v if len(v) == 1 < N else v.repeat(K, *([1] * (v.ndim - 1))) for k, v in cond.items()}
             t = torch.zeros(K * N, device=self.device)
             d = torch.full((K * N,), self.cfg.objective.d_min, device=self.device)
             out = self.model(x0, t, d, **cond)
@@ -217,7 +273,7 @@ class WorldModel:
                         temperature: float = 1.0, flow: bool = False,
                         prior: GeometricPrior | None = None, noise: torch.Tensor | None = None,
                         mean_samples: int = 1) -> torch.Tensor:
-        """context (N, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
+        """context (N or 1, C, Tc, h, w), actions (N, L, 4) -> future latents (N, C, L, h, w).
 
         ``steps`` shortcut steps of d = 1/steps from noise (1 = the one-step sample), or, with
         ``mean``, one pass at t = 0 with the flow-matching conditioning d = d_min: for the data
@@ -251,7 +307,7 @@ class WorldModel:
             base = prior.warp if prior is not None else context[:, :, -1:]
             return x + base if delta else x
         step_actions, step_offsets = relative_to_previous(actions, offsets)
-        frames, ctx = [], context
+        frames, ctx = [], context.expand(N, *context.shape[1:])
         for k in range(L):
             cond = {"context": ctx, "actions": step_actions[:, k:k + 1], "offsets": step_offsets[:, k:k + 1]}
             shape = (N, context.shape[1], 1, *context.shape[-2:])
@@ -272,14 +328,20 @@ class WorldModel:
         geometric prior refuses (it cannot reproject without depth).
         """
         N, Tc = context_images.shape[:2]
-        flat_depth = context_depth.reshape(N * Tc, *context_depth.shape[2:]) if context_depth is not None else None
-        lat = self.encode(context_images.reshape(N * Tc, *context_images.shape[2:]), flat_depth)  # (N Tc, C, h, w)
-        context = lat.reshape(N, Tc, *lat.shape[1:]).transpose(1, 2)  # (N, C, Tc, h, w)
+        # The planner's candidates share one context: it is encoded (and reprojected from) once.
+        rows = 1 if shared_rows(context_images) and (context_depth is None or shared_rows(context_depth)) else N
+        context_images = context_images[:rows]
+        context_depth = context_depth[:rows] if context_depth is not None else None
+        flat_depth = context_depth.reshape(rows * Tc, *context_depth.shape[2:]) if context_depth is not None else None
+        with record_function(STAGES[0]):
+            lat = self.encode(context_images.reshape(rows * Tc, *context_images.shape[2:]), flat_depth)  # (rows Tc, C, h, w)
+        context = lat.reshape(rows, Tc, *lat.shape[1:]).transpose(1, 2)  # (rows, C, Tc, h, w)
         acts = _to_tensor(actions, self.device)
         offs = torch.as_tensor(offsets, device=self.device) if offsets is not None else None
         prior = None
         if self.geometric_prior:
-            prior = self.prior(context_images[:, -1], None if context_depth is None else context_depth[:, -1], acts)
+            with record_function(STAGES[1]):
+                prior = self.prior(context_images[:, -1], None if context_depth is None else context_depth[:, -1], acts)
         noise = None
         if isinstance(seed, int | np.integer):
             gen: Noise = torch.Generator(device=self.device).manual_seed(int(seed))
@@ -288,10 +350,12 @@ class WorldModel:
                                                       *context.shape[-2:]))
         else:  # [(seed, rows), ...]: each segment of the batch its own noise (navwm_cli/serve/batching.py)
             gen = [(torch.Generator(device=self.device).manual_seed(int(s)), int(n)) for s, n in seed]
-        fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior,
-                                   noise, mean_samples)  # (N, C, L, h, w)
+        with record_function(STAGES[2]):
+            fut = self.imagine_latents(context, acts, offs, steps, gen, mean, temperature, flow, prior,
+                                       noise, mean_samples)  # (N, C, L, h, w)
         L = fut.shape[2]
-        rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
+        with record_function(STAGES[3]):
+            rgb, depth = self.decode(fut.transpose(1, 2).reshape(N * L, *fut.shape[1:2], *fut.shape[-2:]))
         out = {"rgb": rgb.reshape(N, L, *rgb.shape[1:]), "latents": fut}
         out["depth"] = depth.reshape(N, L, *depth.shape[1:]) if depth is not None else None
         return out
