@@ -36,9 +36,13 @@ class GeometricPrior:
     warp: torch.Tensor
     valid: torch.Tensor
 
-    def channels(self) -> torch.Tensor:
-        """(B, C + f*f, L, h, w): what the network's input gets per future frame."""
-        return torch.cat([self.warp, self.valid.to(self.warp.dtype)], dim=1)
+    def channels(self, memory_format: torch.memory_format = torch.contiguous_format) -> torch.Tensor:
+        """(B, C + f*f, L, h, w): what the network's input gets per future frame; ``channels_last_3d`` stores it
+        frame by frame, (B, L, h, w, C + f*f), as the fast runtime reads it (world/fast.py)."""
+        B, C, L, h, w = self.warp.shape
+        out = torch.empty((B, C + self.valid.shape[1], L, h, w), dtype=self.warp.dtype, device=self.warp.device,
+                          memory_format=memory_format)
+        return torch.cat([self.warp, self.valid.to(self.warp.dtype)], dim=1, out=out)
 
     def valid_pixels(self) -> torch.Tensor:
         """(B, L, H, W) bool: the warp's validity mask unfolded to image pixels."""

@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange, repeat
 from torch import nn
+from torch.autograd.profiler import record_function
 
 from navwm_cli.models.common import (
     ActionEncoder,
@@ -443,7 +444,8 @@ class UNet3D(nn.Module):
         tokens = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc): every frame sees every action
         frame_emb = frame_emb.flatten(0, 1)  # (B*T, C0)
 
-        x = self._embed_input(x_t, context, prior)  # (B*T, C0, H, W)
+        with record_function("conv_in"):  # a profiler label (benchmarks/plan_step.py --profile)
+            x = self._embed_input(x_t, context, prior)  # (B*T, C0, H, W)
 
         skips = [x]
         for layers, downsample in zip(self.down, self.downsamplers, strict=True):
@@ -464,7 +466,8 @@ class UNet3D(nn.Module):
             if not isinstance(upsample, nn.Identity):
                 x = upsample(x, size=tuple(skips[-1].shape[-2:]))  # (B*T, Ci, 2h, 2w)
 
-        x = self.conv_out(F.silu(self.norm_out(x)))  # (B*T, C, H, W)
+        with record_function("conv_out"):
+            x = self.conv_out(F.silu(self.norm_out(x)))  # (B*T, C, H, W)
         x = rearrange(x, "(b t) c h w -> b c t h w", t=T)  # (B, C, T, H, W)
         return x[:, :, Tc:].contiguous()  # (B, C, L, H, W)
 

@@ -34,10 +34,12 @@ from einops import rearrange, repeat
 from torch import nn
 from torch.autograd.profiler import record_function
 
+from navwm_cli.models.common import Attention, GEGLUFeedForward
 from navwm_cli.models.unet3d import Layer, ResBlock, SpatialTransformer, TemporalTransformer, UNet3D, window_side
 
 #: Largest |fast - eager| allowed on the network's outputs (latents of order 1), float32.
 PARITY_TOLERANCE = 1e-4
+SHORT_SEQUENCE = 64  # attention over at most this many queries and keys runs as plain matrix products
 CHANNELS_LAST = torch.channels_last
 
 
@@ -86,16 +88,80 @@ def res_block(block: ResBlock, x: torch.Tensor, emb: torch.Tensor) -> torch.Tens
     return h.add_(block.skip(x))
 
 
+def attend(attn: Attention, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Multi-head attention of projected q (B, N, D) over k, v (B, M, D), then ``attn``'s output projection.
+
+    Short sequences by two matrix products and a softmax, which beat PyTorch's fused CPU kernel
+    1.1-3.5x at 16 tokens and lose to it at 192 (measured)."""
+    q, k, v = (t.unflatten(-1, (attn.heads, -1)).transpose(1, 2) for t in (q, k, v))  # (B, h, N, Dh)
+    if max(q.shape[2], k.shape[2]) > SHORT_SEQUENCE:
+        out = F.scaled_dot_product_attention(q, k, v)  # (B, h, N, Dh)
+    else:
+        scores = torch.matmul(q, k.transpose(-1, -2)).mul_(q.shape[-1] ** -0.5)  # (B, h, N, M)
+        out = torch.matmul(scores.softmax(-1), v)  # (B, h, N, Dh)
+    return attn.to_out(out.transpose(1, 2).flatten(2))  # (B, N, D)
+
+
+def rotary_tables(positions: torch.Tensor, heads: int, head_dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos, sin (B, N, heads*head_dim) with ``x * cos + rotate_half(x) * sin`` equal to
+    :func:`~navwm_cli.models.common.apply_rotary` on every head of x (B, N, heads*head_dim)."""
+    half = head_dim // 2
+    freqs = 10000.0 ** (-torch.arange(half, device=positions.device, dtype=torch.float32) / max(half, 1))
+    ang = positions.float()[..., None] * freqs  # (B, N, half), as apply_rotary computes it
+    rest = head_dim - 2 * half  # an odd head width leaves its last value unrotated
+    cos = torch.cat([ang.cos(), ang.cos(), ang.new_ones((*ang.shape[:-1], rest))], -1)  # (B, N, Dh)
+    sin = torch.cat([ang.sin(), ang.sin(), ang.new_zeros((*ang.shape[:-1], rest))], -1)
+    return cos.repeat(1, 1, heads), sin.repeat(1, 1, heads)  # (B, N, heads*Dh)
+
+
+def rotated_weight(w: torch.Tensor, heads: int) -> torch.Tensor:
+    """The rows of a projection (heads*Dh, Din) permuted and negated as rotate_half permutes and negates its
+    outputs (per head: the second half negated first, then the first half), so ``x @ rotated.T`` is
+    ``rotate_half(x @ w.T)`` exactly."""
+    out = torch.zeros_like(w).view(heads, -1, w.shape[1])  # (heads, Dh, Din)
+    per_head = w.view(heads, -1, w.shape[1])
+    half = per_head.shape[1] // 2
+    out[:, :half] = -per_head[:, half:2 * half]
+    out[:, half:2 * half] = per_head[:, :half]
+    return out.view_as(w)
+
+
+def rotary_attention(attn: Attention, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Self-attention with rotary positions (:class:`~navwm_cli.models.common.Attention` with ``positions``):
+    each rotated projection as one matrix product with the rotation folded into its weights."""
+    heads = attn.heads
+    qq = F.linear(x, torch.cat([attn.to_q.weight, rotated_weight(attn.to_q.weight, heads)]))  # (B, N, 2D)
+    kk = F.linear(x, torch.cat([attn.to_k.weight, rotated_weight(attn.to_k.weight, heads)]))  # (B, N, 2D)
+    D = qq.shape[-1] // 2
+    q = torch.addcmul(qq[..., :D] * cos, qq[..., D:], sin)  # (B, N, D)
+    k = torch.addcmul(kk[..., :D] * cos, kk[..., D:], sin)
+    return attend(attn, q, k, attn.to_v(x))
+
+
+def feed_forward(ff: GEGLUFeedForward, x: torch.Tensor) -> torch.Tensor:
+    """:class:`~navwm_cli.models.common.GEGLUFeedForward` (eval) with its two halves as two matrix products:
+    the GELU then reads a contiguous array (2.5x faster than the strided half of one product's output)."""
+    w, b = ff.proj_in.weight, ff.proj_in.bias
+    half = w.shape[0] // 2
+    gate = F.gelu(F.linear(x, w[half:], b[half:]))  # (..., 4D)
+    return ff.proj_out(gate.mul_(F.linear(x, w[:half], b[:half])))  # (..., D)
+
+
 def spatial(block: SpatialTransformer, x: torch.Tensor, tokens: torch.Tensor, frame_emb: torch.Tensor) -> torch.Tensor:
-    """:class:`~navwm_cli.models.unet3d.SpatialTransformer` on channels-last x (B*T, C, H, W)."""
+    """:class:`~navwm_cli.models.unet3d.SpatialTransformer` on channels-last x (B*T, C, H, W); ``tokens``
+    (B, L, Dc) once per sample (their keys and values are every frame's of the sample)."""
     BT, C, H, W = x.shape
+    B = tokens.shape[0]
     a, b = norm_affine(x, block.norm)
     h = torch.addcmul(b, x, a).permute(0, 2, 3, 1).reshape(BT, H * W, C)  # (B*T, H*W, C): a view
     h = block.proj_in(h)
-    h = h + block.self_attn(block.norm1(h))
-    q_bias = block.frame_query(frame_emb)[:, None]  # (B*T, 1, C)
-    h = h + block.cross_attn(block.norm2(h), context=tokens, q_bias=q_bias)
-    h = h + block.ff(block.norm3(h))
+    sa, ca = block.self_attn, block.cross_attn
+    n = block.norm1(h)
+    h = h.add_(attend(sa, sa.to_q(n), sa.to_k(n), sa.to_v(n)))
+    q = ca.to_q(block.norm2(h)).add_(block.frame_query(frame_emb)[:, None])  # (B*T, H*W, C)
+    k, v = (repeat(f(tokens), "b l c -> (b t) l c", t=BT // B) for f in (ca.to_k, ca.to_v))  # (B*T, L, C)
+    h = h.add_(attend(ca, q, k, v))
+    h = h.add_(feed_forward(block.ff, block.norm3(h)))
     h = block.proj_out(h)  # (B*T, H*W, C)
     return h.view(BT, H, W, C).permute(0, 3, 1, 2).add_(x)  # (B*T, C, H, W) channels-last
 
@@ -103,15 +169,16 @@ def spatial(block: SpatialTransformer, x: torch.Tensor, tokens: torch.Tensor, fr
 def temporal(block: TemporalTransformer, x: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
     """:class:`~navwm_cli.models.unet3d.TemporalTransformer` on channels-last x (B*T, C, H, W)."""
     B, T = times.shape
-    H, W = x.shape[-2:]
+    C, H, W = x.shape[1:]
     mh, mw = window_side(block.window, H), window_side(block.window, W)
     a, b = norm_affine(x, block.norm)
     h = torch.addcmul(b, x, a).permute(0, 2, 3, 1)  # (B*T, H, W, C)
     h = rearrange(h, "(b t) (nh mh) (nw mw) c -> (b nh nw) (t mh mw) c", t=T, mh=mh, mw=mw)  # (B*nW, T*m*m, C)
     pos = repeat(times, "b t -> (b n) (t m)", n=h.shape[0] // B, m=mh * mw)  # (B*nW, T*m*m)
+    cos, sin = rotary_tables(pos, block.attn.heads, C // block.attn.heads)  # (B*nW, T*m*m, C) each
     h = block.proj_in(h)
-    h = h + block.attn(block.norm1(h), positions=pos)
-    h = h + block.ff(block.norm2(h))
+    h = h.add_(rotary_attention(block.attn, block.norm1(h), cos, sin))
+    h = h.add_(feed_forward(block.ff, block.norm2(h)))
     h = block.proj_out(h)
     h = rearrange(h, "(b nh nw) (t mh mw) c -> (b t) (nh mh) (nw mw) c", b=B, nh=H // mh, t=T, mh=mh)
     return h.permute(0, 3, 1, 2).add_(x)  # (B*T, C, H, W) channels-last
@@ -215,11 +282,7 @@ class Frames:
 
 def cat_channels(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Channels-last (N, Ca, H, W) and (N, Cb, H, W) -> channels-last (N, Ca + Cb, H, W)."""
-    Ca = a.shape[1]
-    out = a.new_empty((a.shape[0], *a.shape[2:], Ca + b.shape[1]))  # (N, H, W, Ca + Cb)
-    out[..., :Ca] = nhwc(a)
-    out[..., Ca:] = nhwc(b)
-    return from_nhwc(out)
+    return torch.cat([a, b], dim=1)  # torch keeps the inputs' channels-last layout
 
 
 class FastUNet3D(nn.Module):
@@ -281,11 +344,9 @@ class FastUNet3D(nn.Module):
         if context.shape[0] != B and not shared:  # one context, but rows of different flow times
             context = context.expand(B, *context.shape[1:])
         Tc = context.shape[2]
-        T = Tc + L
         emb, tokens, frame_emb, times = net.conditioning(t, d, actions, offsets, Tc)  # (B, T, 4*C0), ...
         embs = Frames(B, Tc, ctx=emb[:context.shape[0], :Tc].flatten(0, 1), fut=emb[:, Tc:].flatten(0, 1),
                       all=emb.flatten(0, 1))
-        tokens = repeat(tokens, "b l d -> (b t) l d", t=T)  # (B*T, L, Dc): every frame sees every action
         frame_emb = frame_emb.flatten(0, 1)  # (B*T, C0)
         by_form = {"split": Frames(B, Tc, ctx=embs.ctx, fut=embs.fut), "joined": Frames(B, Tc, all=embs.all),
                    "futures": Frames(B, Tc, fut=embs.fut)}

@@ -298,8 +298,9 @@ class WorldModel:
         delta = self.cfg.model.predict_delta
         if not self.autoregressive:
             cond: dict[str, Any] = {"context": context, "actions": actions, "offsets": offsets}
-            if prior is not None:
-                cond["prior"] = prior.channels()
+            if prior is not None:  # the fast runtime reads it frame by frame
+                layout = torch.channels_last_3d if self.runtime == "fast" else torch.contiguous_format
+                cond["prior"] = prior.channels(layout)
             shape = (N, context.shape[1], L, *context.shape[-2:])
             x = self._sample(shape, cond, steps, mean, generator, temperature, flow, noise, mean_samples)
             if self.composite and prior is not None and delta:
