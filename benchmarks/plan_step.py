@@ -333,6 +333,9 @@ def main() -> None:
     ap.add_argument("--matmul", action="store_true", help="end with the network's GFLOP/s beside a matrix product's")
     ap.add_argument("--latency", action="store_true", help="end with each model's 11 frames for one candidate")
     ap.add_argument("--profile", action="store_true", help="end with each model's stages and network blocks")
+    ap.add_argument("--search-study", type=int, default=0, metavar="STEPS",
+                    help="drive STEPS warm-started plan steps with the first model and the last CEM setting and say "
+                         "after which iteration each step's plan was found")
     args = ap.parse_args()
     settings = [parse_search(text) for text in args.cem] if args.cem else [(args.samples, args.iterations, None)]
     scorer_specs = args.scorer or [str(WEIGHT_FREE_IMAGE_SCORER)]
@@ -423,10 +426,49 @@ def main() -> None:
                   f"{gflop / model_s / peak:.2f} | {net_rate:.0f} | {net_rate / peak:.2f} |")
     if args.latency:
         print_latency([m for m in models if network(m[1]) is not None], here, args.repeats)
+    if args.search_study:
+        search_study(models[0], cems[-1], env, goal, scorer_specs[0], args.search_study)
     if args.profile:
         profile_rows([r for r in rows if r["cem"] is cems[0] and r["scorer"] == scorer_specs[0]], here, state_of,
                      max(1, min(args.repeats, 3)))
     env.close()
+
+
+def search_study(model: tuple[str, Any, Any], cem: CEM, env: Any, goal: np.ndarray, scorer_spec: str,
+                 steps: int) -> None:
+    """Drive ``steps`` plan steps (each seeded by the previous plan's tail, ``EXECUTE`` commands driven) and
+    print, per iteration k, the share of steps whose final plan was already the best after k iterations
+    and how much cost the later iterations removed (relative to the spread of the first iteration's costs)."""
+    name, wm, _ = model
+    scorer = resolve_scorer(scorer_spec, "image")
+    scorer.reset()
+    rng = np.random.default_rng(1)
+    env.set_pose(env.sample_free_pose(rng, clearance=0.4))
+    warm, found, gains = None, collections.Counter(), collections.defaultdict(list)
+    K = cem.config.iterations
+    for _ in range(steps):
+        here = env.render()
+        scorer.observe(here.rgb, here.depth, env.pose, env.robot)
+        state = scorer.encode_goal(goal)
+        r = cem.plan(wm, here.rgb, state, scorer, context_depth=here.depth, warm_start=warm)
+        best = np.minimum.accumulate([float(it.costs.min()) for it in r.iterations])  # (K,) best cost so far
+        scale = float(np.std(r.iterations[0].costs)) or 1.0
+        found[int(np.argmax(best <= best[-1] + 1e-12)) + 1] += 1
+        for k in range(K):
+            gains[k + 1].append((best[k] - best[-1]) / scale)
+        warm = r.shifted(EXECUTE)
+        for v, w in r.velocities[:EXECUTE]:
+            env.step(float(v), float(w))
+    c = cem.config
+    print(f"\n# where the warm-started search finds its plan: {name}, CEM {c.samples} x {c.iterations}, {steps} plan "
+          f"steps driven from a free pose of the scene ({EXECUTE} commands each)")
+    print("| after iteration | share of steps whose final plan was already found | cost above the final, in "
+          "first-iteration standard deviations (median) | (mean) |")
+    print("|---|---|---|---|")
+    done = 0
+    for k in range(1, K + 1):
+        done += found[k]
+        print(f"| {k} | {done / steps:.2f} | {statistics.median(gains[k]):.3f} | {statistics.mean(gains[k]):.3f} |")
 
 
 def network_inputs(model: Any, here: Any, n: int) -> tuple[Any, dict[str, Any]]:
