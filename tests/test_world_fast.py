@@ -50,13 +50,13 @@ def _inputs(net: torch.nn.Module, B: int, shared: bool, same_time: bool = True) 
 
 
 @pytest.mark.parametrize("name", sorted(NETS))
-@pytest.mark.parametrize("shared, same_time", [(True, True), (False, True), (True, False)])
-def test_the_fast_network_computes_the_eager_network(name, shared, same_time):
+@pytest.mark.parametrize("B, shared, same_time", [(3, True, True), (3, False, True), (3, True, False), (1, True, True)])
+def test_the_fast_network_computes_the_eager_network(name, B, shared, same_time):
     net = _net(NETS[name])
     fast = FastUNet3D(net)
-    x = _inputs(net, 3, shared, same_time)
+    x = _inputs(net, B, shared, same_time)
     with torch.no_grad():
-        want = net(**{**x, "context": x["context"].expand(3, *x["context"].shape[1:])})
+        want = net(**{**x, "context": x["context"].expand(B, *x["context"].shape[1:])})
         got = fast(**x)
     assert got.shape == want.shape
     assert want.abs().max() > 0.1  # the outputs are not trivially small
