@@ -353,7 +353,7 @@ def main() -> None:
                     out = export_graph((path or name).partition("@")[0], f"{tmp}/{name}-{fmt}", fmt)["out"]
                     specs.append(f"{name} ({label})={out}")
 
-    env = make_env(args.scene, image_size=64)
+    env = make_env(args.scene)  # the robot's frames (RobotConfig.image_size)
     rng = np.random.default_rng(0)
     env.set_pose(env.sample_free_pose(rng, clearance=0.4))
     here = env.render()
