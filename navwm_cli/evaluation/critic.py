@@ -117,8 +117,10 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     for (name, kind, imaginer), parts in sorted(costs.items()):
         q = rank_quality(np.stack(parts), np.stack(labels[(kind, imaginer)]), np.array(states[(kind, imaginer)]), seed=seed)
         rows.append({"judge": name, "kind": kind, "imaginer": imaginer, **q})
-        acc = everywhere.setdefault((name, kind), ([], [], []))
-        acc[0].extend(parts), acc[1].extend(labels[(kind, imaginer)]), acc[2].extend(states[(kind, imaginer)])
+        pooled_costs, pooled_labels, pooled_states = everywhere.setdefault((name, kind), ([], [], []))
+        pooled_costs.extend(parts)
+        pooled_labels.extend(labels[(kind, imaginer)])
+        pooled_states.extend(states[(kind, imaginer)])
     # each judge and kind over every imagining model, resampling whole states (a state's models together)
     pooled = [{"judge": name, "kind": kind, "imaginer": "all",
                **rank_quality(np.stack(c), np.stack(t), np.array(ids), seed=seed)}
@@ -126,7 +128,6 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     aucs = [{"judge": name, "imaginer": imaginer,
              "auc": auc(np.concatenate([p for p, _ in v]), np.concatenate([t for _, t in v]))}
             for (name, imaginer), v in sorted(contact.items())]
-    n_states = sum(load_state_file(f)["rgb"].shape[0] for f in files) if files else 0
-    return {"rows": rows, "pooled": pooled, "contact_auc": aucs, "files": len(files), "states": n_states}
+    return {"rows": rows, "pooled": pooled, "contact_auc": aucs, "files": len(files), "states": state_id}
 
 
