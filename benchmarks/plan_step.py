@@ -31,6 +31,11 @@ plan step of the first CEM setting into stages (encode the current frame, its ge
 network, decode, the scorer) and the network into its blocks, each with its FLOPs, the bytes its
 operations read and write, and the time those would take at the matrix product's rate and at the
 copy bandwidth: what bounds each block on these cores.
+With ``--width C0,C1,C2`` (repeatable; ``C0,C1,C2/coarsest`` keeps the coarsest level's attention) adds a row for
+the shipped model's architecture at those level widths with no attention at any down or up level (the mid block keeps its own, as in every preset), with
+random weights written to a temporary checkpoint and loaded the way ``plan`` loads one: a plan step's
+cost does not depend on the weights' values, so these rows say how narrow a student would have to be
+before it is trained (``benchmarks/results/plan-step-width-frontier.txt``).
 With ``--runtimes`` every checkpoint is also exported (``navwm export --format torchscript`` and
 ``onnx``, into a temporary directory) and planned with through each graph, right after its eager row.
 """
@@ -80,6 +85,41 @@ def build(spec: str, env: Any, mean: bool) -> tuple[str, Any, Any]:
             raise SystemExit(f"{spec}: @{runtime} names a runtime of a learned world model; {rest} is not one")
         model.world_model = wm.with_runtime(runtime)
     return name, model, load_proposer(rest, model)
+
+
+def untrained_width(text: str, out: str) -> str:
+    """``NAME=PATH`` of a random-weight copy of the shipped model at the widths of ``C0,C1,...[/coarsest]``."""
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import save_file
+
+    from navwm_cli.checkpoint import shipped
+    from navwm_cli.world.model import build_model
+
+    widths, _, attention = text.partition("/")
+    try:
+        channels = [int(c) for c in widths.split(",")]
+    except ValueError:
+        raise SystemExit(f"--width {text!r}: expected level widths such as 12,24,48 (optionally /coarsest)") from None
+    if attention not in ("", "coarsest"):
+        raise SystemExit(f"--width {text!r}: the only attention suffix is /coarsest, got /{attention}")
+    src = shipped()
+    config = json.loads((src / "config.json").read_text())
+    groups = next(g for g in (8, 4, 2, 1) if all(c % g == 0 for c in channels))
+    heads = int(config["model"]["heads"])
+    if channels[-1] % heads:
+        raise SystemExit(f"--width {text!r}: the coarsest width must be a multiple of the {heads} attention heads")
+    levels = [False] * len(channels)
+    levels[-1] = attention == "coarsest"
+    config["model"].update(channels=channels, attention_levels=levels, norm_groups=groups)
+    net = build_model(config["model"])
+    name = f"width {widths}" + (" + attention" if attention else "")
+    path = Path(out) / name.replace(" ", "-").replace(",", "-")
+    path.mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps(config))
+    save_file({k: v.detach().half().contiguous() for k, v in net.state_dict().items()}, path / "model.safetensors")
+    return f"{name} ({sum(p.numel() for p in net.parameters()):,} parameters)={path}"
 
 
 def matmul_gflops(size: int = 1024, repeats: int = 20) -> float:
@@ -336,6 +376,8 @@ def main() -> None:
     ap.add_argument("--search-study", type=int, default=0, metavar="STEPS",
                     help="drive STEPS warm-started plan steps with the first model and the last CEM setting and say "
                          "after which iteration each step's plan was found")
+    ap.add_argument("--width", action="append", default=[], metavar="C0,C1,C2[/coarsest]",
+                    help="add the shipped architecture at these level widths, random weights, timing only")
     args = ap.parse_args()
     settings = [parse_search(text) for text in args.cem] if args.cem else [(args.samples, args.iterations, None)]
     scorer_specs = args.scorer or [str(WEIGHT_FREE_IMAGE_SCORER)]
@@ -352,6 +394,10 @@ def main() -> None:
                 for fmt, label in (("torchscript", "torchscript"), ("onnx", "onnxruntime")):
                     out = export_graph((path or name).partition("@")[0], f"{tmp}/{name}-{fmt}", fmt)["out"]
                     specs.append(f"{name} ({label})={out}")
+
+    if args.width:
+        tmp_widths = tempfile.mkdtemp(prefix="navwm-plan-step-widths-")
+        specs += [untrained_width(text, tmp_widths) for text in args.width]
 
     env = make_env(args.scene)  # the robot's frames (RobotConfig.image_size)
     rng = np.random.default_rng(0)
