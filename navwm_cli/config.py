@@ -77,6 +77,8 @@ class ObjectiveSection:
     parameterization: Literal["velocity", "data"] = "data"  # what the network outputs
     loss_space: Literal["velocity", "data"] = "data"  # where the squared error is taken (the paper's code: velocity)
     clip: float = 4.0  # clip of bootstrap targets
+    distill_from: str | None = None  # a trained world model (checkpoint, run, shipped[:NAME]) whose posterior mean the model also learns
+    distill_weight: float = 1.0  # weight of that term: the squared error to the teacher's one-step posterior mean
 
 
 @dataclass
@@ -438,6 +440,9 @@ def check_config(config: Config) -> None:
         _require(bool(spec.strip()), f"planning.{kind}_scorer", spec, "a scorer spec, e.g. point")
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
+    _require(o.distill_weight >= 0.0, "objective.distill_weight", o.distill_weight, "0 or more")
+    _require(o.distill_from is None or o.parameterization == "data", "objective.distill_from", o.distill_from,
+             "unset, or set with objective.parameterization=data (the posterior mean it distils is a data prediction)")
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

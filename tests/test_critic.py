@@ -136,7 +136,13 @@ def test_critic_evaluate_ranks_every_judge_beside_the_controls(critic_data, tmp_
     result = json.loads(r.stdout)
     judges = {(row["judge"], row["kind"]) for row in result["pooled"]}
     assert {("mine", "image"), ("mine", "text"), ("mine", "point"), ("recipe", "image"), ("distance-head", "image"),
-            ("straight", "point"), ("random", "image")} <= judges
+            ("straight", "point"), ("random", "image"), ("true-position", "image")} <= judges
+    pooled = {(row["judge"], row["kind"], row["imaginer"]): row for row in result["pooled"]}
+    # knowing where the goal is orders candidates by the way there far better than chance
+    assert pooled[("true-position", "image", "all")]["spearman"] > 0.5
+    split = [row for row in result["pooled"] if row["imaginer"].startswith("all, goal")]
+    assert split and all(row["kind"] == "image" for row in split)
+    assert sum(row["groups"] for row in split if row["judge"] == "random") == pooled[("random", "image", "all")]["groups"]
     for row in result["rows"]:
         assert -1 <= row["spearman"] <= 1 or math.isnan(row["spearman"])
         assert row["regret"] >= 0 and 0 <= row["top1"] <= 1
@@ -215,3 +221,16 @@ def test_the_located_judge_plans_towards_where_the_critic_locates_the_goal(tiny_
     np.testing.assert_allclose(scorer.score(imagination, state), point.score(imagination, point.encode_goal(where)))
     text = resolve_scorer(f"critic:judge=located,checkpoint={scorer.options.checkpoint}", "text")
     assert text.critic.locate(imagination.current, None, text.encode_goal("the red sofa")).shape == (2,)
+
+
+def test_a_goal_is_in_view_where_it_projects_into_the_frame_and_no_wall_stands_before_it():
+    from navwm_cli.evaluation.critic import goal_in_view
+
+    open_room = np.full((32, 32), 6.0)  # a wall 6 m ahead across the whole frame
+    assert goal_in_view(open_room, np.array([3.0, 0.5]), 90.0)
+    assert not goal_in_view(open_room, np.array([-1.0, 0.0]), 90.0)  # behind the robot
+    assert not goal_in_view(open_room, np.array([1.0, 2.0]), 90.0)  # outside the 90 degree field of view
+    walled = open_room.copy()
+    walled[:, 12:20] = 1.5  # a wall 1.5 m ahead in the middle columns
+    assert not goal_in_view(walled, np.array([3.0, 0.0]), 90.0)
+    assert goal_in_view(walled, np.array([1.3, 0.0]), 90.0)  # in front of that wall

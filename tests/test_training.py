@@ -455,3 +455,34 @@ def test_finetune_keeps_what_the_same_weights_can_learn_anew(sim_dataset, tmp_pa
     assert weights
     plain, _ = finetune_setup(pre, None, None, [])
     assert plain.model.prior_fill == "current" and not plain.model.prior_composite
+
+
+def test_a_student_learns_the_teachers_posterior_mean(sim_dataset, tmp_path):
+    """objective.distill_from: the loss gains the squared error to the teacher's one-step mean; a student
+    that is its teacher has none of it, and a teacher reading other inputs is refused by name."""
+    from .helpers import train_tiny
+
+    teacher = train_tiny(sim_dataset, tmp_path / "teacher", "model.geometric_prior=true")
+    cfg = load_config(None, [*TINY, "model.geometric_prior=true", f"objective.distill_from={teacher}",
+                             "objective.distill_weight=2.0", "train.steps=2"])
+    task = WorldModelTask(cfg, [sim_dataset])
+    assert not any(p.requires_grad for p in task.teacher.parameters())
+    batch = task.batch(0, 0, 1)
+    _, logs = task.loss(task.teacher, None, batch, torch.Generator().manual_seed(0))
+    assert logs["distill"] == 0.0  # the teacher against itself
+    student = task.build_model()
+    loss, logs = task.loss(student, None, batch, torch.Generator().manual_seed(0))
+    assert logs["distill"] > 0.0
+    plain = WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true"]), [sim_dataset])
+    base, plain_logs = plain.loss(student, None, batch, torch.Generator().manual_seed(0))
+    assert "distill" not in plain_logs
+    assert float(loss.detach()) == pytest.approx(float(base) + 2.0 * logs["distill"], rel=1e-5)
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in student.parameters())
+    run = train(task, tmp_path / "student", cfg.train)
+    rows = [json.loads(x) for x in (tmp_path / "student" / "metrics.jsonl").read_text().splitlines()]
+    assert run["resumed_from"] == 0 and all("distill" in r for r in rows if "loss" in r)
+    with pytest.raises(ConfigError, match="objective.distill_from=.*model.geometric_prior"):
+        WorldModelTask(load_config(None, [*TINY, f"objective.distill_from={teacher}"]), [sim_dataset])
+    with pytest.raises(ConfigError, match="objective.distill_from"):
+        load_config(None, [*TINY, f"objective.distill_from={teacher}", "objective.parameterization=velocity"])

@@ -118,7 +118,9 @@ def evaluate(
         task = bar.add_task("judging", total=None)
         result = evaluate_judges(list(data), recipe_judges(specs), RobotSection(),
                                  progress=lambda done, total: bar.update(task, completed=done, total=total))
-    result["data"] = [str(d) for d in data]
+    from navwm_cli.checkpoint import dataset_label
+
+    result["data"] = [dataset_label(d) for d in data]  # no absolute path of this machine in a file that may ship
     result["critics"] = specs
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -17,8 +17,12 @@ candidates entirely would score well), so every figure is within a group. The ju
 critic: the weight-free recipes the planner uses today (on the final frame, the only frame stored),
 the goal network's ``distance`` head, and two controls that read no imagination: ``straight`` (the
 straight line from the commanded end to the goal: point goals, the only kind whose position the
-planner knows) and ``random``. Contacts: the AUC of the critic's contact probability against
-whether the rollout touched an obstacle.
+planner knows) and ``random``; for image goals also ``true-position``, the straight line from the
+commanded end to where the goal view really is, which no judge of one frame knows: how far locating
+the goal alone would take a judge. Image goals are also split by whether the goal's place is in view
+from the start state (:func:`goal_in_view`): a judge reading one frame can see where the goal is only
+then. Contacts: the AUC of the critic's contact probability against whether the rollout touched an
+obstacle.
 """
 
 from __future__ import annotations
@@ -30,6 +34,25 @@ import numpy as np
 
 from navwm_cli.metrics.critic import auc, rank_quality
 from navwm_cli.models.critic import KINDS
+
+IN_VIEW_SLACK = 0.3  # metres: the depth in the goal's column may stop this much short of the goal
+
+
+def goal_in_view(depth: np.ndarray, xy: np.ndarray, fov_deg: float, slack: float = IN_VIEW_SLACK) -> bool:
+    """Whether the place ``xy`` (robot frame, x forward, y left, metres) is in view in a depth frame (H, W) of
+    metric z-depth: it projects inside the horizontal field of view, and the median depth of its image
+    column over the middle half of the rows reaches it (within ``slack``), so no wall stands in between."""
+    x, y = float(xy[0]), float(xy[1])
+    if x <= 0.1:
+        return False
+    H, W = depth.shape
+    f = (W / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
+    col = (W - 1) / 2.0 - f * y / x
+    if not 0.0 <= col <= W - 1:
+        return False
+    column = np.asarray(depth[H // 4: H - H // 4, int(round(col))], dtype=np.float64)
+    return bool(np.median(column) >= x - slack)
+
 
 # ------------------------------------------------------------------------------------- judges
 
@@ -61,7 +84,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     ``random``, and each critic's contact AUC (module docstring)."""
     from pathlib import Path
 
-    from navwm_cli.data.critic import critic_files, load_state_file
+    from navwm_cli.data.critic import critic_files, load_state_file, world_to_frame
     from navwm_cli.planning.command import resolve_scorer
     from navwm_cli.scoring.base import Imagination, observe_scorer, reset_scorer
 
@@ -71,6 +94,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     costs: dict[tuple[str, str, str], list[np.ndarray]] = {}
     labels: dict[tuple[str, str], list[np.ndarray]] = {}
     states: dict[tuple[str, str], list[int]] = {}  # each group's start state, for the intervals
+    in_view: dict[tuple[str, str], list[bool]] = {}  # image groups: whether the goal's place is in view
     state_id = 0
     contact: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     rng = np.random.default_rng(seed)
@@ -99,10 +123,16 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                             observe_scorer(scorer, z["rgb"][s], z["depth"][s].astype(np.float32), np.zeros(3), robot)
                             c = scorer.score(imagination, scorer.encode_goal(_raw_goal(z, s, kind, g)))
                             costs.setdefault((name, kind, imaginer), []).append(np.asarray(c, np.float64))
+                        end = z["waypoints"][s, m][:, -1, :2]
                         if kind == "point":
-                            end = z["waypoints"][s, m][:, -1, :2]
                             costs.setdefault(("straight", kind, imaginer), []).append(
                                 np.linalg.norm(end - z["point_goal"][s, g], axis=1))
+                        if kind == "image":
+                            where = world_to_frame(z["pose"][s], z["image_goal_pose"][s, g][None, :2])[0]
+                            costs.setdefault(("true-position", kind, imaginer), []).append(
+                                np.linalg.norm(end - where, axis=1))
+                            in_view.setdefault((kind, imaginer), []).append(
+                                goal_in_view(z["depth"][s].astype(np.float32), where, robot.fov_deg))
                         costs.setdefault(("random", kind, imaginer), []).append(rng.random(N))
                 for (name, kind), scorer in scorers.items():
                     if kind == "point" and hasattr(scorer, "critic"):
@@ -117,14 +147,23 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     for (name, kind, imaginer), parts in sorted(costs.items()):
         q = rank_quality(np.stack(parts), np.stack(labels[(kind, imaginer)]), np.array(states[(kind, imaginer)]), seed=seed)
         rows.append({"judge": name, "kind": kind, "imaginer": imaginer, **q})
-        pooled_costs, pooled_labels, pooled_states = everywhere.setdefault((name, kind), ([], [], []))
+        pooled_costs, pooled_labels, pooled_states, pooled_view = everywhere.setdefault((name, kind), ([], [], [], []))
         pooled_costs.extend(parts)
         pooled_labels.extend(labels[(kind, imaginer)])
         pooled_states.extend(states[(kind, imaginer)])
-    # each judge and kind over every imagining model, resampling whole states (a state's models together)
-    pooled = [{"judge": name, "kind": kind, "imaginer": "all",
-               **rank_quality(np.stack(c), np.stack(t), np.array(ids), seed=seed)}
-              for (name, kind), (c, t, ids) in sorted(everywhere.items())]
+        pooled_view.extend(in_view.get((kind, imaginer), []))
+    # each judge and kind over every imagining model, resampling whole states (a state's models together);
+    # image goals also split by whether the goal's place is in view from the start
+    pooled = []
+    for (name, kind), (c, t, ids, view) in sorted(everywhere.items()):
+        c, t, ids = np.stack(c), np.stack(t), np.array(ids)
+        pooled.append({"judge": name, "kind": kind, "imaginer": "all", **rank_quality(c, t, ids, seed=seed)})
+        if view:
+            v = np.array(view)
+            for label, mask in (("all, goal in view", v), ("all, goal out of view", ~v)):
+                if mask.any():
+                    pooled.append({"judge": name, "kind": kind, "imaginer": label,
+                                   **rank_quality(c[mask], t[mask], ids[mask], seed=seed)})
     aucs = [{"judge": name, "imaginer": imaginer,
              "auc": auc(np.concatenate([p for p, _ in v]), np.concatenate([t for _, t in v]))}
             for (name, imaginer), v in sorted(contact.items())]

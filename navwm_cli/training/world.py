@@ -16,6 +16,11 @@ Every ``train.probe_every`` steps :meth:`WorldModelTask.probe` measures the EMA 
 batch of held-out windows with their own actions and with actions permuted across windows: the
 *action gain* (PSNR with true minus with permuted actions) goes into ``metrics.jsonl``, so a run
 that learns to ignore its actions shows it within minutes.
+
+With ``objective.distill_from`` (a trained world model that reads the same inputs, :func:`load_teacher`)
+the loss gains ``objective.distill_weight`` times the squared error between the model's one-step
+posterior mean and the teacher's on the same batch and noise: a narrower student learns the function the
+planner uses from a wider model, beside the data it learns from as usual (``distill`` in ``metrics.jsonl``).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
@@ -145,6 +151,7 @@ class WorldModelTask:
                 self.caches[root] = LatentCache.build_or_load(root, self.codec, cfg.robot.image_size, progress=progress,
                                                              cache_dir=cfg.train.cache_dir)
         self._probe: dict[str, Any] | None = None
+        self.teacher = load_teacher(cfg, self.device) if cfg.objective.distill_from else None
 
     def build_model(self) -> torch.nn.Module:
         return build_model(dict(self.model_cfg))
@@ -248,7 +255,22 @@ class WorldModelTask:
             x1 = x1 * prior.holes()
             model, teacher = _masked(model), None if teacher is None else _masked(teacher)
         loss, logs = self.objective.loss(model, x1, cond, teacher=teacher, generator=generator)
+        if self.teacher is not None:  # the teacher's one-step posterior mean, what the planner imagines with
+            x0 = torch.randn(x1.shape, generator=generator, device=generator.device).to(x1.device)
+            target_net = _masked(self.teacher) if self.cfg.model.prior_composite and prior is not None else self.teacher
+            with torch.no_grad():
+                target = self._mean(target_net, x0, cond)
+            distill = F.mse_loss(self._mean(model, x0, cond), target)
+            loss = loss + self.cfg.objective.distill_weight * distill
+            logs = {**logs, "distill": distill.detach()}
         return loss, {k: float(v) for k, v in logs.items()}
+
+    def _mean(self, model: Any, x0: torch.Tensor, cond: dict[str, Any]) -> torch.Tensor:
+        """The one-step posterior mean of a data-parameterised model from noise ``x0``: its output at t = 0
+        with the smallest shortcut step, as the runtime and the probe imagine."""
+        B = x0.shape[0]
+        return model(x0, torch.zeros(B, device=x0.device), torch.full((B,), self.cfg.objective.d_min, device=x0.device),
+                     **cond)
 
     # ------------------------------------------------------------------------------ the probe
 
@@ -294,8 +316,7 @@ class WorldModelTask:
         if prior is not None:
             cond["prior"] = prior.channels()
         if self.cfg.objective.parameterization == "data":
-            x = model(x0, torch.zeros(B, device=context.device), torch.full((B,), self.cfg.objective.d_min,
-                                                                           device=context.device), **cond)
+            x = self._mean(model, x0, cond)
         else:
             x = sample(model, shape, cond, steps=1, x0=x0, parameterization="velocity", device=context.device)
         if self.cfg.model.prior_composite and prior is not None:
@@ -395,6 +416,36 @@ def reads_depth(navwm: Config, codec: dict[str, Any] | None = None) -> bool:
         options = dict(codec)
         return bool(make_codec(options.pop("codec"), **options).with_depth)
     return bool(build_codec(navwm.model).with_depth)
+
+
+#: What a distillation teacher must share with the model it teaches: the inputs it reads and what it outputs.
+TEACHER_MATCH = ("robot.image_size", "robot.fov_deg", "model.codec", "model.codec_options", "model.predict_delta",
+                 "model.geometric_prior", "model.prior_depth", "model.prior_fill", "data.context", "data.horizon",
+                 "objective.parameterization", "objective.d_min")
+
+
+def load_teacher(cfg: Config, device: torch.device) -> torch.nn.Module:
+    """The frozen EMA network of ``objective.distill_from``, refused where it reads other inputs or outputs
+    something else than the model being trained (:data:`TEACHER_MATCH`)."""
+    from navwm_cli.checkpoint import load_weights_into
+    from navwm_cli.config import load_config_dict
+
+    spec = str(cfg.objective.distill_from)
+    ck = load_checkpoint(spec)
+    if "navwm" not in ck.config or "model" not in ck.config:
+        raise CheckpointError(f"objective.distill_from={spec}: {ck.path} is not a world-model checkpoint")
+    if ck.config.get("graph"):
+        raise CheckpointError(f"objective.distill_from={spec}: {ck.path} is an exported graph; give its weights")
+    theirs = load_config_dict(ck.config["navwm"])
+    for key in TEACHER_MATCH:
+        sect, name = key.split(".")
+        mine, other = getattr(getattr(cfg, sect), name), getattr(getattr(theirs, sect), name)
+        if mine != other:
+            raise ConfigError(f"objective.distill_from={spec}: the teacher has {key}={other!r}, this run {mine!r}; "
+                              "a teacher must read the same inputs and predict the same thing")
+    teacher = build_model(ck.config["model"])
+    load_weights_into(teacher, ck.weights(ema=True), ck.path)
+    return teacher.to(device).eval().requires_grad_(False)
 
 
 def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: str | Path | None,
