@@ -28,7 +28,8 @@ def _strings(value):
 
 def test_every_asset_is_checked():
     assert NAMES == ["critic-apartments", "gnm-tiny-apartments", "textimage-tiny-apartments", "unet3d-cpu-apartments",
-                     "unet3d-cpu-composite-apartments", "unet3d-cpu-fast-apartments", "unet3d-cpu-rgb-apartments"]
+                     "unet3d-cpu-composite-apartments", "unet3d-cpu-distilled-apartments", "unet3d-cpu-fast-apartments",
+                     "unet3d-cpu-rgb-apartments"]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -57,7 +58,8 @@ def test_the_shipped_models_load():
     from navwm_cli.world.policy import GoalNetwork
 
     for name, parameters in (("unet3d-cpu-apartments", 1_410_640), ("unet3d-cpu-composite-apartments", 1_410_640),
-                             ("unet3d-cpu-fast-apartments", 261_152), ("unet3d-cpu-rgb-apartments", 1_407_552)):
+                             ("unet3d-cpu-fast-apartments", 261_152), ("unet3d-cpu-distilled-apartments", 261_152),
+                             ("unet3d-cpu-rgb-apartments", 1_407_552)):
         wm = WorldModel.from_checkpoint(f"shipped:{name}")
         assert sum(p.numel() for p in wm.model.parameters()) == parameters, name
         assert wm.composite == (name == "unet3d-cpu-composite-apartments"), name

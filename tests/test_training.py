@@ -476,12 +476,17 @@ def test_a_student_learns_the_teachers_posterior_mean(sim_dataset, tmp_path):
     plain = WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true"]), [sim_dataset])
     base, plain_logs = plain.loss(student, None, batch, torch.Generator().manual_seed(0))
     assert "distill" not in plain_logs
-    assert float(loss.detach()) == pytest.approx(float(base) + 2.0 * logs["distill"], rel=1e-5)
+    assert float(loss.detach()) == pytest.approx(float(base.detach()) + 2.0 * logs["distill"], rel=1e-5)
     loss.backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in student.parameters())
     run = train(task, tmp_path / "student", cfg.train)
     rows = [json.loads(x) for x in (tmp_path / "student" / "metrics.jsonl").read_text().splitlines()]
     assert run["resumed_from"] == 0 and all("distill" in r for r in rows if "loss" in r)
+    notes: list[str] = []  # a fine-tune of the student learns from its data unless asked to distil again
+    assert finetune_setup(tmp_path / "student", None, None, [], notes=notes)[0].objective.distill_from is None
+    assert "distilled from" in notes[0]
+    again, _ = finetune_setup(tmp_path / "student", None, None, [f"objective.distill_from={teacher}"])
+    assert again.objective.distill_from == str(teacher)
     with pytest.raises(ConfigError, match="objective.distill_from=.*model.geometric_prior"):
         WorldModelTask(load_config(None, [*TINY, f"objective.distill_from={teacher}"]), [sim_dataset])
     with pytest.raises(ConfigError, match="objective.distill_from"):

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from navwm_cli.checkpoint import dataset_label
 from navwm_cli.config import DataSection
 from navwm_cli.data.windows import WindowDataset
 from navwm_cli.errors import ConfigError, DataError, NavwmError
@@ -479,7 +480,8 @@ def benchmark(methods: list[Method], ds: WindowDataset, idx: list[int], metrics:
     info = {k: {"higher_is_better": HIGHER_IS_BETTER[k], "skipped": skipped.get(k)}
             for k in METRICS if k in metrics or k in skipped}
     size = ds.image_size if ds.image_size is not None else image_size_value(*frames.shape[-3:-1])
-    report = GenerationReport(roots, len(idx), L, normalize_image_size(size), info, results)
+    # datasets as given below the working directory, else by name: no absolute path of this machine in a report
+    report = GenerationReport([dataset_label(r) for r in roots], len(idx), L, normalize_image_size(size), info, results)
     return report, keep
 
 
@@ -611,6 +613,6 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
 
     grid = out / "grid.png"
     Image.fromarray(comparison_grid(keep)).save(grid)
-    report.grid = str(grid)
+    report.grid = dataset_label(grid)
     (out / "generation.json").write_text(json.dumps(report.to_dict(), indent=1) + "\n")
     return report

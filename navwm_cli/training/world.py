@@ -498,6 +498,10 @@ def finetune_setup(checkpoint: str | Path, model_name: str | None, config_path: 
         if new != old:
             raise CheckpointError(f"{key}={new!r} does not match the checkpoint {ck.path} ({old!r}); "
                                   "the architecture must stay the same to fine-tune")
+    if base.objective.distill_from and "objective.distill_from" not in given_keys(config_path, overrides):
+        notes.append(f"{ck.path.name} was distilled from {base.objective.distill_from}; this fine-tune learns from the "
+                     "data alone (--set objective.distill_from=SPEC distils again)")
+        merged.objective.distill_from = None
     if inherited and "data.splits_dir" not in given_keys(config_path, overrides) and roots:
         if all(_has_splits(r, inherited) for r in roots):
             merged.data.splits_dir = inherited
