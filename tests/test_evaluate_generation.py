@@ -47,6 +47,8 @@ def test_command_end_to_end(tiny_run, tiny_dataset, tmp_path, monkeypatch):
     r = navwm(*args, "--json")
     rep = json.loads(r.stdout)
     assert rep == json.loads((out / "generation.json").read_text())
+    # the datasets were given as absolute paths outside the working directory: the report names them only
+    assert rep["datasets"] == [tiny_dataset.name] and rep["grid"] == "grid.png" and (out / "grid.png").is_file()
     assert list(rep["metrics"]) == ["psnr", "ssim", "lpips", "fid"]  # table order, whatever the option's order
     fid = rep["metrics"]["fid"]["skipped"]
     assert str(torch_home / "hub" / "checkpoints" / INCEPTION_FILE) in fid and "--inception" in fid

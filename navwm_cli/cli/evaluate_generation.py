@@ -68,6 +68,7 @@ def generation(
         print_json(result)
         return
     render_report(result)
+    err.print(f"grid: {escape(str(Path(out_dir) / result['grid']))}")
 
 
 def _fmt(value: float | None, metric: str) -> str:
@@ -127,4 +128,3 @@ def render_report(r: dict[str, Any]) -> None:
             out.print(f"[yellow]{k} skipped:[/yellow] {escape(v['skipped'])}")
     for name, why in (r.get("skipped_methods") or {}).items():
         out.print(f"[yellow]{escape(name)} skipped:[/yellow] {escape(why)}")
-    err.print(f"grid: {escape(str(r['grid']))}")

@@ -613,6 +613,6 @@ def evaluate_generation(checkpoints: list[str | Path], data: list[str | Path], o
 
     grid = out / "grid.png"
     Image.fromarray(comparison_grid(keep)).save(grid)
-    report.grid = dataset_label(grid)
+    report.grid = grid.name  # beside generation.json
     (out / "generation.json").write_text(json.dumps(report.to_dict(), indent=1) + "\n")
     return report
