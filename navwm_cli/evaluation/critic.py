@@ -84,7 +84,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     ``random``, and each critic's contact AUC (module docstring)."""
     from pathlib import Path
 
-    from navwm_cli.data.critic import critic_files, load_state_file, world_to_frame
+    from navwm_cli.data.critic import critic_files, load_state_file, world_to_frame_batch
     from navwm_cli.planning.command import resolve_scorer
     from navwm_cli.scoring.base import Imagination, observe_scorer, reset_scorer
 
@@ -102,9 +102,12 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
         z = load_state_file(path)
         imaginers = [str(v) for v in z["imaginers"]]
         S, N = z["frames"].shape[0], z["frames"].shape[2]
+        places = world_to_frame_batch(z["pose"].astype(np.float64), z["image_goal_pose"][..., :2])  # (S, G, 2)
         for s in range(S):
             state_id += 1
             touched = z["collided"][s].any(-1)  # (N,)
+            depth_now = z["depth"][s].astype(np.float32)
+            seen = [goal_in_view(depth_now, where, robot.fov_deg) for where in places[s]]  # per image goal
             for m, imaginer in enumerate(imaginers):
                 depth = z["frame_depth"][s, m].astype(np.float32)
                 imagination = Imagination(rgb=z["frames"][s, m][:, None], waypoints=z["waypoints"][s, m].astype(np.float64),
@@ -120,7 +123,7 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                             if k != kind:
                                 continue
                             reset_scorer(scorer)
-                            observe_scorer(scorer, z["rgb"][s], z["depth"][s].astype(np.float32), np.zeros(3), robot)
+                            observe_scorer(scorer, z["rgb"][s], depth_now, np.zeros(3), robot)
                             c = scorer.score(imagination, scorer.encode_goal(_raw_goal(z, s, kind, g)))
                             costs.setdefault((name, kind, imaginer), []).append(np.asarray(c, np.float64))
                         end = z["waypoints"][s, m][:, -1, :2]
@@ -128,16 +131,14 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
                             costs.setdefault(("straight", kind, imaginer), []).append(
                                 np.linalg.norm(end - z["point_goal"][s, g], axis=1))
                         if kind == "image":
-                            where = world_to_frame(z["pose"][s], z["image_goal_pose"][s, g][None, :2])[0]
                             costs.setdefault(("true-position", kind, imaginer), []).append(
-                                np.linalg.norm(end - where, axis=1))
-                            in_view.setdefault((kind, imaginer), []).append(
-                                goal_in_view(z["depth"][s].astype(np.float32), where, robot.fov_deg))
+                                np.linalg.norm(end - places[s, g], axis=1))
+                            in_view.setdefault((kind, imaginer), []).append(seen[g])
                         costs.setdefault(("random", kind, imaginer), []).append(rng.random(N))
                 for (name, kind), scorer in scorers.items():
                     if kind == "point" and hasattr(scorer, "critic"):
-                        observe_scorer(scorer, z["rgb"][s], z["depth"][s].astype(np.float32), np.zeros(3), robot)
-                        _, p = scorer.critic.judge(z["rgb"][s], z["depth"][s].astype(np.float32), z["frames"][s, m],
+                        observe_scorer(scorer, z["rgb"][s], depth_now, np.zeros(3), robot)
+                        _, p = scorer.critic.judge(z["rgb"][s], depth_now, z["frames"][s, m],
                                                    None if (depth < 0).all() else depth, z["waypoints"][s, m],
                                                    scorer.encode_goal(_raw_goal(z, s, "point", 0)), np.zeros(3))
                         contact.setdefault((name, imaginer), []).append((p, touched))
@@ -168,5 +169,3 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
              "auc": auc(np.concatenate([p for p, _ in v]), np.concatenate([t for _, t in v]))}
             for (name, imaginer), v in sorted(contact.items())]
     return {"rows": rows, "pooled": pooled, "contact_auc": aucs, "files": len(files), "states": state_id}
-
-
