@@ -79,6 +79,7 @@ class ObjectiveSection:
     clip: float = 4.0  # clip of bootstrap targets
     distill_from: str | None = None  # a trained world model (checkpoint, run, shipped[:NAME]) whose posterior mean the model also learns
     distill_weight: float = 1.0  # weight of that term: the squared error to the teacher's one-step posterior mean
+    distill_noise: Literal["shared", "independent"] = "shared"  # the teacher's starting noise: the student's, or its own draw
 
 
 @dataclass

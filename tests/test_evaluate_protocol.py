@@ -74,6 +74,12 @@ def test_protocol_settings_and_slices():
                                     scenes=["apartment-5"])
     assert episode_list(small) == episode_list(full)[:2]
     assert all(e.tier == "hard" and 4 <= e.geodesic_distance <= 8 for e in episode_list(full))
+    # validation may draw more of the same lists for a choice (its first episodes are the protocol's); test may not
+    more = APARTMENTS_V1.evaluation("validation", [parse_method("baseline")], tasks=["point"], tiers=["hard"],
+                                    scenes=["apartment-5"], episodes=5)
+    assert len(episode_list(more)) == 5 and episode_list(more)[:3] == episode_list(full)
+    with pytest.raises(ConfigError, match="--episodes 6: apartments-v1 has 5 per scene, task and tier on test"):
+        APARTMENTS_V1.evaluation("test", [parse_method("baseline")], episodes=6)
 
 
 def test_one_command_runs_a_protocol_slice_sharded(tmp_path):

@@ -489,5 +489,13 @@ def test_a_student_learns_the_teachers_posterior_mean(sim_dataset, tmp_path):
     assert again.objective.distill_from == str(teacher)
     with pytest.raises(ConfigError, match="objective.distill_from=.*model.geometric_prior"):
         WorldModelTask(load_config(None, [*TINY, f"objective.distill_from={teacher}"]), [sim_dataset])
+    # distill_noise=independent: the teacher draws its own noise, so even the teacher against itself
+    # misses by how much its answer depends on the noise, and the student learns the noise-averaged answer
+    own = WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true", f"objective.distill_from={teacher}",
+                                            "objective.distill_noise=independent"]), [sim_dataset])
+    _, own_logs = own.loss(own.teacher, None, batch, torch.Generator().manual_seed(0))
+    assert own_logs["distill"] > 0.0
+    with pytest.raises(ConfigError, match="objective.distill_noise"):
+        load_config(None, [*TINY, "objective.distill_noise=fresh"])
     with pytest.raises(ConfigError, match="objective.distill_from"):
         load_config(None, [*TINY, f"objective.distill_from={teacher}", "objective.parameterization=velocity"])

@@ -54,7 +54,7 @@ def navigation(
     wm_steps: Annotated[int, typer.Option("--wm-steps", help="Shortcut sampling steps of world-model methods.")] = 1,
     wm_mean: WmMeanOpt = None,
     gifs: Annotated[int, typer.Option("--gifs", help="Episodes per method and task recorded as GIFs.")] = 2,
-    protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it.", show_default=False)] = None,
+    protocol: Annotated[Optional[str], typer.Option("--protocol", help="Run a named benchmark protocol (apartments-v1): its scenes, tasks, tiers, episodes, seed and planner; --task, --tier, --scenes and --episodes then pick a slice of it (on validation --episodes may also go past the protocol's count: more of the same lists).", show_default=False)] = None,
     split: Annotated[str, typer.Option("--split", help="The protocol's split: validation (tune here) or test (report here).")] = "validation",
     tier: Annotated[Optional[list[str]], typer.Option("--tier", help="With --protocol: easy or hard (repeatable; default all).", show_default=False)] = None,
     shard: Annotated[Optional[str], typer.Option("--shard", help="Run only shard i/n of the episodes (default: torchrun's RANK/WORLD_SIZE, else all).", show_default=False)] = None,

@@ -88,7 +88,10 @@ class Protocol:
                    tiers: list[str] | None = None, scenes: list[str] | None = None, episodes: int | None = None,
                    gifs: int = 0) -> NavigationEval:
         """The evaluation of ``methods`` on ``split``, or on a slice of it: some of its tasks, tiers
-        and scenes, and the first ``episodes`` of each list (the lists are prefix-stable)."""
+        and scenes, and the first ``episodes`` of each list (the lists are prefix-stable). On the
+        validation split ``episodes`` may also exceed the protocol's count: the first ones are the
+        protocol's episodes, the rest more of the same draw, for a choice that its few episodes
+        cannot separate. The test split keeps its count (a new protocol version adds test episodes)."""
         all_scenes = self.scenes(split)
         bad = [t for t in tasks or [] if t not in self.tasks]
         if bad:
@@ -98,7 +101,7 @@ class Protocol:
             raise ConfigError(f"--scenes {', '.join(bad)}: not in {self.name}'s {split} split "
                               f"({', '.join(all_scenes)})")
         n = self.episodes[split]
-        if episodes is not None and not 1 <= episodes <= n:
+        if episodes is not None and not (1 <= episodes <= n or (split == "validation" and episodes >= 1)):
             raise ConfigError(f"--episodes {episodes}: {self.name} has {n} per scene, task and tier on {split}")
         return NavigationEval(
             methods=methods, tasks=list(tasks or self.tasks), scenes=list(scenes or all_scenes),

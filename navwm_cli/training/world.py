@@ -19,8 +19,13 @@ that learns to ignore its actions shows it within minutes.
 
 With ``objective.distill_from`` (a trained world model that reads the same inputs, :func:`load_teacher`)
 the loss gains ``objective.distill_weight`` times the squared error between the model's one-step
-posterior mean and the teacher's on the same batch and noise: a narrower student learns the function the
-planner uses from a wider model, beside the data it learns from as usual (``distill`` in ``metrics.jsonl``).
+posterior mean and the teacher's on the same batch: a narrower student learns the function the planner
+uses from a wider model, beside the data it learns from as usual (``distill`` in ``metrics.jsonl``).
+With ``objective.distill_noise=shared`` the teacher starts from the student's noise and the student
+learns the teacher's answer to that noise, the dependence on it included; with ``independent`` the
+teacher draws its own, so the best the student can do is the teacher's answer averaged over noises
+(the network does not ignore its noise at t = 0, and that average ranks candidates the same way every
+plan step).
 """
 
 from __future__ import annotations
@@ -257,9 +262,11 @@ class WorldModelTask:
         loss, logs = self.objective.loss(model, x1, cond, teacher=teacher, generator=generator)
         if self.teacher is not None:  # the teacher's one-step posterior mean, what the planner imagines with
             x0 = torch.randn(x1.shape, generator=generator, device=generator.device).to(x1.device)
+            xt = x0 if self.cfg.objective.distill_noise == "shared" else \
+                torch.randn(x1.shape, generator=generator, device=generator.device).to(x1.device)
             target_net = _masked(self.teacher) if self.cfg.model.prior_composite and prior is not None else self.teacher
             with torch.no_grad():
-                target = self._mean(target_net, x0, cond)
+                target = self._mean(target_net, xt, cond)
             distill = F.mse_loss(self._mean(model, x0, cond), target)
             loss = loss + self.cfg.objective.distill_weight * distill
             logs = {**logs, "distill": distill.detach()}
