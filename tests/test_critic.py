@@ -148,6 +148,13 @@ def test_critic_evaluate_ranks_every_judge_beside_the_controls(critic_data, tmp_
         assert row["regret"] >= 0 and 0 <= row["top1"] <= 1
         assert row["regret_lo"] <= row["regret"] <= row["regret_hi"]
     assert {r["imaginer"] for r in result["contact_auc"]} == {"warp", "oracle"}
+    # on the warp each judge also says how far it orders the candidates as it does on the true frames;
+    # the straight line reads only the path, commanded on the warp, driven on the true frames: the two
+    # differ only where a candidate meets a wall, so the same groups agree nearly everywhere
+    rows = {(row["judge"], row["kind"], row["imaginer"]): row for row in result["rows"]}
+    assert all("true_agreement" not in row for (_, _, imaginer), row in rows.items() if imaginer == "oracle")
+    assert -1 <= rows[("recipe", "image", "warp")]["true_agreement"] <= 1
+    assert rows[("straight", "point", "warp")]["true_agreement"] > 0.9
 
 
 def test_the_rank_intervals_resample_whole_states():

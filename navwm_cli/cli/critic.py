@@ -130,13 +130,14 @@ def evaluate(
         return
     out.print(f"{result['states']} start states of {len(data)} data directories; every figure within one state and "
               "goal; [95 % interval] resampling whole start states")
-    out.print("| judge | goal | imagined by | spearman | regret (m) | top-1 | groups |")
-    out.print("|---|---|---|---|---|---|---|")
+    out.print("| judge | goal | imagined by | spearman | regret (m) | top-1 | agrees with the true frames | groups |")
+    out.print("|---|---|---|---|---|---|---|---|")
     for r in [*result["pooled"], *result["rows"]]:
+        agree = f"{r['true_agreement']:.3f}" if "true_agreement" in r else "-"
         out.print(f"| {r['judge']} | {r['kind']} | {r['imaginer']} | {r['spearman']:.3f} "
                   f"[{r.get('spearman_lo', float('nan')):.2f}, {r.get('spearman_hi', float('nan')):.2f}] | "
                   f"{r['regret']:.3f} [{r.get('regret_lo', float('nan')):.2f}, {r.get('regret_hi', float('nan')):.2f}] | "
-                  f"{r['top1']:.2f} | {r['groups']} |")
+                  f"{r['top1']:.2f} | {agree} | {r['groups']} |")
     for r in result["contact_auc"]:
         out.print(f"contact AUC of {r['judge']} on {r['imaginer']}: {r['auc']:.3f}")
 

@@ -23,6 +23,11 @@ the goal alone would take a judge. Image goals are also split by whether the goa
 from the start state (:func:`goal_in_view`): a judge reading one frame can see where the goal is only
 then. Contacts: the AUC of the critic's contact probability against whether the rollout touched an
 obstacle.
+
+Where the data holds the true rendered frames (the ``oracle`` imaginer), every judge's row on a
+learned imagination also says how far its costs there order the candidates as its costs on the true
+frames do (``true_agreement``: the within-group rank correlation of the two): what the imagination
+gives the judge of what the true futures would, apart from how good the judge itself is.
 """
 
 from __future__ import annotations
@@ -33,9 +38,11 @@ from typing import Any
 import numpy as np
 
 from navwm_cli.metrics.critic import auc, rank_quality
+from navwm_cli.metrics.distance import rank_correlation
 from navwm_cli.models.critic import KINDS
 
 IN_VIEW_SLACK = 0.3  # metres: the depth in the goal's column may stop this much short of the goal
+TRUE_FRAMES = "oracle"  # the imaginer whose frames are the simulator's own renders
 
 
 def goal_in_view(depth: np.ndarray, xy: np.ndarray, fov_deg: float, slack: float = IN_VIEW_SLACK) -> bool:
@@ -147,6 +154,9 @@ def evaluate_judges(roots: list[Any], judges: dict[str, dict[str, str]], robot: 
     rows, everywhere = [], {}
     for (name, kind, imaginer), parts in sorted(costs.items()):
         q = rank_quality(np.stack(parts), np.stack(labels[(kind, imaginer)]), np.array(states[(kind, imaginer)]), seed=seed)
+        true = costs.get((name, kind, TRUE_FRAMES))
+        if true is not None and imaginer != TRUE_FRAMES:  # the same groups in the same order
+            q["true_agreement"] = float(np.mean([rank_correlation(a, b) for a, b in zip(parts, true, strict=True)]))
         rows.append({"judge": name, "kind": kind, "imaginer": imaginer, **q})
         pooled_costs, pooled_labels, pooled_states, pooled_view = everywhere.setdefault((name, kind), ([], [], [], []))
         pooled_costs.extend(parts)
