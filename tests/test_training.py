@@ -497,5 +497,26 @@ def test_a_student_learns_the_teachers_posterior_mean(sim_dataset, tmp_path):
     assert own_logs["distill"] > 0.0
     with pytest.raises(ConfigError, match="objective.distill_noise"):
         load_config(None, [*TINY, "objective.distill_noise=fresh"])
+    # distill_candidates: the distilled samples are driven by candidates drawn as the planner's search draws
+    # them, at offsets 1..L, their prior rebuilt for the new actions; the data's own loss keeps its actions
+    drive = WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true", f"objective.distill_from={teacher}",
+                                              "objective.distill_candidates=1.0"]), [sim_dataset])
+    cond = {"context": batch["context"], "actions": batch["actions"], "offsets": batch["offsets"],
+            "prior": batch["prior"].channels()}
+    drawn = drive._with_candidates(batch, cond, torch.Generator().manual_seed(0))
+    B, L = batch["actions"].shape[:2]
+    assert not torch.allclose(drawn["actions"], batch["actions"]) and drawn["actions"].shape == batch["actions"].shape
+    assert torch.equal(drawn["offsets"], torch.arange(1, L + 1).expand(B, L).to(drawn["offsets"].dtype))
+    assert not torch.allclose(drawn["prior"], cond["prior"])
+    r = drive.cfg.robot
+    steps = torch.diff(torch.cat([torch.zeros(B, 1, 2), drawn["actions"][..., :2]], 1), dim=1).norm(dim=-1)
+    assert float(steps.max()) <= r.max_v / r.fps + 1e-4  # within the robot's speed, as the planner's candidates
+    assert torch.equal(drive._with_candidates(batch, cond, torch.Generator().manual_seed(0))["actions"], drawn["actions"])
+    _, drive_logs = drive.loss(drive.teacher, None, batch, torch.Generator().manual_seed(0))
+    assert drive_logs["distill"] == 0.0  # the teacher against itself on the drawn actions too
+    with pytest.raises(ConfigError, match="objective.distill_candidates"):
+        load_config(None, [*TINY, "objective.distill_candidates=1.5"])
+    with pytest.raises(ConfigError, match="objective.distill_candidates.*data.normalize"):
+        load_config(None, [*TINY, "objective.distill_candidates=0.5", "data.normalize=true"])
     with pytest.raises(ConfigError, match="objective.distill_from"):
         load_config(None, [*TINY, f"objective.distill_from={teacher}", "objective.parameterization=velocity"])

@@ -25,7 +25,9 @@ With ``objective.distill_noise=shared`` the teacher starts from the student's no
 learns the teacher's answer to that noise, the dependence on it included; with ``independent`` the
 teacher draws its own, so the best the student can do is the teacher's answer averaged over noises
 (the network does not ignore its noise at t = 0, and that average ranks candidates the same way every
-plan step).
+plan step). With ``objective.distill_candidates`` F > 0, a share F of the distilled samples is driven by
+action sequences drawn as the planner's search draws its candidates instead of the data's (their prior
+rebuilt): the data holds only what its drivers did, the planner asks about turns into walls too.
 """
 
 from __future__ import annotations
@@ -265,12 +267,44 @@ class WorldModelTask:
             xt = x0 if self.cfg.objective.distill_noise == "shared" else \
                 torch.randn(x1.shape, generator=generator, device=generator.device).to(x1.device)
             target_net = _masked(self.teacher) if self.cfg.model.prior_composite and prior is not None else self.teacher
+            if self.cfg.objective.distill_candidates > 0 and not self.autoregressive:
+                cond = self._with_candidates(batch, cond, generator)
             with torch.no_grad():
                 target = self._mean(target_net, xt, cond)
             distill = F.mse_loss(self._mean(model, x0, cond), target)
             loss = loss + self.cfg.objective.distill_weight * distill
             logs = {**logs, "distill": distill.detach()}
         return loss, {k: float(v) for k, v in logs.items()}
+
+    def _with_candidates(self, batch: dict[str, Any], cond: dict[str, Any], generator: torch.Generator) -> dict[str, Any]:
+        """``cond`` with ``objective.distill_candidates`` of its samples driven by action sequences drawn as the
+        planner's search draws its candidates (anchors, perturbed anchors, random sequences,
+        :func:`~navwm_cli.planning.critic_data.sample_candidates`), at offsets 1..L, their prior rebuilt: the
+        teacher is asked what the planner will ask, not only what the data's drivers did."""
+        from navwm_cli.planning.actions import VelocityLimits, integrate_unicycle, waypoints_to_actions
+        from navwm_cli.planning.critic_data import sample_candidates
+
+        actions, offsets = batch["actions"], batch["offsets"]
+        B, L = actions.shape[:2]
+        rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+        k = int(round(self.cfg.objective.distill_candidates * B))
+        if k == 0:
+            return cond
+        rows = rng.choice(B, size=k, replace=False)
+        r = self.cfg.robot
+        stride = self.cfg.data.stride if self.cfg.data.sampling == "uniform" else 1
+        commands, _ = sample_candidates(max(2 * k, 32), L, VelocityLimits.of_robot(r.max_v, r.max_w), rng,
+                                        self.cfg.planning.samples)
+        commands = commands[rng.choice(len(commands), size=k, replace=False)]
+        drawn = _to_tensor(waypoints_to_actions(integrate_unicycle(commands, stride / float(r.fps))), actions.device)
+        actions, offsets = actions.clone(), offsets.clone()
+        index = torch.as_tensor(rows, device=actions.device)
+        actions[index] = drawn.to(actions.dtype)
+        offsets[index] = torch.arange(1, L + 1, device=offsets.device, dtype=offsets.dtype)
+        out = {**cond, "actions": actions, "offsets": offsets}
+        if "prior" in cond:
+            out["prior"] = self._prior(batch["current"], actions).channels()
+        return out
 
     def _mean(self, model: Any, x0: torch.Tensor, cond: dict[str, Any]) -> torch.Tensor:
         """The one-step posterior mean of a data-parameterised model from noise ``x0``: its output at t = 0
