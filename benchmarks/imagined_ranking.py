@@ -2,13 +2,14 @@
 
     python benchmarks/imagined_ranking.py --data data/critic-val [--data ...] \
         --model teacher=shipped --model student=shipped:unet3d-cpu-distilled-apartments \
-        [--seeds 1,2] [--states-per-scene 20] [--out FILE.json]
+        [--seeds 1,2] [--states-per-scene 20] [--clearance 0.4] [--out FILE.json]
 
 For every start state of critic data that holds the true rendered frames (``navwm critic collect``
 with the ``oracle`` imaginer), each ``--model`` imagines the state's candidates again, once per seed of
 ``--seeds`` (the posterior mean the planner imagines, one pass, its starting noise drawn from that
-seed), and the image recipe's goal term (``latent-l2:pool=8`` on the last frame) scores them for each
-image goal. Per model and seed, averaged over the (state, goal) groups:
+seed), and the image recipe's goal term (``latent-l2:pool=8`` on the last frame; with ``--clearance W``
+plus W times the ``clearance`` term on the last frame's depth, the recipe as ``navwm critic evaluate``
+applies it) scores them for each image goal. Per model and seed, averaged over the (state, goal) groups:
 
 - ``agreement with the true frames``: the within-group rank correlation of those costs with the same
   term on the true frames (what the imagination gives the term of what the true futures would);
@@ -35,12 +36,18 @@ from navwm_cli.planning.actions import integrate_unicycle, waypoints_to_actions
 from navwm_cli.planning.models import load_world_model
 from navwm_cli.scoring.base import Imagination
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
+from navwm_cli.scoring.terms import nearest_obstacle_penalty
 
 
-def _costs(scorer: LatentL2Scorer, rgb: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """(G, N) the term's cost of N last frames (N, H, W, 3) for each of G goal images."""
+def _costs(scorer: LatentL2Scorer, rgb: np.ndarray, depth: np.ndarray, goals: np.ndarray, clearance: float,
+           robot: RobotSection) -> np.ndarray:
+    """(G, N) the cost of N last frames (N, H, W, 3) with their depth (N, H, W) for each of G goal images."""
     imagination = Imagination(rgb=rgb[:, None], waypoints=np.zeros((len(rgb), 1, 3)), pose=np.zeros(3))
-    return np.stack([scorer.score(imagination, scorer.encode_goal(g)) for g in goals])
+    term = np.stack([scorer.score(imagination, scorer.encode_goal(g)) for g in goals])
+    if clearance:
+        term = term + clearance * nearest_obstacle_penalty(depth[:, None], camera_height=robot.camera_height,
+                                                           fov_deg=robot.fov_deg)[None]
+    return term
 
 
 def main() -> None:
@@ -49,6 +56,7 @@ def main() -> None:
     ap.add_argument("--model", action="append", required=True, help="NAME=SPEC, a world model (repeatable)")
     ap.add_argument("--seeds", default="1,2", help="seeds of the starting noise, comma-separated")
     ap.add_argument("--states-per-scene", type=int, default=None, help="the first N states of each scene")
+    ap.add_argument("--clearance", type=float, default=0.0, help="weight of the clearance term (0: the goal term alone)")
     ap.add_argument("--out", type=Path, default=None, help="write the per-group figures here (JSON)")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -77,10 +85,14 @@ def main() -> None:
                 context = np.broadcast_to(z["rgb"][s][None, None], (N, 1, *z["rgb"][s].shape))
                 depth = np.broadcast_to(z["depth"][s].astype(np.float32)[None, None], (N, 1, *z["depth"][s].shape))
                 goals = z["image_goal"][s]
-                truth = _costs(scorer, z["frames"][s, true_m], goals)  # (G, N)
-                costs = {(name, seed): _costs(scorer, m.imagine(context, actions, seed=seed, context_depth=depth)
-                                              ["rgb"][:, -1], goals)
-                         for name, m in models.items() for seed in seeds}
+                truth = _costs(scorer, z["frames"][s, true_m], z["frame_depth"][s, true_m].astype(np.float32), goals,
+                               args.clearance, robot)  # (G, N)
+                costs = {}
+                for name, m in models.items():
+                    for seed in seeds:
+                        out = m.imagine(context, actions, seed=seed, context_depth=depth)
+                        costs[(name, seed)] = _costs(scorer, out["rgb"][:, -1], np.asarray(out["depth"])[:, -1],
+                                                     goals, args.clearance, robot)
                 depth_now = z["depth"][s].astype(np.float32)
                 for g in range(len(goals)):
                     labels = z["label_image"][s, g].astype(np.float64)
@@ -95,6 +107,7 @@ def main() -> None:
                                           "regret": float(labels[np.argmin(truth[g])] - labels.min())}
                     groups.append(row)
     keys = [k for k in groups[0] if isinstance(groups[0][k], dict)]
+    print("# cost: latent-l2:pool=8 on the last frame" + (f" + {args.clearance:g}*clearance" if args.clearance else ""))
     print(f"# {len(groups)} image-goal groups of {len({(r['scene'], r['state']) for r in groups})} start states; "
           "mean [95 % interval, normal] over groups")
     print("| imagined by | goals | agreement with the true frames | agreement with its first seed | regret (m) | groups |")

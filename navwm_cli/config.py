@@ -81,6 +81,7 @@ class ObjectiveSection:
     distill_weight: float = 1.0  # weight of that term: the squared error to the teacher's one-step posterior mean
     distill_noise: Literal["shared", "independent"] = "shared"  # the teacher's starting noise: the student's, or its own draw
     distill_candidates: float = 0.0  # share of the distilled samples driven by candidates drawn as the planner's search draws them
+    distill_depth_weight: float = 1.0  # weight of the depth channel's squared error in that term (pixel codec with depth)
 
 
 @dataclass
@@ -443,6 +444,7 @@ def check_config(config: Config) -> None:
     o = config.objective
     _require(0.0 <= o.bootstrap_fraction < 1.0, "objective.bootstrap_fraction", o.bootstrap_fraction, "in [0, 1)")
     _require(o.distill_weight >= 0.0, "objective.distill_weight", o.distill_weight, "0 or more")
+    _require(o.distill_depth_weight > 0.0, "objective.distill_depth_weight", o.distill_depth_weight, "above 0")
     _require(0.0 <= o.distill_candidates <= 1.0, "objective.distill_candidates", o.distill_candidates, "in [0, 1]")
     _require(o.distill_candidates == 0.0 or not config.data.normalize, "objective.distill_candidates",
              o.distill_candidates, "0 with data.normalize=true (candidates are drawn in metres)")

@@ -514,6 +514,19 @@ def test_a_student_learns_the_teachers_posterior_mean(sim_dataset, tmp_path):
     assert torch.equal(drive._with_candidates(batch, cond, torch.Generator().manual_seed(0))["actions"], drawn["actions"])
     _, drive_logs = drive.loss(drive.teacher, None, batch, torch.Generator().manual_seed(0))
     assert drive_logs["distill"] == 0.0  # the teacher against itself on the drawn actions too
+    # distill_depth_weight: the channels that change with depth alone weigh that much more in the term
+    deep = WorldModelTask(load_config(None, [*TINY, "model.geometric_prior=true", f"objective.distill_from={teacher}",
+                                             "objective.distill_depth_weight=4.0"]), [sim_dataset])
+    size = deep.cfg.robot.image_size
+    grey = torch.zeros(1, 3, size, size)
+    moved = (deep.codec.encode(grey, torch.full((1, size, size), 1.0)) -
+             deep.codec.encode(grey, torch.full((1, size, size), 3.0)))[0].abs().flatten(1).amax(1) > 0  # (C,)
+    weights = deep._distill_weights
+    assert moved.any() and torch.equal(weights == 4.0, moved) and torch.all(weights[~moved] == 1.0)
+    _, deep_logs = deep.loss(deep.teacher, None, batch, torch.Generator().manual_seed(0))
+    assert deep_logs["distill"] == 0.0
+    with pytest.raises(ConfigError, match="objective.distill_depth_weight"):
+        load_config(None, [*TINY, "objective.distill_depth_weight=0"])
     with pytest.raises(ConfigError, match="objective.distill_candidates"):
         load_config(None, [*TINY, "objective.distill_candidates=1.5"])
     with pytest.raises(ConfigError, match="objective.distill_candidates.*data.normalize"):

@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from navwm_cli.checkpoint import CheckpointError, load_checkpoint
 from navwm_cli.codecs import Codec, LatentCache, PixelCodec, images_from_uint8, images_to_uint8
@@ -159,6 +158,7 @@ class WorldModelTask:
                                                              cache_dir=cfg.train.cache_dir)
         self._probe: dict[str, Any] | None = None
         self.teacher = load_teacher(cfg, self.device) if cfg.objective.distill_from else None
+        self._distill_weights = _depth_weights(self.codec, cfg.objective.distill_depth_weight, self.device)
 
     def build_model(self) -> torch.nn.Module:
         return build_model(dict(self.model_cfg))
@@ -271,7 +271,9 @@ class WorldModelTask:
                 cond = self._with_candidates(batch, cond, generator)
             with torch.no_grad():
                 target = self._mean(target_net, xt, cond)
-            distill = F.mse_loss(self._mean(model, x0, cond), target)
+            err = (self._mean(model, x0, cond) - target) ** 2
+            w = self._distill_weights
+            distill = err.mean() if w is None else (err * w[None, :, None, None, None]).mean() / w.mean()
             loss = loss + self.cfg.objective.distill_weight * distill
             logs = {**logs, "distill": distill.detach()}
         return loss, {k: float(v) for k, v in logs.items()}
@@ -435,6 +437,20 @@ def _regions(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> dict[str
     regions = RegionError()
     regions.add(pred, truth, valid)
     return {k: None if v is None else round(v, 3) for k, v in regions.psnr().items()}
+
+
+def _depth_weights(codec: Codec, depth_weight: float, device: torch.device) -> torch.Tensor | None:
+    """(C,) weights of the latent channels in the distillation term: ``depth_weight`` on the channels a
+    pixel codec with depth folds its depth into, 1 elsewhere; None (plain mean) at weight 1."""
+    if depth_weight == 1.0:
+        return None
+    if not (isinstance(codec, PixelCodec) and codec.with_depth):
+        raise ConfigError(f"objective.distill_depth_weight={depth_weight}: needs the pixel codec with depth "
+                          f"(model.codec=pixel, codec_options.with_depth=true); this run's codec is {codec.codec_id!r}")
+    f2 = codec.config.factor ** 2
+    weights = torch.ones(4 * f2, device=device)
+    weights[3 * f2:] = depth_weight  # pixel_unshuffle keeps each input channel's f x f block together
+    return weights
 
 
 def _masked(model: Any) -> Any:
