@@ -25,7 +25,7 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from navwm_cli.planning.actions import VelocityLimits, anchor_grid, integrate_unicycle, waypoints_to_actions
+from navwm_cli.motion import VelocityLimits, anchor_grid, integrate_unicycle, waypoints_to_actions
 from navwm_cli.sim import make_env
 from navwm_cli.world.model import WorldModel
 

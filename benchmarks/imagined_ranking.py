@@ -32,7 +32,7 @@ from navwm_cli.config import RobotSection
 from navwm_cli.data.critic import critic_files, load_state_file, world_to_frame_batch
 from navwm_cli.evaluation.critic import TRUE_FRAMES, goal_in_view
 from navwm_cli.metrics.distance import rank_correlation
-from navwm_cli.planning.actions import integrate_unicycle, waypoints_to_actions
+from navwm_cli.motion import integrate_unicycle, waypoints_to_actions
 from navwm_cli.planning.models import load_world_model
 from navwm_cli.scoring.base import Imagination
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer

@@ -524,7 +524,7 @@ def network_inputs(model: Any, here: Any, n: int) -> tuple[Any, dict[str, Any]]:
     L = wm.horizon
     rng = np.random.default_rng(0)
     velocities = np.stack([rng.uniform(0, model.max_v, (n, L)), rng.uniform(-model.max_w, model.max_w, (n, L))], -1)
-    from navwm_cli.planning.actions import integrate_unicycle, waypoints_to_actions
+    from navwm_cli.motion import integrate_unicycle, waypoints_to_actions
 
     actions = torch.as_tensor(waypoints_to_actions(integrate_unicycle(velocities, model.dt)), dtype=torch.float32)
     context = wm.encode(here.rgb[None], here.depth[None])[:, :, None]  # (1, C, 1, h, w)

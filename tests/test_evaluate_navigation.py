@@ -17,7 +17,7 @@ from navwm_cli.evaluation.navigation import NavigationEval, episode_list, parse_
 from navwm_cli.evaluation.records import RecordLog, load_records, parse_shard
 from navwm_cli.evaluation.report import LEGEND_PX, PLOT_MIN_PX, build_report
 from navwm_cli.metrics.navigation import spl, summarize
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.baselines import RandomWalk, StraightToPoint
 from navwm_cli.planning.cem import CEMConfig
 from navwm_cli.planning.mpc import MPCConfig

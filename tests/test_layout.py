@@ -7,7 +7,7 @@ The pipeline runs left to right and each stage imports only stages to its left::
 
 Training and the runtime world model are siblings: planning, world, evaluation and serving never
 import training. Neutral modules (``errors``, ``config``, ``checkpoint``, ``hub``, ``jsonl``,
-``geometry``, ``hookspecs``, ``plugins``) may be imported from anywhere, and no package imports
+``geometry``, ``motion``, ``hookspecs``, ``plugins``) may be imported from anywhere, and no package imports
 another's private (``_underscored``) names.
 """
 
@@ -37,7 +37,7 @@ FORBIDDEN = {
     "evaluation": {"training", "serve", "cli"},
     "serve": {"training", "cli"},
 }
-NEUTRAL = {"errors", "config", "checkpoint", "hub", "jsonl", "geometry", "hookspecs", "plugins"}
+NEUTRAL = {"errors", "config", "checkpoint", "hub", "jsonl", "geometry", "motion", "hookspecs", "plugins"}
 
 
 def imports() -> list[tuple[str, str, list[str], str]]:

@@ -200,7 +200,7 @@ def test_a_batch_relative_cost_is_decided_inside_the_final_batch(scorer_cls):
 
 
 def v_end(velocities: np.ndarray) -> np.ndarray:
-    from navwm_cli.planning.actions import integrate_unicycle
+    from navwm_cli.motion import integrate_unicycle
 
     return integrate_unicycle(velocities[None], SpyModel.dt)[0, -1, :2]
 

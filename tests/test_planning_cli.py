@@ -121,7 +121,7 @@ def test_plan_with_a_tiny_checkpoint_and_an_image_goal(tiny_checkpoint, tmp_path
 def test_a_model_trained_on_normalised_actions_plans_in_metres(tmp_path, capsys):
     """data.normalize=true: the checkpoint records its data's metric_waypoint_spacing, load_world_model
     reads it, and the model is given the planned waypoints divided by it."""
-    from navwm_cli.planning.actions import waypoints_to_actions
+    from navwm_cli.motion import waypoints_to_actions
     from navwm_cli.planning.cem import CEM, CEMConfig
     from navwm_cli.planning.models import load_world_model
 

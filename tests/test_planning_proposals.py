@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
+from navwm_cli.motion import integrate_unicycle
 from navwm_cli.planning import CEM, CEMConfig, PlanningError
-from navwm_cli.planning.actions import integrate_unicycle
 from navwm_cli.planning.proposals import PolicyProposer
 from navwm_cli.planning.session import PlanSession
 from navwm_cli.scoring.base import GoalScorer, Imagination

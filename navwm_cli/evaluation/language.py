@@ -139,7 +139,7 @@ def imagine_straight(model: Any, env: Any, starts: list[np.ndarray], ends: list[
                      batch: int = 16) -> np.ndarray:
     """(K, H, W, 3) uint8: what ``model`` (a planner-facing world model; its ``mean`` as set) imagines
     at the end of driving straight from each start pose to its end pose at constant speed."""
-    from navwm_cli.planning.actions import integrate_unicycle, waypoints_to_actions
+    from navwm_cli.motion import integrate_unicycle, waypoints_to_actions
 
     L, dt = int(model.horizon), float(model.dt)
     out = []

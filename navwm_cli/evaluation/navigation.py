@@ -56,7 +56,7 @@ import numpy as np
 from navwm_cli.errors import ConfigError, DataError
 from navwm_cli.evaluation.gif import gif_frame, goal_for_gif
 from navwm_cli.evaluation.records import RECORDS_GLOB, RecordLog, records_path
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import CEM, CEMConfig
 from navwm_cli.planning.command import DEFAULT_SCORERS
 from navwm_cli.planning.defaults import PLANNER, cem_config, parse_search

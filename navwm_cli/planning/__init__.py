@@ -5,7 +5,7 @@
 simulator's :class:`OracleModel`) and any :class:`~navwm_cli.scoring.base.GoalScorer`.
 """
 
-from navwm_cli.planning.actions import (
+from navwm_cli.motion import (
                                         PlanningError,
                                         VelocityLimits,
                                         anchor_grid,

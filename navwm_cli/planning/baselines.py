@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.planning.actions import PlanningError, integrate_unicycle
+from navwm_cli.motion import PlanningError, integrate_unicycle
 from navwm_cli.planning.cem import PlanResult
 from navwm_cli.sim.env import wrap_angle
 

@@ -27,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from navwm_cli.config import PlanningSection
-from navwm_cli.planning.actions import (
+from navwm_cli.motion import (
     PlanningError,
     VelocityLimits,
     anchor_grid,

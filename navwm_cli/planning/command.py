@@ -12,7 +12,7 @@ from PIL import Image
 from navwm_cli.config import PlanningSection
 from navwm_cli.data import format as fmt
 from navwm_cli.errors import ConfigError
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import CEM
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.plot import plan_picture

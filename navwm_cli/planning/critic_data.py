@@ -57,7 +57,7 @@ from navwm_cli.data.critic import (
     world_to_frame,
 )
 from navwm_cli.errors import DataError
-from navwm_cli.planning.actions import VelocityLimits, anchor_grid, integrate_unicycle, waypoints_to_actions
+from navwm_cli.motion import VelocityLimits, integrate_unicycle, sample_candidates, waypoints_to_actions
 
 
 def _settings(c: CriticSection, horizon: int, robot: Any) -> dict[str, Any]:
@@ -83,31 +83,6 @@ def _check_resume(out_dir: Path, settings: dict[str, Any]) -> None:
         tmp = out_dir / f".{DATA_FILE}.{os.getpid()}"
         tmp.write_text(json.dumps(settings, indent=2) + "\n")
         os.replace(tmp, path)
-
-
-# ------------------------------------------------------------------------------------- candidates
-
-
-def sample_candidates(n: int, horizon: int, limits: VelocityLimits, rng: np.random.Generator,
-                      anchors: int, proposals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(n, L, 2) commands and (n,) their origin (0 anchor, 1 perturbed anchor, 2 random, 3 proposal):
-    the anchor grid of ``anchors``, the proposals last, and between them, half perturbed anchors (a
-    refitted Gaussian's draws) and half random Gaussian sequences (random initialisation)."""
-    grid = anchor_grid(anchors, horizon, limits)  # (A, L, 2)
-    P = 0 if proposals is None else len(proposals)
-    rest = n - len(grid) - P
-    if rest < 0:
-        raise DataError(f"critic.candidates={n} is fewer than the {len(grid)} anchors and {P} proposals")
-    scale = np.array([limits.max_v, limits.max_w])  # (2,)
-    k_perturbed = (rest + 1) // 2
-    base = grid[rng.integers(len(grid), size=k_perturbed)]  # (K, L, 2)
-    std = rng.uniform(0.05, 0.35, size=(k_perturbed, 1, 1)) * scale  # (K, 1, 2)
-    perturbed = base + std * rng.standard_normal(base.shape)
-    random = 0.5 * scale * rng.standard_normal((rest - k_perturbed, horizon, 2))  # the CEM's random init
-    parts = [grid, perturbed, random] + ([proposals] if P else [])
-    origin = np.concatenate([np.full(len(grid), 0), np.full(k_perturbed, 1), np.full(rest - k_perturbed, 2),
-                             np.full(P, 3)])
-    return limits.clip(np.concatenate(parts)), origin
 
 
 # ------------------------------------------------------------------------------------------ goals
@@ -407,4 +382,4 @@ def collect_views(cfg: Config, out_dir: str | Path, views: int, shard: tuple[int
 
 
 
-__all__ = ["check_critic_data", "collect_critic_data", "collect_views", "make_state", "make_views", "sample_candidates"]
+__all__ = ["check_critic_data", "collect_critic_data", "collect_views", "make_state", "make_views"]

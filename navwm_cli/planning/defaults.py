@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any, Final
 
 from navwm_cli.config import PlanningSection
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import CEMConfig
 
 PLANNER: Final = PlanningSection()

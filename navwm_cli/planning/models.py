@@ -11,7 +11,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 
 
 @runtime_checkable

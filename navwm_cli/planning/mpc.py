@@ -18,7 +18,7 @@ import numpy as np
 
 from navwm_cli.config import PlanningSection
 from navwm_cli.metrics.navigation import spl as spl_of
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import PlanResult
 from navwm_cli.planning.models import WorldModelLike
 from navwm_cli.planning.session import PlanSession

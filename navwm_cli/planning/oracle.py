@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 
 
 class OracleModel:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from navwm_cli.planning.actions import integrate_unicycle
+from navwm_cli.motion import integrate_unicycle
 from navwm_cli.planning.cem import PlanResult
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from navwm_cli.config import PlanningSection
 from navwm_cli.errors import NavwmError
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.sim.robot import parse_image_size
 

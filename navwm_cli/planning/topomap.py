@@ -22,7 +22,7 @@ import numpy as np
 from PIL import Image
 
 from navwm_cli.data import format as fmt
-from navwm_cli.planning.actions import PlanningError
+from navwm_cli.motion import PlanningError
 from navwm_cli.scoring.base import GoalScorer, Imagination
 
 Distance = Callable[[np.ndarray, np.ndarray], np.ndarray]  # frame (H, W, 3), images (M, H, W, 3) -> (M,)

@@ -281,10 +281,9 @@ class WorldModelTask:
     def _with_candidates(self, batch: dict[str, Any], cond: dict[str, Any], generator: torch.Generator) -> dict[str, Any]:
         """``cond`` with ``objective.distill_candidates`` of its samples driven by action sequences drawn as the
         planner's search draws its candidates (anchors, perturbed anchors, random sequences,
-        :func:`~navwm_cli.planning.critic_data.sample_candidates`), at offsets 1..L, their prior rebuilt: the
+        :func:`~navwm_cli.motion.sample_candidates`), at offsets 1..L, their prior rebuilt: the
         teacher is asked what the planner will ask, not only what the data's drivers did."""
-        from navwm_cli.planning.actions import VelocityLimits, integrate_unicycle, waypoints_to_actions
-        from navwm_cli.planning.critic_data import sample_candidates
+        from navwm_cli.motion import VelocityLimits, integrate_unicycle, sample_candidates, waypoints_to_actions
 
         actions, offsets = batch["actions"], batch["offsets"]
         B, L = actions.shape[:2]

@@ -1,4 +1,7 @@
-"""The planner's action space: per-step (v, w) commands and the waypoints they drive to.
+"""The robot's action space: per-step (v, w) commands and the waypoints they drive to.
+
+Neutral (imported by planning, by the critic's data and by training's distillation on the
+planner's kind of candidates).
 
 A candidate is a sequence of L commands (v, w) held for ``dt`` seconds each. Exact unicycle
 integration (constant v and w over a step traces a circular arc) turns it into L waypoints
@@ -12,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navwm_cli.errors import NavwmError
+from navwm_cli.errors import DataError, NavwmError
 
 
 class PlanningError(NavwmError):
@@ -107,3 +110,25 @@ def anchor_grid(n: int, horizon: int, limits: VelocityLimits) -> np.ndarray:
         spin = np.linspace(-limits.max_w, limits.max_w, rest) if rest > 1 else np.array([limits.max_w])
         grid = np.concatenate([grid, np.stack([np.zeros(rest), spin], axis=1)])  # (n, 2)
     return np.repeat(grid[:, None, :], horizon, axis=1)  # (n, L, 2)
+
+
+def sample_candidates(n: int, horizon: int, limits: VelocityLimits, rng: np.random.Generator,
+                      anchors: int, proposals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, L, 2) commands and (n,) their origin (0 anchor, 1 perturbed anchor, 2 random, 3 proposal):
+    the anchor grid of ``anchors``, the proposals last, and between them, half perturbed anchors (a
+    refitted Gaussian's draws) and half random Gaussian sequences (random initialisation)."""
+    grid = anchor_grid(anchors, horizon, limits)  # (A, L, 2)
+    P = 0 if proposals is None else len(proposals)
+    rest = n - len(grid) - P
+    if rest < 0:
+        raise DataError(f"critic.candidates={n} is fewer than the {len(grid)} anchors and {P} proposals")
+    scale = np.array([limits.max_v, limits.max_w])  # (2,)
+    k_perturbed = (rest + 1) // 2
+    base = grid[rng.integers(len(grid), size=k_perturbed)]  # (K, L, 2)
+    std = rng.uniform(0.05, 0.35, size=(k_perturbed, 1, 1)) * scale  # (K, 1, 2)
+    perturbed = base + std * rng.standard_normal(base.shape)
+    random = 0.5 * scale * rng.standard_normal((rest - k_perturbed, horizon, 2))  # the CEM's random init
+    parts = [grid, perturbed, random] + ([proposals] if P else [])
+    origin = np.concatenate([np.full(len(grid), 0), np.full(k_perturbed, 1), np.full(rest - k_perturbed, 2),
+                             np.full(P, 3)])
+    return limits.clip(np.concatenate(parts)), origin
