@@ -78,8 +78,10 @@ def test_protocol_settings_and_slices():
     more = APARTMENTS_V1.evaluation("validation", [parse_method("baseline")], tasks=["point"], tiers=["hard"],
                                     scenes=["apartment-5"], episodes=5)
     assert len(episode_list(more)) == 5 and episode_list(more)[:3] == episode_list(full)
-    with pytest.raises(ConfigError, match="--episodes 6: apartments-v1 has 5 per scene, task and tier on test"):
+    with pytest.raises(ConfigError, match="--episodes 6: apartments-v1 takes 1 to 5, its count per scene, task and tier on test"):
         APARTMENTS_V1.evaluation("test", [parse_method("baseline")], episodes=6)
+    with pytest.raises(ConfigError, match="--episodes 0: apartments-v1 takes at least 1"):
+        APARTMENTS_V1.evaluation("validation", [parse_method("baseline")], episodes=0)
 
 
 def test_one_command_runs_a_protocol_slice_sharded(tmp_path):

@@ -102,7 +102,9 @@ class Protocol:
                               f"({', '.join(all_scenes)})")
         n = self.episodes[split]
         if episodes is not None and not (1 <= episodes <= n or (split == "validation" and episodes >= 1)):
-            raise ConfigError(f"--episodes {episodes}: {self.name} has {n} per scene, task and tier on {split}")
+            allowed = f"at least 1 (the first {n} are the protocol's)" if split == "validation" else \
+                f"1 to {n}, its count per scene, task and tier on {split}"
+            raise ConfigError(f"--episodes {episodes}: {self.name} takes {allowed}")
         return NavigationEval(
             methods=methods, tasks=list(tasks or self.tasks), scenes=list(scenes or all_scenes),
             episodes=episodes or n, seed=self.seed, init=self.cem.init, scorers=dict(self.scorers),
