@@ -17,7 +17,9 @@ applies it) scores them for each image goal. Per model and seed, averaged over t
   first seed (1.0 for that seed): how much of a ranking the starting noise decides;
 - ``regret``: metres of true geodesic distance lost by taking the cheapest candidate.
 
-Image goals are also split by whether the goal's place is in view from the start state.
+Image goals are also split by whether the goal's place is in view from the start state. The
+intervals are normal over groups: they treat the goals of one start state as independent, so they
+are narrower than resampling whole states would give (``navwm critic evaluate`` resamples states).
 """
 
 from __future__ import annotations
