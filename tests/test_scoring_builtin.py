@@ -234,3 +234,30 @@ def test_nearest_obstacle_penalty_sees_walls_not_the_floor_in_real_depth():
         np.testing.assert_allclose(nearest_obstacle_penalty(depth, 0.5, **cam), [0.0, (0.5 - near) / 0.5], atol=0.01)
         # With a 2.5 m clearance the floor right in front (nearer than 1 m at the bottom rows) must not count.
         np.testing.assert_allclose(nearest_obstacle_penalty(depth[:1], 2.5, **cam), [(2.5 - far) / 2.5], atol=0.01)
+
+
+def test_clearance_from_seen_depth_reprojects_the_real_frame_into_each_candidates_pose():
+    from navwm_cli.scoring.terms import Clearance, nearest_obstacle_penalty
+    from navwm_cli.sim.env import NavEnv
+    from navwm_cli.sim.scene import empty_room
+
+    with NavEnv(empty_room(4.0, 4.0)) as env:  # the wall at x = 4, 2 m ahead of the robot
+        env.set_pose([2.0, 2.0, 0.0])
+        seen = env.render()
+        env.set_pose([3.7, 2.0, 0.0])
+        there = env.render().depth  # what the robot would see 1.7 m on: the wall 0.3 m ahead
+        cam = dict(camera_height=env.robot.camera_height, fov_deg=env.robot.fov_deg)
+        want = nearest_obstacle_penalty(there[None, None], 0.5, **cam)[0]
+        assert want > 0.3
+        waypoints = np.array([[[0.0, 0.0, 0.0]], [[1.7, 0.0, 0.0]]])  # stand still / drive up to the wall
+        blind = np.zeros((2, 1, *seen.depth.shape, 3), np.uint8)
+        # The imagination's own depth says open floor for both; the seen depth knows better.
+        imagined = Imagination(rgb=blind, waypoints=waypoints, pose=np.zeros(3), depth=np.full((2, 1, *seen.depth.shape), 3.0))
+        scorer = Clearance(depth="seen")
+        scorer.observe(seen.rgb, seen.depth, np.array([2.0, 2.0, 0.0]), env.robot)
+        np.testing.assert_allclose(scorer.score(imagined, None), [0.0, want], atol=0.05)
+        np.testing.assert_allclose(Clearance().score(imagined, None), [0.0, 0.0])
+        rgb_only = Clearance(depth="seen")
+        rgb_only.observe(seen.rgb, None, np.zeros(3), env.robot)
+        with pytest.raises(ScorerError, match="depth=imagined"):
+            rgb_only.score(imagined, None)

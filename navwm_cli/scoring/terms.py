@@ -11,7 +11,10 @@ like one, and is combined with a scorer in the one way scorers combine, a weight
   falls inside ``min_clearance`` m, 0 to 1, averaged over the frames
   (:func:`nearest_obstacle_penalty`); 0 where the imagination has no depth. Keeps the robot off
   walls while an image cost matches the view (the camera's height and field of view are the last
-  ``observe``d robot's, else the default robot's).
+  ``observe``d robot's, else the default robot's). With ``depth=seen`` it reads, instead of the
+  imagined depth, the last real depth frame seen from each candidate's poses
+  (:func:`seen_obstacle_distance`): the same for every world model, and sharper than a narrow
+  network's depth (docs/notebook.md, "Clearance from the depth the robot has seen").
 - ``revisit``: the :class:`~navwm_cli.scoring.memory.VisitMemory` density at each candidate's end,
   one Gaussian bump of ``radius`` m for every plan made at a place this episode. A cost with a
   false minimum (an image goal matched by a look-alike view) otherwise holds the robot there for
@@ -38,7 +41,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, warn_once
+from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, warn_once
 from navwm_cli.scoring.memory import DepthMap, VisitMemory
 from navwm_cli.scoring.options import ScorerOptions, option
 from navwm_cli.sim.robot import RobotConfig
@@ -63,7 +66,46 @@ def nearest_obstacle_penalty(depth: np.ndarray, clearance: float = 0.5, camera_h
     ahead = np.nan_to_num(np.asarray(depth, dtype=np.float64)[..., W // 4: 3 * W // 4], nan=0.0)  # (N, L, H, w)
     obstacle = ahead < 0.85 * floor[:, None]
     nearest = np.where(obstacle, ahead, np.inf).reshape(*ahead.shape[:2], -1).min(axis=-1)  # (N, L)
+    return inside_clearance(nearest, clearance)
+
+
+def inside_clearance(nearest: np.ndarray, clearance: float) -> np.ndarray:
+    """(N, L) metres to the nearest obstacle ahead -> (N,): how far it falls inside ``clearance``, 0 to 1,
+    averaged over the frames."""
     return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
+
+
+def seen_obstacle_distance(depth: np.ndarray, waypoints: np.ndarray, camera_height: float = 0.5,
+                           fov_deg: float = 90.0, near: float = 0.05) -> np.ndarray:
+    """(N, L): the z-depth of the nearest obstacle straight ahead from each candidate pose (N, L, 3)
+    (x, y, yaw relative to the camera) that the real depth frame (H, W) metres shows; inf where none.
+
+    The frame's pixels become points; a point is an obstacle unless it lies within 15 % of the camera's
+    height of the floor (the test :func:`nearest_obstacle_penalty` applies per pixel row, made in 3-D
+    once, as a planar move keeps every point's height). From each pose, the nearest obstacle point in
+    front of the camera that projects into the frame's central half of columns (and inside its rows)
+    is the one that counts. What the frame did not show counts as open (a pose past a wall too: the
+    ``avoid-seen`` term rules those out). The nearest point is what a reprojected frame's z-buffer
+    would give, without rendering it: one matrix of points x poses.
+    """
+    H, W = depth.shape[-2:]
+    f = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    z = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0)
+    rows, cols = np.mgrid[0:H, 0:W]
+    left, down = -(cols - cx) / f * z, (rows - cy) / f * z  # metres left of / below the optical axis
+    keep = (z > 0) & (down < 0.85 * camera_height)  # seen, and not floor
+    z, left, down = z[keep], left[keep], down[keep]  # (P,)
+    z, left, down = (v.astype(np.float32) for v in (z, left, down))
+    x, y, yaw = (np.asarray(waypoints, dtype=np.float32)[..., k, None] for k in range(3))  # (N, L, 1)
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd = z * c + left * s - (x * c + y * s)  # (N, L, P) each point's depth from each pose
+    side = f * (left * c - z * s - (y * c - x * s))  # f times metres left of that pose's optical axis
+    # Projected column in the central half and row inside the frame, multiplied through by fwd > 0:
+    # col = cx + 0.5 - side / fwd in [W // 4, 3 W // 4), row = cy + 0.5 + f down / fwd in [0, H).
+    ahead = (fwd > near) & (side <= (cx + 0.5 - W // 4) * fwd) & (side > (cx + 0.5 - 3 * (W // 4)) * fwd)
+    ahead &= (f * down >= -(cy + 0.5) * fwd) & (f * down < (H - cy - 0.5) * fwd)
+    return np.where(ahead, fwd, np.inf).min(axis=-1, initial=np.inf)
 
 
 def share_from_first(hits: np.ndarray) -> np.ndarray:
@@ -115,8 +157,27 @@ class Clearance(EpisodeTerm):
     @dataclass(frozen=True)
     class Options(ScorerOptions):
         min_clearance: float = option(0.5, "metres: an obstacle nearer than this straight ahead costs", above=0)
+        depth: str = option("imagined", "which depth it reads: the world model's imagined depth, or the last real "
+                            "depth frame reprojected into each candidate's poses (seen)", choices=("imagined", "seen"))
+
+    def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
+        super().__init__(options, **values)
+        self.seen: np.ndarray | None = None  # the last real depth frame (H, W) metres, for depth=seen
+
+    def forget(self) -> None:
+        self.seen = None
+
+    def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        self.seen = None if depth is None else np.asarray(depth, dtype=np.float32)
 
     def penalty(self, imagination: Imagination) -> np.ndarray:
+        if self.options.depth == "seen":
+            if self.seen is None:
+                raise ScorerError("scorer term 'clearance:depth=seen' reads the robot's real depth frame, and none "
+                                  "was observed before this plan (an RGB-only robot): use clearance:depth=imagined")
+            nearest = seen_obstacle_distance(self.seen, imagination.waypoints, float(self.robot.camera_height),
+                                             float(self.robot.fov_deg))
+            return inside_clearance(nearest, self.options.min_clearance)
         if imagination.depth is None:
             warn_once("clearance", "scorer term 'clearance': the world model imagines no depth (an RGB-only model), "
                                    "so the term is 0 for every candidate and changes no plan; plan with an RGB-D "
