@@ -2,14 +2,16 @@
 
     python benchmarks/imagined_ranking.py --data data/critic-val [--data ...] \
         --model teacher=shipped --model student=shipped:unet3d-cpu-distilled-apartments \
-        [--seeds 1,2] [--states-per-scene 20] [--clearance 0.4] [--out FILE.json]
+        [--seeds 1,2] [--states-per-scene 20] [--clearance 0.4 [--clearance-depth seen]] [--out FILE.json]
 
 For every start state of critic data that holds the true rendered frames (``navwm critic collect``
 with the ``oracle`` imaginer), each ``--model`` imagines the state's candidates again, once per seed of
 ``--seeds`` (the posterior mean the planner imagines, one pass, its starting noise drawn from that
 seed), and the image recipe's goal term (``latent-l2:pool=8`` on the last frame; with ``--clearance W``
 plus W times the ``clearance`` term on the last frame's depth, the recipe as ``navwm critic evaluate``
-applies it) scores them for each image goal. Per model and seed, averaged over the (state, goal) groups:
+applies it; with ``--clearance-depth seen``, on the start state's real depth frame seen from the last
+pose, ``clearance:depth=seen``, for the imagined candidates and not the true frames) scores them for
+each image goal. Per model and seed, averaged over the (state, goal) groups:
 
 - ``agreement with the true frames``: the within-group rank correlation of those costs with the same
   term on the true frames (what the imagination gives the term of what the true futures would);
@@ -38,15 +40,19 @@ from navwm_cli.motion import integrate_unicycle, waypoints_to_actions
 from navwm_cli.planning.models import load_world_model
 from navwm_cli.scoring.base import Imagination
 from navwm_cli.scoring.latent_l2 import LatentL2Scorer
-from navwm_cli.scoring.terms import nearest_obstacle_penalty
+from navwm_cli.scoring.terms import inside_clearance, nearest_obstacle_penalty, seen_obstacle_distance
 
 
 def _costs(scorer: LatentL2Scorer, rgb: np.ndarray, depth: np.ndarray, goals: np.ndarray, clearance: float,
-           robot: RobotSection) -> np.ndarray:
-    """(G, N) the cost of N last frames (N, H, W, 3) with their depth (N, H, W) for each of G goal images."""
+           robot: RobotSection, seen: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """(G, N) the cost of N last frames (N, H, W, 3) with their depth (N, H, W) for each of G goal images;
+    with ``seen`` (the real depth frame (H, W), the last poses (N, 3)) the clearance reads that frame."""
     imagination = Imagination(rgb=rgb[:, None], waypoints=np.zeros((len(rgb), 1, 3)), pose=np.zeros(3))
     term = np.stack([scorer.score(imagination, scorer.encode_goal(g)) for g in goals])
-    if clearance:
+    if clearance and seen is not None:
+        nearest = seen_obstacle_distance(seen[0], seen[1][:, None], robot.camera_height, robot.fov_deg)
+        term = term + clearance * inside_clearance(nearest, 0.5)[None]
+    elif clearance:
         term = term + clearance * nearest_obstacle_penalty(depth[:, None], camera_height=robot.camera_height,
                                                            fov_deg=robot.fov_deg)[None]
     return term
@@ -59,6 +65,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="1,2", help="seeds of the starting noise, comma-separated")
     ap.add_argument("--states-per-scene", type=int, default=None, help="the first N states of each scene")
     ap.add_argument("--clearance", type=float, default=0.0, help="weight of the clearance term (0: the goal term alone)")
+    ap.add_argument("--clearance-depth", choices=("imagined", "seen"), default="imagined",
+                    help="the depth the imagined candidates' clearance reads (the true frames read their own)")
     ap.add_argument("--out", type=Path, default=None, help="write the per-group figures here (JSON)")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -83,18 +91,20 @@ def main() -> None:
                 done[scene] = done.get(scene, 0) + 1
                 commands = z["commands"][s].astype(np.float64)  # (N, L, 2)
                 N = len(commands)
-                actions = waypoints_to_actions(integrate_unicycle(commands, robot.dt))
+                waypoints = integrate_unicycle(commands, robot.dt)  # (N, L, 3)
+                actions = waypoints_to_actions(waypoints)
                 context = np.broadcast_to(z["rgb"][s][None, None], (N, 1, *z["rgb"][s].shape))
                 depth = np.broadcast_to(z["depth"][s].astype(np.float32)[None, None], (N, 1, *z["depth"][s].shape))
                 goals = z["image_goal"][s]
                 truth = _costs(scorer, z["frames"][s, true_m], z["frame_depth"][s, true_m].astype(np.float32), goals,
                                args.clearance, robot)  # (G, N)
+                seen = (z["depth"][s].astype(np.float32), waypoints[:, -1]) if args.clearance_depth == "seen" else None
                 costs = {}
                 for name, m in models.items():
                     for seed in seeds:
                         out = m.imagine(context, actions, seed=seed, context_depth=depth)
                         costs[(name, seed)] = _costs(scorer, out["rgb"][:, -1], np.asarray(out["depth"])[:, -1],
-                                                     goals, args.clearance, robot)
+                                                     goals, args.clearance, robot, seen)
                 depth_now = z["depth"][s].astype(np.float32)
                 for g in range(len(goals)):
                     labels = z["label_image"][s, g].astype(np.float64)
@@ -109,7 +119,9 @@ def main() -> None:
                                           "regret": float(labels[np.argmin(truth[g])] - labels.min())}
                     groups.append(row)
     keys = [k for k in groups[0] if isinstance(groups[0][k], dict)]
-    print("# cost: latent-l2:pool=8 on the last frame" + (f" + {args.clearance:g}*clearance" if args.clearance else ""))
+    depth_note = ":depth=seen (the true frames: their own depth)" if args.clearance_depth == "seen" else ""
+    print("# cost: latent-l2:pool=8 on the last frame"
+          + (f" + {args.clearance:g}*clearance{depth_note}" if args.clearance else ""))
     print(f"# {len(groups)} image-goal groups of {len({(r['scene'], r['state']) for r in groups})} start states; "
           "mean [95 % interval, normal] over groups")
     print("| imagined by | goals | agreement with the true frames | agreement with its first seed | regret (m) | groups |")

@@ -168,3 +168,22 @@ def test_plan_with_the_shipped_model_out_of_the_box(tmp_path, capsys):
     assert result["checkpoint"] == "shipped"
     assert result["scorer"] == str(WEIGHT_FREE_IMAGE_SCORER)
     assert (result["samples"], result["iterations"], result["elites"], result["mean"]) == (16, 2, 4, True)
+
+
+def test_plan_observes_the_current_depth_before_its_one_step(tmp_path, capsys):
+    """`navwm plan` hands the scorer the current frame and depth first, as an episode's first plan step:
+    the RGB-only model imagines no depth, so only the observed one can make a wall 0.3 m ahead cost."""
+    now, goal = tmp_path / "now.png", tmp_path / "goal.png"
+    Image.fromarray(np.full((48, 64, 3), 90, np.uint8)).save(now)
+    Image.fromarray(np.full((48, 64, 3), 160, np.uint8)).save(goal)
+    costs = {}
+    for name, metres in (("wall", 0.3), ("open", 5.0)):
+        np.save(tmp_path / f"{name}.npy", np.full((48, 64), metres, np.float32))
+        code, out, err = navwm_plan(["--checkpoint", "shipped:unet3d-cpu-rgb-apartments", "--image", str(now),
+                                     "--depth", str(tmp_path / f"{name}.npy"), "--goal-image", str(goal),
+                                     "--scorer", "latent-l2:pool=8 + 20*clearance:depth=seen", "--out",
+                                     str(tmp_path / name), "--json"], capsys)
+        assert code == 0, err
+        costs[name] = json.loads(out)["cost"]
+    # The best plan turns away from the wall, and still pays for the first frames that face it.
+    assert costs["wall"] > costs["open"] + 2.0, costs

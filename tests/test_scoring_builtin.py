@@ -257,7 +257,8 @@ def test_clearance_from_seen_depth_reprojects_the_real_frame_into_each_candidate
         scorer.observe(seen.rgb, seen.depth, np.array([2.0, 2.0, 0.0]), env.robot)
         np.testing.assert_allclose(scorer.score(imagined, None), [0.0, want], atol=0.05)
         np.testing.assert_allclose(Clearance().score(imagined, None), [0.0, 0.0])
-        rgb_only = Clearance(depth="seen")
+        rgb_only = Clearance(depth="seen")  # a robot without depth: the imagined depth, as depth=imagined
         rgb_only.observe(seen.rgb, None, np.zeros(3), env.robot)
-        with pytest.raises(ScorerError, match="depth=imagined"):
-            rgb_only.score(imagined, None)
+        wall = Imagination(rgb=blind, waypoints=waypoints, pose=np.zeros(3), depth=np.full((2, 1, *seen.depth.shape), 0.1))
+        np.testing.assert_allclose(rgb_only.score(wall, None), Clearance().score(wall, None))
+        assert rgb_only.score(wall, None)[0] > 0.5

@@ -16,8 +16,9 @@ from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import CEM
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.plot import plan_picture
-from navwm_cli.scoring.base import GoalScorer, ScorerError
+from navwm_cli.scoring.base import GoalScorer, ScorerError, observe_scorer
 from navwm_cli.scoring.spec import ScorerSpec, build_scorer
+from navwm_cli.sim.robot import RobotConfig
 
 #: The image-goal recipe wherever no LPIPS weights exist (the default for image goals, ``navwm demo``,
 #: the benchmarks): 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per
@@ -116,7 +117,8 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         env.set_pose(parse_numbers(pose, 3, "--pose"))
     model = load_model(spec, env=env, mean=mean)
     if env is not None:
-        current = env.render().rgb
+        frame = env.render()
+        current, seen = frame.rgb, frame.depth
     else:
         if image is None:
             raise PlanningError(f"give --image (the current frame) with --checkpoint {spec}")
@@ -127,6 +129,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         current = load_image(image, model.image_size, "--image")
         if depth_file is not None:
             depth = fmt.load_depth_file(depth_file, model.image_size, "--depth ")
+        seen = depth
     goal: Any = {"image": lambda: load_image(goal_image, model.image_size, "--goal-image"),  # type: ignore[arg-type]
                  "text": lambda: goal_text,
                  "point": lambda: parse_numbers(goal_point or "", 2, "--goal-point")}[kind]()
@@ -135,6 +138,11 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
     if proposer is not None:
         proposer.set_goal(goal)
         proposals = proposer.propose(current[None])
+    # What an episode's first plan step observes: the current frame and its depth where there is one
+    # (avoid-seen and clearance:depth=seen read it), at the origin of the plan's frame.
+    robot = env.robot if env is not None else getattr(getattr(getattr(model, "world_model", None), "cfg", None),
+                                                      "robot", None) or RobotConfig()
+    observe_scorer(scorer, current, seen, np.zeros(3), robot)
     cem = CEM(cem_config(planning, samples, iterations, elites, init=init, seed=seed))
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth, proposals=proposals)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, warn_once
+from navwm_cli.scoring.base import GoalScorer, Imagination, warn_once
 from navwm_cli.scoring.memory import DepthMap, VisitMemory
 from navwm_cli.scoring.options import ScorerOptions, option
 from navwm_cli.sim.robot import RobotConfig
@@ -158,7 +158,8 @@ class Clearance(EpisodeTerm):
     class Options(ScorerOptions):
         min_clearance: float = option(0.5, "metres: an obstacle nearer than this straight ahead costs", above=0)
         depth: str = option("imagined", "which depth it reads: the world model's imagined depth, or the last real "
-                            "depth frame reprojected into each candidate's poses (seen)", choices=("imagined", "seen"))
+                            "depth frame seen from each candidate's poses (seen; the imagined depth where the robot "
+                            "has none)", choices=("imagined", "seen"))
 
     def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
         super().__init__(options, **values)
@@ -171,10 +172,11 @@ class Clearance(EpisodeTerm):
         self.seen = None if depth is None else np.asarray(depth, dtype=np.float32)
 
     def penalty(self, imagination: Imagination) -> np.ndarray:
-        if self.options.depth == "seen":
-            if self.seen is None:
-                raise ScorerError("scorer term 'clearance:depth=seen' reads the robot's real depth frame, and none "
-                                  "was observed before this plan (an RGB-only robot): use clearance:depth=imagined")
+        if self.options.depth == "seen" and self.seen is None:
+            warn_once("clearance-seen", "scorer term 'clearance:depth=seen': no real depth frame was observed before "
+                                        "this plan (an RGB-only robot, or a plan without --depth), so it reads the "
+                                        "imagined depth, as clearance:depth=imagined does")
+        elif self.options.depth == "seen":
             nearest = seen_obstacle_distance(self.seen, imagination.waypoints, float(self.robot.camera_height),
                                              float(self.robot.fov_deg))
             return inside_clearance(nearest, self.options.min_clearance)
