@@ -262,3 +262,30 @@ def test_clearance_from_seen_depth_reprojects_the_real_frame_into_each_candidate
         wall = Imagination(rgb=blind, waypoints=waypoints, pose=np.zeros(3), depth=np.full((2, 1, *seen.depth.shape), 0.1))
         np.testing.assert_allclose(rgb_only.score(wall, None), Clearance().score(wall, None))
         assert rgb_only.score(wall, None)[0] > 0.5
+
+
+def test_clearance_from_the_map_remembers_a_wall_seen_before_a_turn():
+    from navwm_cli.scoring.terms import Clearance, nearest_obstacle_penalty
+    from navwm_cli.sim.env import NavEnv
+    from navwm_cli.sim.scene import empty_room
+
+    with NavEnv(empty_room(4.0, 4.0)) as env:
+        cam = dict(camera_height=env.robot.camera_height, fov_deg=env.robot.fov_deg)
+        env.set_pose([3.7, 2.0, 0.0])
+        want = nearest_obstacle_penalty(env.render().depth[None, None], 0.5, **cam)[0]  # the wall 0.3 m ahead
+        remembers, forgets = Clearance(depth="map"), Clearance(depth="seen")
+        for pose in ([2.0, 2.0, 0.0], [2.0, 2.0, np.pi / 2]):  # face the wall at x = 4, then turn left, away
+            env.set_pose(pose)
+            frame = env.render()
+            for term in (remembers, forgets):
+                term.observe(frame.rgb, frame.depth, np.array(pose), env.robot)
+        # From the second pose: stand still, or turn back right and end 1.7 m on, facing that wall.
+        waypoints = np.array([[[0.0, 0.0, 0.0]], [[0.0, -1.7, -np.pi / 2]]])
+        shape = (2, 1, *frame.depth.shape)
+        cand = Imagination(rgb=np.zeros((*shape, 3), np.uint8), waypoints=waypoints, pose=np.array([2.0, 2.0, np.pi / 2]),
+                           depth=np.full(shape, 3.0))
+        got = remembers.score(cand, None)
+        assert got[0] == 0.0 and abs(got[1] - want) < 0.15, (got, want)  # map cells are 0.1 m: 0.05 m off at most
+        np.testing.assert_allclose(forgets.score(cand, None), [0.0, 0.0])  # the last frame never showed it
+        remembers.reset()  # a new episode forgets the map (and, with no frame yet, reads the imagined open floor)
+        np.testing.assert_allclose(remembers.score(cand, None), [0.0, 0.0])

@@ -14,7 +14,10 @@ like one, and is combined with a scorer in the one way scorers combine, a weight
   ``observe``d robot's, else the default robot's). With ``depth=seen`` it reads, instead of the
   imagined depth, the last real depth frame seen from each candidate's poses
   (:func:`seen_obstacle_distance`): the same for every world model, and sharper than a narrow
-  network's depth (docs/notebook.md, "Clearance from the depth the robot has seen").
+  network's depth (docs/notebook.md, "Clearance from the depth the robot has seen"); with
+  ``depth=map``, every real depth frame of the episode as an obstacle map (the ``avoid-seen``
+  term's :class:`~navwm_cli.scoring.memory.DepthMap`, :func:`map_obstacle_distance`), so what
+  was beside the robot before a turn still counts.
 - ``revisit``: the :class:`~navwm_cli.scoring.memory.VisitMemory` density at each candidate's end,
   one Gaussian bump of ``radius`` m for every plan made at a place this episode. A cost with a
   false minimum (an image goal matched by a look-alike view) otherwise holds the robot there for
@@ -108,6 +111,32 @@ def seen_obstacle_distance(depth: np.ndarray, waypoints: np.ndarray, camera_heig
     return np.where(ahead, fwd, np.inf).min(axis=-1, initial=np.inf)
 
 
+def map_obstacle_distance(points: np.ndarray, pose: np.ndarray, waypoints: np.ndarray, fov_deg: float = 90.0,
+                          near: float = 0.05) -> np.ndarray:
+    """(N, L): the distance of the nearest obstacle straight ahead from each candidate pose (N, L, 3),
+    relative to the odometry ``pose`` (3,), among obstacle ``points`` (P, 2) in the odometry frame
+    (the occupied cells of every real depth frame seen so far); inf where none.
+
+    "Straight ahead" is the wedge that the central half of the image's columns sees
+    (:func:`nearest_obstacle_penalty`), in the floor plane: no row test, so a low obstacle under
+    the camera's view, seen from further back, still counts.
+    """
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+    c, s = np.cos(yaw), np.sin(yaw)
+    w = np.asarray(waypoints, dtype=np.float64)
+    px = x + c * w[..., 0] - s * w[..., 1]  # (N, L) each pose in the odometry frame
+    py = y + s * w[..., 0] + c * w[..., 1]
+    heading = yaw + w[..., 2]
+    dx = np.asarray(points, dtype=np.float32)[:, 0] - px[..., None].astype(np.float32)  # (N, L, P)
+    dy = np.asarray(points, dtype=np.float32)[:, 1] - py[..., None].astype(np.float32)
+    hc, hs = np.cos(heading)[..., None].astype(np.float32), np.sin(heading)[..., None].astype(np.float32)
+    fwd = dx * hc + dy * hs
+    side = dy * hc - dx * hs
+    half = np.float32(np.tan(np.radians(fov_deg) / 2) / 2)  # |side| / fwd at the central half's edge
+    ahead = (fwd > near) & (np.abs(side) <= half * fwd)
+    return np.where(ahead, fwd, np.inf).min(axis=-1, initial=np.inf)
+
+
 def share_from_first(hits: np.ndarray) -> np.ndarray:
     """(N, L) bool per step -> (N,): the share of each row's steps from its first hit on (0 with none)."""
     return np.maximum.accumulate(hits, axis=1).mean(axis=1)
@@ -157,25 +186,39 @@ class Clearance(EpisodeTerm):
     @dataclass(frozen=True)
     class Options(ScorerOptions):
         min_clearance: float = option(0.5, "metres: an obstacle nearer than this straight ahead costs", above=0)
-        depth: str = option("imagined", "which depth it reads: the world model's imagined depth, or the last real "
-                            "depth frame seen from each candidate's poses (seen; the imagined depth where the robot "
-                            "has none)", choices=("imagined", "seen"))
+        depth: str = option("imagined", "which depth it reads: the world model's imagined depth, the last real "
+                            "depth frame seen from each candidate's poses (seen), or every real depth frame of "
+                            "the episode as an obstacle map (map); seen and map read the imagined depth where "
+                            "the robot has none", choices=("imagined", "seen", "map"))
 
     def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
         super().__init__(options, **values)
         self.seen: np.ndarray | None = None  # the last real depth frame (H, W) metres, for depth=seen
+        self.map = DepthMap()  # every real depth frame's obstacles, for depth=map
+        self.pose = np.zeros(3)  # the odometry pose of the last frame
 
     def forget(self) -> None:
         self.seen = None
+        self.map.reset()
 
     def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         self.seen = None if depth is None else np.asarray(depth, dtype=np.float32)
+        self.pose = np.asarray(pose, dtype=np.float64).reshape(3)
+        if depth is not None and self.options.depth == "map":
+            self.map.integrate(depth, pose, robot)
 
     def penalty(self, imagination: Imagination) -> np.ndarray:
-        if self.options.depth == "seen" and self.seen is None:
-            warn_once("clearance-seen", "scorer term 'clearance:depth=seen': no real depth frame was observed before "
-                                        "this plan (an RGB-only robot, or a plan without --depth), so it reads the "
-                                        "imagined depth, as clearance:depth=imagined does")
+        if self.options.depth == "map" and self.seen is not None:
+            rows, cols = np.nonzero(self.map.occupied)
+            points = np.asarray(self.map.origin) + self.map.resolution * np.stack([cols, rows], axis=1)
+            near = np.hypot(*(points - imagination.pose[:2]).T) < 3.0  # the candidates reach 1-2 m
+            nearest = map_obstacle_distance(points[near], imagination.pose, imagination.waypoints,
+                                            float(self.robot.fov_deg))
+            return inside_clearance(nearest, self.options.min_clearance)
+        if self.options.depth != "imagined" and self.seen is None:
+            warn_once("clearance-seen", f"scorer term 'clearance:depth={self.options.depth}': no real depth frame was "
+                                        "observed before this plan (an RGB-only robot, or a plan without --depth), so "
+                                        "it reads the imagined depth, as clearance:depth=imagined does")
         elif self.options.depth == "seen":
             nearest = seen_obstacle_distance(self.seen, imagination.waypoints, float(self.robot.camera_height),
                                              float(self.robot.fov_deg))
