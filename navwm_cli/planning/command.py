@@ -15,10 +15,10 @@ from navwm_cli.errors import ConfigError
 from navwm_cli.motion import PlanningError
 from navwm_cli.planning.cem import CEM
 from navwm_cli.planning.defaults import PLANNER, cem_config
+from navwm_cli.planning.models import model_robot
 from navwm_cli.planning.plot import plan_picture
 from navwm_cli.scoring.base import GoalScorer, ScorerError, observe_scorer
 from navwm_cli.scoring.spec import ScorerSpec, build_scorer
-from navwm_cli.sim.robot import RobotConfig
 
 #: The image-goal recipe wherever no LPIPS weights exist (the default for image goals, ``navwm demo``,
 #: the benchmarks): 8 x 8-pooled pixel distance + 0.4 x the floor-aware obstacle term + 0.05 per
@@ -140,9 +140,7 @@ def plan_from_files(checkpoint: str, out_dir: Path, image: Path | None = None, g
         proposals = proposer.propose(current[None])
     # What an episode's first plan step observes: the current frame and its depth where there is one
     # (avoid-seen and clearance:depth=seen read it), at the origin of the plan's frame.
-    robot = env.robot if env is not None else getattr(getattr(getattr(model, "world_model", None), "cfg", None),
-                                                      "robot", None) or RobotConfig()
-    observe_scorer(scorer, current, seen, np.zeros(3), robot)
+    observe_scorer(scorer, current, seen, np.zeros(3), model_robot(model, env))
     cem = CEM(cem_config(planning, samples, iterations, elites, init=init, seed=seed))
     result = cem.plan(model, current, scorer.encode_goal(goal), scorer, context_depth=depth, proposals=proposals)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -131,6 +131,17 @@ def load_world_model(checkpoint: Any, device: str = "cpu", steps: int = 1,
     return WorldModelAdapter(wm, steps=steps, action_scale=action_scale, mean=mean)
 
 
+def model_robot(model: Any, env: Any = None) -> Any:
+    """The robot a plan's camera geometry comes from: ``env``'s, else the world model's configuration's
+    (``model`` a :class:`WorldModelAdapter` or a control wrapping one), else the default robot."""
+    from navwm_cli.sim.robot import RobotConfig
+
+    if env is not None:
+        return env.robot
+    cfg = getattr(getattr(model, "world_model", None), "cfg", None)
+    return cfg.robot if cfg is not None else RobotConfig()
+
+
 GEOMETRIC_MODELS = ("warp", "copy")
 
 

@@ -114,12 +114,9 @@ class PlanService:
 
     @property
     def robot(self) -> Any:
-        from navwm_cli.sim.robot import RobotConfig
+        from navwm_cli.planning.models import model_robot
 
-        if self.env is not None:
-            return self.env.robot
-        cfg = getattr(getattr(self.model, "world_model", None), "cfg", None)
-        return cfg.robot if cfg is not None else RobotConfig()
+        return model_robot(self.model, self.env)
 
     def info(self) -> dict[str, Any]:
         """What the service plans with: the model, its frames, the scorers (and why one is unavailable)."""

@@ -195,7 +195,6 @@ class Clearance(EpisodeTerm):
         super().__init__(options, **values)
         self.seen: np.ndarray | None = None  # the last real depth frame (H, W) metres, for depth=seen
         self.map = DepthMap()  # every real depth frame's obstacles, for depth=map
-        self.pose = np.zeros(3)  # the odometry pose of the last frame
 
     def forget(self) -> None:
         self.seen = None
@@ -203,14 +202,12 @@ class Clearance(EpisodeTerm):
 
     def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         self.seen = None if depth is None else np.asarray(depth, dtype=np.float32)
-        self.pose = np.asarray(pose, dtype=np.float64).reshape(3)
         if depth is not None and self.options.depth == "map":
             self.map.integrate(depth, pose, robot)
 
     def penalty(self, imagination: Imagination) -> np.ndarray:
         if self.options.depth == "map" and self.seen is not None:
-            rows, cols = np.nonzero(self.map.occupied)
-            points = np.asarray(self.map.origin) + self.map.resolution * np.stack([cols, rows], axis=1)
+            points = self.map.grid.cell_to_world(np.nonzero(self.map.occupied)).T  # (P, 2) occupied cell centres
             near = np.hypot(*(points - imagination.pose[:2]).T) < 3.0  # the candidates reach 1-2 m
             nearest = map_obstacle_distance(points[near], imagination.pose, imagination.waypoints,
                                             float(self.robot.fov_deg))
