@@ -222,6 +222,11 @@ def test_cdit_trains_and_rolls_out(sim_data, tmp_path):
     wm.cfg.objective.d_min = 0.5
     assert np.array_equal(wm.imagine(ctx, actions, steps=4, seed=3)["rgb"],
                           wm.imagine(ctx, actions, steps=4, flow=True, seed=3)["rgb"])
+    # Distillation teaches the whole horizon in one pass: a one-frame model is neither a student nor a teacher
+    with pytest.raises(ConfigError, match="distill_from=.*cdit-tiny learns one future frame"):
+        WorldModelTask(load_config(None, [*over, f"objective.distill_from={tmp_path / 'cdit'}"]), [sim_data / "apartment-1"])
+    with pytest.raises(ConfigError, match="distill_from=.*is a cdit model"):
+        WorldModelTask(load_config(None, [*TINY, f"objective.distill_from={tmp_path / 'cdit'}"]), [sim_data / "apartment-1"])
 
 
 DDP_MAIN = """

@@ -157,6 +157,10 @@ class WorldModelTask:
                 self.caches[root] = LatentCache.build_or_load(root, self.codec, cfg.robot.image_size, progress=progress,
                                                              cache_dir=cfg.train.cache_dir)
         self._probe: dict[str, Any] | None = None
+        if cfg.objective.distill_from and self.autoregressive:
+            raise ConfigError(f"objective.distill_from={cfg.objective.distill_from}: model.name="
+                              f"{cfg.model.name} learns one future frame at a time, and distillation "
+                              "teaches a model that imagines the whole horizon in one pass (e.g. unet3d)")
         self.teacher = load_teacher(cfg, self.device) if cfg.objective.distill_from else None
         self._distill_weights = _depth_weights(self.codec, cfg.objective.distill_depth_weight, self.device)
 
@@ -499,6 +503,12 @@ def load_teacher(cfg: Config, device: torch.device) -> torch.nn.Module:
         if mine != other:
             raise ConfigError(f"objective.distill_from={spec}: the teacher has {key}={other!r}, this run {mine!r}; "
                               "a teacher must read the same inputs and predict the same thing")
+    from navwm_cli.models import MODEL_CLASSES
+
+    arch = ck.config["model"].get("arch")
+    if getattr(MODEL_CLASSES.get(arch), "kind", "") == "autoregressive-frame":
+        raise ConfigError(f"objective.distill_from={spec}: {ck.path} is a {arch} model, which imagines one frame "
+                          "at a time; a teacher imagines the whole horizon in one pass (e.g. unet3d)")
     teacher = build_model(ck.config["model"])
     load_weights_into(teacher, ck.weights(ema=True), ck.path)
     return teacher.to(device).eval().requires_grad_(False)
