@@ -1,7 +1,7 @@
 """Does one imagination order the candidates as the true futures would? The image recipe's term on re-imagined candidates.
 
     python benchmarks/imagined_ranking.py --data data/critic-val [--data ...] \
-        --model teacher=shipped --model student=shipped:unet3d-cpu-distilled-apartments \
+        --model teacher=shipped:unet3d-cpu-apartments --model student=shipped:unet3d-cpu-distilled-apartments \
         [--seeds 1,2] [--states-per-scene 20] [--clearance 0.4 [--clearance-depth seen]] [--out FILE.json]
 
 For every start state of critic data that holds the true rendered frames (``navwm critic collect``

@@ -88,7 +88,8 @@ def build(spec: str, env: Any, mean: bool) -> tuple[str, Any, Any]:
 
 
 def untrained_width(text: str, out: str) -> str:
-    """``NAME=PATH`` of a random-weight copy of the shipped model at the widths of ``C0,C1,...[/coarsest]``."""
+    """``NAME=PATH`` of a random-weight copy of the full-width shipped model (``unet3d-cpu-apartments``) at the
+    widths of ``C0,C1,...[/coarsest]``."""
     import json
     from pathlib import Path
 
@@ -104,7 +105,7 @@ def untrained_width(text: str, out: str) -> str:
         raise SystemExit(f"--width {text!r}: expected level widths such as 12,24,48 (optionally /coarsest)") from None
     if attention not in ("", "coarsest"):
         raise SystemExit(f"--width {text!r}: the only attention suffix is /coarsest, got /{attention}")
-    src = shipped()
+    src = shipped("unet3d-cpu-apartments")
     config = json.loads((src / "config.json").read_text())
     groups = next(g for g in (8, 4, 2, 1) if all(c % g == 0 for c in channels))
     heads = int(config["model"]["heads"])
@@ -376,6 +377,10 @@ def main() -> None:
     ap.add_argument("--search-study", type=int, default=0, metavar="STEPS",
                     help="drive STEPS warm-started plan steps with the first model and the last CEM setting and say "
                          "after which iteration each step's plan was found")
+    ap.add_argument("--seen-frames", type=int, default=1, metavar="K",
+                    help="the scorer observes K real frames before each plan step: the robot turning in place "
+                         "through K headings, ending on the current one (the depth map of clearance:depth=map and "
+                         "avoid-seen grows with them; default 1, the current frame)")
     ap.add_argument("--width", action="append", default=[], metavar="C0,C1,C2[/coarsest]",
                     help="add the shipped architecture at these level widths, random weights, timing only")
     args = ap.parse_args()
@@ -404,6 +409,12 @@ def main() -> None:
     env.set_pose(env.sample_free_pose(rng, clearance=0.4))
     here = env.render()
     goal = env.render_at(env.sample_free_pose(rng)).rgb
+    if args.seen_frames < 1:
+        raise SystemExit(f"--seen-frames {args.seen_frames}: expected at least 1 (the current frame)")
+    start = np.asarray(env.pose, dtype=np.float64)
+    turns = [2 * np.pi * (k + 1) / args.seen_frames for k in range(args.seen_frames)]  # the last is a full turn
+    seen = [(env.render_at(start + np.array([0.0, 0.0, a])), np.array([0.0, 0.0, a - 2 * np.pi])) for a in turns[:-1]]
+    seen.append((here, np.zeros(3)))
     cems = [CEM(CEMConfig(samples=n, elites=e, iterations=k)) for n, k, e in settings]
     models = [build(spec, env, mean=not args.sample) for spec in specs]
     rows: list[dict[str, Any]] = []
@@ -416,7 +427,8 @@ def main() -> None:
     def state_of(row: dict[str, Any]) -> tuple[Any, Any]:
         scorer = resolve_scorer(row["scorer"], "image")
         scorer.reset()
-        scorer.observe(here.rgb, here.depth, np.zeros(3), env.robot)
+        for obs, pose in seen:
+            scorer.observe(obs.rgb, obs.depth, pose, env.robot)
         return scorer, scorer.encode_goal(goal)
 
     def step(row: dict[str, Any]) -> tuple[float, float, float]:

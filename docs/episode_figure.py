@@ -33,7 +33,7 @@ SCALE = 2  # nearest-neighbour upscaling of each 64 px frame
 BACKGROUND, TEXT = (255, 255, 255), (20, 20, 20)
 
 
-def episode_figure(episode_id: str, methods: tuple[str, ...] = ("wm", "blind"), checkpoint: str = "shipped") -> Image.Image:
+def episode_figure(episode_id: str, methods: tuple[str, ...] = ("wm", "blind"), checkpoint: str = "shipped:unet3d-cpu-apartments") -> Image.Image:
     records = {r["method"]: r for r in load_records(RECORDS) if r["episode_id"] == episode_id}
     if not records:
         raise SystemExit(f"{RECORDS.name}: no episode {episode_id}")
@@ -96,7 +96,7 @@ def episode_figure(episode_id: str, methods: tuple[str, ...] = ("wm", "blind"), 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episode", default="apartment-40-image-0-0000")
-    p.add_argument("--checkpoint", default="shipped")
+    p.add_argument("--checkpoint", default="shipped:unet3d-cpu-apartments")  # the model of the `wm` rows
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "episode.png")
     a = p.parse_args()
     episode_figure(a.episode, checkpoint=a.checkpoint).save(a.out, optimize=True)

@@ -134,7 +134,11 @@ def save_checkpoint(
 
 
 ASSETS = Path(__file__).resolve().parent / "assets"
-SHIPPED_DEFAULT = "unet3d-cpu-apartments"
+#: What ``shipped`` names: the world model ``navwm plan``, ``serve``, ``evaluate`` and ``demo`` use when given
+#: ``shipped``. Since 2026-12-24 the distilled student (docs/results.md, "Speed": a 32 x 3 plan step at
+#: 0.35x / 0.40x of its teacher's, level with it on 216 validation image episodes with the map clearance);
+#: its teacher, the default before, is ``shipped:unet3d-cpu-apartments``.
+SHIPPED_DEFAULT = "unet3d-cpu-distilled-apartments"
 #: The shipped RGB-only world model (48 x 64, 4:3, no depth): what ``shipped`` means on data without depth.
 SHIPPED_RGB = "unet3d-cpu-rgb-apartments"
 
@@ -146,6 +150,11 @@ def shipped(name: str = SHIPPED_DEFAULT) -> Path:
         known = sorted(p.name for p in ASSETS.iterdir() if (p / "config.json").exists()) if ASSETS.is_dir() else []
         raise CheckpointError(f"no shipped checkpoint {name!r}; navwm ships {known or 'none'}")
     return path
+
+
+def named_shipped(spec: str) -> str:
+    """``shipped`` as the model it names today (``shipped:NAME``); every other spec as given."""
+    return f"shipped:{SHIPPED_DEFAULT}" if str(spec) == "shipped" else str(spec)
 
 
 def find_checkpoint(path: str | Path) -> Path | None:

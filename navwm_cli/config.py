@@ -147,8 +147,9 @@ class CriticSection:
     text_goals: int = 2  # objects named per start state
     point_goals: int = 2  # goal points per start state (one 0.5-4 m away, one 4-8 m)
     near_wall_fraction: float = 0.25  # share of start states 2 cm from an obstacle (where the planner gets pinned)
-    imaginers: list[str] = field(default_factory=lambda: ["shipped", "shipped:unet3d-cpu-composite-apartments", "warp",
-                                                          "blind=shipped", "oracle"])  # model specs whose imagination is judged
+    imaginers: list[str] = field(default_factory=lambda: [  # model specs whose imagination is judged (the shipped critic's)
+        "shipped:unet3d-cpu-apartments", "shipped:unet3d-cpu-composite-apartments", "warp",
+        "blind=shipped:unet3d-cpu-apartments", "oracle"])
     text_encoder: str = "shipped:textimage-tiny-apartments"  # embeds instructions (and frames, for the text features)
     rank_weight: float = 1.0  # weight of the listwise ranking loss over a state's candidates, beside the distance loss
     rank_temperature: float = 0.5  # metres: the softness of the ranking target softmax(-distance / T)
@@ -161,11 +162,12 @@ class CriticSection:
 class PlanningSection:
     """How a plan step searches and drives: ``plan``, ``evaluate navigation``, ``serve`` and ``demo``.
 
-    This is the one place of the planner's defaults: ``CEMConfig()``, ``MPCConfig()``, the server and
-    the benchmark protocol ``apartments-v1`` read them from here (a test pins them, and changing one
-    means a new protocol version). docs/results.md has what they reach; docs/notebook.md the runs that
+    This is the one place of the planner's defaults: ``CEMConfig()``, ``MPCConfig()`` and the server
+    read them from here, and the benchmark protocol ``apartments-v1`` its search (a test pins them, and
+    changing the search means a new protocol version; the protocol writes its scorers out, so a new
+    default scorer is a row of it). docs/results.md has what they reach; docs/notebook.md the runs that
     chose each ("A search that fits 1.5 s: CEM 16 x 2", "The language recipe, chosen on validation
-    apartments").
+    apartments", "The distilled student with the map clearance becomes the default").
     """
 
     samples: int = 16  # CEM candidates imagined and scored per iteration
@@ -175,7 +177,9 @@ class PlanningSection:
     execute_steps: int = 4  # MPC: commands driven per plan step before re-planning
     max_steps: int = 60  # MPC: the step budget of one drive to a goal, in control steps (4 = 1 s); the protocol's tiers set their own
     wm_mean: bool = True  # world models imagine their posterior mean (one pass), not a sample
-    image_scorer: str = "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen"  # image goals (no weights to download)
+    # image goals, no weights to download; the clearance from every real depth frame of the episode (chosen with the
+    # distilled default model on 216 validation episodes, docs/results.md "Speed"; apartments-v1 keeps its own recipe)
+    image_scorer: str = "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen"
     text_scorer: str = "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"  # language goals (navwm's own encoder)
     point_scorer: str = "point"  # point goals: endpoint distance plus the depth obstacle term
 

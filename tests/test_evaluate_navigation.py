@@ -244,6 +244,25 @@ def test_run_records_every_pair_once_and_reports(tmp_path):
     assert (tmp_path / "records.jsonl").read_text() == before
 
 
+def test_a_plain_shipped_row_is_described_by_the_model_it_names(tmp_path):
+    """`shipped` names another model after a default changes: an --out begun when it named the old one is not
+    extended with the new one's episodes, while the same spec resumes its own run."""
+    from navwm_cli.checkpoint import SHIPPED_DEFAULT
+    from navwm_cli.evaluation.navigation import _resume_description
+
+    cfg = small_eval(methods=[parse_method("wm=shipped"), parse_method("blind=shipped")])
+    described = _resume_description(tmp_path, cfg)
+    assert [m["checkpoint"] for m in described["methods"]] == [f"shipped:{SHIPPED_DEFAULT}"] * 2
+    (tmp_path / "evaluation.json").write_text(json.dumps(described))
+    (tmp_path / "records.jsonl").write_text('{"method": "wm"}\n')
+    assert _resume_description(tmp_path, cfg)["methods"] == described["methods"]  # the same run resumes
+    old = {**described, "methods": [{"name": "wm", "kind": "world-model", "checkpoint": "shipped"}]}
+    (tmp_path / "evaluation.json").write_text(json.dumps(old))  # written when `shipped` named another model
+    with pytest.raises(ConfigError, match=r"other settings: --method wm .*'shipped'.*"
+                                          f"'shipped:{SHIPPED_DEFAULT}'"):
+        _resume_description(tmp_path, cfg)
+
+
 def test_shards_split_the_episodes_and_merge_to_the_whole(tmp_path):
     cfg = small_eval(methods=[parse_method("baseline")], tasks=["point", "image", "language"], gifs=0)
     for i in range(2):

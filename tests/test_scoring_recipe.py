@@ -4,8 +4,9 @@
 recipe gave on the scenario below when navwm's scorers still took their options as strings
 (navwm of 2026-12-16, where the recipe was written ``latent-l2:pool=8,obstacle_weight=0.4,revisit=0.05,
 avoid_seen=1``), as float hex. Its spec ``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit +
-avoid-seen`` (the recipe ``WEIGHT_FREE_IMAGE_SCORER`` that ``navwm demo`` and the benchmarks use)
-must give exactly those numbers: the planner's choices, and so every closed-loop record, follow.
+avoid-seen`` (the image recipe of the protocol ``apartments-v1``, and the default image scorer
+until the default read ``clearance:depth=map``) must give exactly those numbers: the planner's
+choices, and so every closed-loop record of the protocol's recipe, follow.
 """
 
 from __future__ import annotations
@@ -50,10 +51,10 @@ def _hex(rows: list[list[float]]) -> list[list[str]]:
 
 
 def test_the_weight_free_recipe_gives_the_pinned_costs_bit_for_bit():
-    from navwm_cli.planning.command import WEIGHT_FREE_IMAGE_SCORER, resolve_scorer
+    from navwm_cli.evaluation.protocol import APARTMENTS_V1
+    from navwm_cli.planning.command import resolve_scorer
 
     pinned = json.loads(FIXTURE.read_text())["costs"]
-    assert json.loads(FIXTURE.read_text())["spec"] == SPEC == str(WEIGHT_FREE_IMAGE_SCORER)
+    assert json.loads(FIXTURE.read_text())["spec"] == SPEC == APARTMENTS_V1.scorers["image"]
     assert _hex(recipe_costs(resolve_scorer(SPEC, "image"))) == pinned
-    assert _hex(recipe_costs(resolve_scorer(WEIGHT_FREE_IMAGE_SCORER, "image"))) == pinned
     assert len({v for row in pinned for v in row}) == 48  # the scenario exercises every term (no ties)

@@ -285,7 +285,8 @@ def test_ddp_two_gloo_ranks_stay_in_sync(sim_data, tmp_path):
     assert ckpt.load_checkpoint(tmp_path / "run").step == 3
 
 
-@pytest.mark.parametrize(("name", "parameters"), [("shipped", 1_410_640),
+@pytest.mark.parametrize(("name", "parameters"), [("shipped", 261_152),  # the distilled student
+                                                  ("shipped:unet3d-cpu-apartments", 1_410_640),
                                                   ("shipped:unet3d-cpu-fast-apartments", 261_152)])
 def test_shipped_checkpoint_follows_turns_on_an_unseen_apartment(name, parameters):
     """Each shipped world model, turning in place on a scene it never trained on (apartment-3): for

@@ -72,7 +72,7 @@ def test_a_fast_network_refuses_what_the_eager_one_refuses():
         FastUNet3D(torch.nn.Linear(2, 2))
 
 
-@pytest.mark.parametrize("asset", ["unet3d-cpu-apartments", "unet3d-cpu-rgb-apartments"])
+@pytest.mark.parametrize("asset", ["unet3d-cpu-distilled-apartments", "unet3d-cpu-apartments", "unet3d-cpu-rgb-apartments"])
 def test_the_shipped_models_imagine_the_same_futures_in_both_runtimes(asset):
     """The planner's call: one current frame broadcast to every candidate, posterior means."""
     fast = WorldModel.from_checkpoint(f"shipped:{asset}", runtime="fast")

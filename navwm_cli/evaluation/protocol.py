@@ -25,12 +25,19 @@ and split they ran, and the report refuses to mix them.
   room through a doorway, the straight line blocked, an obstacle on the route hidden from the start;
   160 steps); 3 episodes per scene, task and tier on validation (27 per cell), 5 on test (50);
   CEM 16 x 2 with 4 elites and anchor initialisation, 4 commands per plan step, the weight-free
-  image recipe, the ``point`` scorer, posterior means, one shortcut step: the planner's defaults
-  (the `planning` section of :mod:`navwm_cli.config`, as :data:`navwm_cli.planning.defaults.PLANNER`), which a test pins here.
+  image recipe with the clearance of the imagined depth
+  (``latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen``), the text recipe, the ``point``
+  scorer, posterior means, one shortcut step. These were the planner's defaults when the protocol
+  was defined (the `planning` section of :mod:`navwm_cli.config`); its scorers are written out here,
+  so a later default changes no protocol: since 2026-12-24 the default image recipe reads
+  ``clearance:depth=map``, an ``apartments-v1`` row with its own ``image-scorer`` (docs/results.md,
+  "Speed"). A test pins them.
 
-A protocol fixes the planner of its rows; an ablation adds a row that changes one setting and says
-so in its name and records: ``--method wm-random=shipped,init=random`` plans with random CEM
-initialisation beside ``--method wm=shipped`` on the same episodes (every record has its ``init``).
+A protocol fixes the planner of its rows, not their model: ``wm=shipped`` plans with whatever
+``shipped`` names (``shipped:NAME`` names one model for good). An ablation adds a row that changes one
+setting and says so in its name and records: ``--method wm-random=shipped,init=random`` plans with
+random CEM initialisation beside ``--method wm=shipped`` on the same episodes (every record has its
+``init`` and ``scorer``).
 """
 
 from __future__ import annotations
@@ -40,7 +47,6 @@ from dataclasses import dataclass, field
 from navwm_cli.errors import ConfigError
 from navwm_cli.evaluation.navigation import Method, NavigationEval, TierSettings
 from navwm_cli.planning.cem import CEMConfig
-from navwm_cli.planning.command import DEFAULT_SCORERS
 from navwm_cli.planning.defaults import PLANNER, cem_config
 from navwm_cli.planning.mpc import MPCConfig
 from navwm_cli.sim.robot import RobotConfig
@@ -126,7 +132,8 @@ APARTMENTS_V1 = Protocol(
     seed=0,
     cem=cem_config(PLANNER, init="anchor"),  # 16 x 2, 4 elites (the planning section of navwm_cli/config.py; pinned by a test)
     execute_steps=PLANNER.execute_steps,
-    scorers={"image": DEFAULT_SCORERS["image"], "point": DEFAULT_SCORERS["point"], "language": DEFAULT_SCORERS["text"]},
+    scorers={"image": "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen", "point": "point",
+             "language": "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"},
     wm_mean=PLANNER.wm_mean,
 )
 
