@@ -465,9 +465,11 @@ def _describe(cfg: NavigationEval) -> dict[str, Any]:
     # a row without its own init, search, scorer or proposer is described as before those options existed, so older
     # runs resume; a plain `shipped` is described by the model it names, so that an evaluation begun when it named
     # another model is not extended with this one's episodes
-    d["methods"] = [{k: named_shipped(v) if k == "checkpoint" and v is not None else v for k, v in asdict(m).items()
-                     if k not in ("init", "propose", "search", "image_scorer", "scorer") or v is not None}
-                    for m in cfg.methods]
+    optional = ("init", "propose", "search", "image_scorer", "scorer")
+    d["methods"] = [{k: v for k, v in asdict(m).items() if k not in optional or v is not None} for m in cfg.methods]
+    for m in d["methods"]:
+        if m["checkpoint"] is not None:
+            m["checkpoint"] = named_shipped(m["checkpoint"])
     return d
 
 

@@ -78,8 +78,22 @@ def inside_clearance(nearest: np.ndarray, clearance: float) -> np.ndarray:
     return (np.clip(clearance - nearest, 0.0, None) / clearance).mean(axis=1)
 
 
+def frame_obstacle_points(depth: np.ndarray, camera_height: float = 0.5, fov_deg: float = 90.0) -> np.ndarray:
+    """(3, P) float32: the z-depth, metres left of and metres below the optical axis of every pixel of the
+    real depth frame (H, W) metres that shows something other than floor (within 15 % of the camera's
+    height of it): the points :func:`seen_obstacle_distance` reads, made once per frame."""
+    H, W = depth.shape[-2:]
+    f = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
+    cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
+    z = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0)
+    rows, cols = np.mgrid[0:H, 0:W]
+    left, down = -(cols - cx) / f * z, (rows - cy) / f * z  # metres left of / below the optical axis
+    keep = (z > 0) & (down < 0.85 * camera_height)  # seen, and not floor
+    return np.stack([z[keep], left[keep], down[keep]]).astype(np.float32)
+
+
 def seen_obstacle_distance(depth: np.ndarray, waypoints: np.ndarray, camera_height: float = 0.5,
-                           fov_deg: float = 90.0, near: float = 0.05) -> np.ndarray:
+                           fov_deg: float = 90.0, near: float = 0.05, points: np.ndarray | None = None) -> np.ndarray:
     """(N, L): the z-depth of the nearest obstacle straight ahead from each candidate pose (N, L, 3)
     (x, y, yaw relative to the camera) that the real depth frame (H, W) metres shows; inf where none.
 
@@ -89,17 +103,13 @@ def seen_obstacle_distance(depth: np.ndarray, waypoints: np.ndarray, camera_heig
     front of the camera that projects into the frame's central half of columns (and inside its rows)
     is the one that counts. What the frame did not show counts as open (a pose past a wall too: the
     ``avoid-seen`` term rules those out). The nearest point is what a reprojected frame's z-buffer
-    would give, without rendering it: one matrix of points x poses.
+    would give, without rendering it: one matrix of points x poses. ``points``: the frame's
+    :func:`frame_obstacle_points`, where the caller keeps them across plans of one frame.
     """
     H, W = depth.shape[-2:]
     f = (W / 2) / np.tan(np.radians(fov_deg) / 2)  # pixels; square pixels
     cx, cy = (W - 1) / 2.0, (H - 1) / 2.0
-    z = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0)
-    rows, cols = np.mgrid[0:H, 0:W]
-    left, down = -(cols - cx) / f * z, (rows - cy) / f * z  # metres left of / below the optical axis
-    keep = (z > 0) & (down < 0.85 * camera_height)  # seen, and not floor
-    z, left, down = z[keep], left[keep], down[keep]  # (P,)
-    z, left, down = (v.astype(np.float32) for v in (z, left, down))
+    z, left, down = frame_obstacle_points(depth, camera_height, fov_deg) if points is None else points  # (P,) each
     x, y, yaw = (np.asarray(waypoints, dtype=np.float32)[..., k, None] for k in range(3))  # (N, L, 1)
     c, s = np.cos(yaw), np.sin(yaw)
     fwd = z * c + left * s - (x * c + y * s)  # (N, L, P) each point's depth from each pose
@@ -179,7 +189,8 @@ class EpisodeTerm(GoalScorer):
 
 
 class Clearance(EpisodeTerm):
-    """:func:`nearest_obstacle_penalty` of the imagined depth (0 where there is none)."""
+    """The share of each candidate's poses with an obstacle nearer than ``min_clearance`` straight ahead, in the
+    imagined depth (:func:`nearest_obstacle_penalty`; 0 where there is none), the last real frame or the map."""
 
     scorer_id: ClassVar[str] = "clearance"
 
@@ -193,21 +204,28 @@ class Clearance(EpisodeTerm):
 
     def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
         super().__init__(options, **values)
-        self.seen: np.ndarray | None = None  # the last real depth frame (H, W) metres, for depth=seen
+        self.seen: np.ndarray | None = None  # the last real depth frame (H, W) metres
+        self.points: np.ndarray | None = None  # its obstacle points (depth=seen), or the map's cells (depth=map)
         self.map = DepthMap()  # every real depth frame's obstacles, for depth=map
 
     def forget(self) -> None:
-        self.seen = None
+        self.seen = self.points = None
         self.map.reset()
 
     def remember(self, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
+        """Keep the frame, and what the planner's every iteration reads of it, made once here."""
         self.seen = None if depth is None else np.asarray(depth, dtype=np.float32)
-        if depth is not None and self.options.depth == "map":
+        if depth is None:
+            return
+        if self.options.depth == "map":
             self.map.integrate(depth, pose, robot)
+            self.points = self.map.grid.cell_to_world(np.nonzero(self.map.occupied)).T  # (P, 2) occupied cell centres
+        elif self.options.depth == "seen":
+            self.points = frame_obstacle_points(self.seen, float(robot.camera_height), float(robot.fov_deg))
 
     def penalty(self, imagination: Imagination) -> np.ndarray:
         if self.options.depth == "map" and self.seen is not None:
-            points = self.map.grid.cell_to_world(np.nonzero(self.map.occupied)).T  # (P, 2) occupied cell centres
+            points = self.points
             near = np.hypot(*(points - imagination.pose[:2]).T) < 3.0  # the candidates reach 1-2 m
             nearest = map_obstacle_distance(points[near], imagination.pose, imagination.waypoints,
                                             float(self.robot.fov_deg))
@@ -218,7 +236,7 @@ class Clearance(EpisodeTerm):
                                         "it reads the imagined depth, as clearance:depth=imagined does")
         elif self.options.depth == "seen":
             nearest = seen_obstacle_distance(self.seen, imagination.waypoints, float(self.robot.camera_height),
-                                             float(self.robot.fov_deg))
+                                             float(self.robot.fov_deg), points=self.points)
             return inside_clearance(nearest, self.options.min_clearance)
         if imagination.depth is None:
             warn_once("clearance", "scorer term 'clearance': the world model imagines no depth (an RGB-only model), "

@@ -169,9 +169,7 @@ class WorldModelTask:
 
     @property
     def autoregressive(self) -> bool:
-        from navwm_cli.models import MODEL_CLASSES
-
-        return getattr(MODEL_CLASSES[self.model_cfg["arch"]], "kind", "") == "autoregressive-frame"
+        return one_frame_at_a_time(self.model_cfg["arch"])
 
     def _latents(self, root: Path, name: str, idx: np.ndarray) -> torch.Tensor:
         """Latents (n, C, h, w) of frames ``idx``: from the cache, or encoded now."""
@@ -484,6 +482,13 @@ TEACHER_MATCH = ("robot.image_size", "robot.fov_deg", "model.codec", "model.code
                  "objective.parameterization", "objective.d_min")
 
 
+def one_frame_at_a_time(arch: str | None) -> bool:
+    """Whether the architecture ``arch`` imagines one future frame per pass (``autoregressive-frame``, cdit)."""
+    from navwm_cli.models import MODEL_CLASSES
+
+    return getattr(MODEL_CLASSES.get(arch), "kind", "") == "autoregressive-frame"
+
+
 def load_teacher(cfg: Config, device: torch.device) -> torch.nn.Module:
     """The frozen EMA network of ``objective.distill_from``, refused where it reads other inputs or outputs
     something else than the model being trained (:data:`TEACHER_MATCH`)."""
@@ -503,10 +508,8 @@ def load_teacher(cfg: Config, device: torch.device) -> torch.nn.Module:
         if mine != other:
             raise ConfigError(f"objective.distill_from={spec}: the teacher has {key}={other!r}, this run {mine!r}; "
                               "a teacher must read the same inputs and predict the same thing")
-    from navwm_cli.models import MODEL_CLASSES
-
     arch = ck.config["model"].get("arch")
-    if getattr(MODEL_CLASSES.get(arch), "kind", "") == "autoregressive-frame":
+    if one_frame_at_a_time(arch):
         raise ConfigError(f"objective.distill_from={spec}: {ck.path} is a {arch} model, which imagines one frame "
                           "at a time; a teacher imagines the whole horizon in one pass (e.g. unet3d)")
     teacher = build_model(ck.config["model"])
