@@ -257,3 +257,35 @@ def test_plan_with_a_proposal_reports_it(tmp_path, capsys):
     assert code == 0, err
     result = json.loads(out)
     assert np.asarray(result["proposal"]).shape == (11, 2) and isinstance(result["proposal_won"], bool)
+
+
+def test_the_follow_term_measures_the_gap_to_the_proposal_the_cem_passes_on():
+    from navwm_cli.scoring.combine import WeightedScorer
+    from navwm_cli.scoring.terms import Follow
+
+    term = Follow(scale=0.5)
+    path = integrate_unicycle(SECRET[None], 0.25)[0]  # (11, 3)
+    shifted = path.copy()
+    shifted[:, 1] += 0.25  # a path 0.25 m to the side at every step
+    far = path.copy()
+    far[:, 0] += 3.0
+    im = Imagination(rgb=np.zeros((3, 11, 4, 4, 3), np.uint8), waypoints=np.stack([path, shifted, far]),
+                     pose=np.zeros(3))
+    np.testing.assert_array_equal(term.score(im), [0.0, 0.0, 0.0])  # no proposal: the term is silent
+    im.proposal = path
+    np.testing.assert_allclose(term.score(im), [0.0, 0.5, 1.0])  # metres over scale, each step capped at 1
+    assert im.take(np.array([2])).proposal is path
+    seen = []
+
+    class Spy(Follow):
+        def penalty(self, imagination):
+            seen.append(imagination.proposal)
+            return super().penalty(imagination)
+
+    scorer = WeightedScorer([(SecretScorer(), 1.0), (Spy(), 0.5)])
+    cem = CEM(CEMConfig(samples=16, iterations=2, seed=3))
+    cem.plan(SpyModel(), FRAME, scorer.encode_goal(SECRET[::-1]), scorer, proposals=SECRET[None])
+    assert len(seen) == 2 and all(np.allclose(p, path) for p in seen)  # every iteration, the first proposal's path
+    seen.clear()
+    cem.plan(SpyModel(), FRAME, scorer.encode_goal(SECRET), scorer)
+    assert seen == [None, None]

@@ -53,7 +53,7 @@ def test_builtins_register_the_apartment_env():
     assert builtin.ids["envs"] == ["apartment"]
     assert set(builtin.ids["codecs"]) == {"pixel", "sd-vae", "taesd"}
     assert set(builtin.ids["scorers"]) == {"lpips", "latent-l2", "distance", "point", "textimage", "critic", "clearance",
-                                           "revisit", "avoid-seen", "contact"}
+                                           "revisit", "avoid-seen", "contact", "follow"}
     assert builtin.hooks == ["register_codecs", "register_envs", "register_scorers"]
 
 

@@ -176,6 +176,7 @@ class CEM:
         records: list[IterationRecord] = []
         best: tuple[float, np.ndarray, np.ndarray, dict[str, Any]] | None = None  # cost, commands, waypoints, frames
         P = 0 if proposals is None else len(proposals)
+        proposed_path = integrate_unicycle(proposals[:1], dt)[0] if P else None  # (L, 3) the first proposal's path
         best_proposed = False  # whether ``best`` is a proposal
         model_s = scorer_s = 0.0
         for it in range(cfg.iterations):
@@ -200,7 +201,7 @@ class CEM:
             # reports those waypoints; scorers then judge the reached poses, not the commanded ones.
             imagination = Imagination(rgb=out["rgb"], waypoints=out.get("waypoints", waypoints), pose=pose,
                                       depth=out.get("depth"), latents=out.get("latents"), current=context[-1],
-                                      collided=out.get("collided"))
+                                      collided=out.get("collided"), proposal=proposed_path)
             costs = self._check_costs(scorer, scorer.score(imagination, goal_state), n)  # (N,)
             model_s, scorer_s = model_s + t1 - t0, scorer_s + time.perf_counter() - t1
             records.append(IterationRecord(candidates.copy(), waypoints, costs))

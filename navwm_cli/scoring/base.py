@@ -72,6 +72,8 @@ class Imagination:
     current: np.ndarray | None = None  # (H, W, 3) uint8: the observed current frame
     collided: np.ndarray | None = None  # (N, L) bool: steps at which a candidate touched an obstacle, when the
     # model knows (the oracle drives the simulator; a learned world model reports nothing here)
+    proposal: np.ndarray | None = None  # (L, 3) x, y, yaw of the goal network's proposed path relative to the
+    # current pose, when a proposal joined the search (``CEM.plan(proposals=...)``; the first one)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -82,7 +84,7 @@ class Imagination:
             self.rgb[index], self.waypoints[index], self.pose,
             None if self.depth is None else self.depth[index],
             None if self.latents is None else self.latents[index], self.current,
-            None if self.collided is None else self.collided[index],
+            None if self.collided is None else self.collided[index], self.proposal,
         )
 
     def path_odom(self) -> np.ndarray:

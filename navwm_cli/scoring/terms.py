@@ -32,6 +32,11 @@ like one, and is combined with a scorer in the one way scorers combine, a weight
   reads frames alone rates a candidate pinned against a wall out of view by its frozen frames,
   which can look near the goal; the oracle then plans to push on (docs/results.md). With this term
   the oracle's cost knows what its futures know.
+- ``follow``: how far each candidate's path strays from the goal network's proposed path
+  (``Imagination.proposal``, set when a ``+policy=`` proposal joined the search), metres over
+  ``scale`` averaged over the horizon, each step capped at 1; 0 without a proposal. The goal
+  network judges a long route better than an image match does (docs/notebook.md); with this term
+  the planner keeps to its proposal unless the other terms (the clearance) pay for leaving it.
 
 The ``point`` scorer keeps its own obstacle term (the paper's central-depth clearance, with depth
 from a depth provider where the world model imagines none); it is part of that scorer's cost.
@@ -318,4 +323,20 @@ class Contact(EpisodeTerm):
         return share_from_first(np.asarray(imagination.collided, dtype=bool))
 
 
-TERMS = [Clearance, Revisit, AvoidSeen, Contact]
+class Follow(EpisodeTerm):
+    """How far each candidate's path strays from the proposed path (0 without a proposal)."""
+
+    scorer_id: ClassVar[str] = "follow"
+
+    @dataclass(frozen=True)
+    class Options(ScorerOptions):
+        scale: float = option(1.0, "metres: a step this far from the proposal's costs 1 (the cap)", above=0)
+
+    def penalty(self, imagination: Imagination) -> np.ndarray:
+        if imagination.proposal is None:
+            return np.zeros(len(imagination))
+        gap = np.linalg.norm(imagination.waypoints[..., :2] - imagination.proposal[None, :, :2], axis=-1)  # (N, L)
+        return np.minimum(gap / self.options.scale, 1.0).mean(axis=1)
+
+
+TERMS = [Clearance, Revisit, AvoidSeen, Contact, Follow]
