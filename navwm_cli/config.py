@@ -178,8 +178,10 @@ class PlanningSection:
     max_steps: int = 60  # MPC: the step budget of one drive to a goal, in control steps (4 = 1 s); the protocol's tiers set their own
     wm_mean: bool = True  # world models imagine their posterior mean (one pass), not a sample
     # image goals, no weights to download; the clearance from every real depth frame of the episode (chosen with the
-    # distilled default model on 216 validation episodes, docs/results.md "Speed"; apartments-v1 keeps its own recipe)
-    image_scorer: str = "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen"
+    # distilled default model on 216 validation episodes, docs/results.md "Speed"; apartments-v1 keeps its own recipe);
+    # 0.1*follow keeps near the goal network's path where a +policy= proposal joins the search, and is 0 without one
+    # (chosen among 0.1, 0.3 and 1 on 216 validation episodes, docs/results.md "The goal network leads")
+    image_scorer: str = "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen + 0.1*follow"
     text_scorer: str = "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"  # language goals (navwm's own encoder)
     point_scorer: str = "point"  # point goals: endpoint distance plus the depth obstacle term
 

@@ -21,8 +21,12 @@ SIZES = {
     "trajectories": (40, 4), "collect_steps": (None, 40), "finetune_steps": (150, 2), "episodes": (4, 1),
     "samples": (None, 8), "iterations": (None, 2), "max_steps": (None, 8), "gifs": (1, 0),  # None: planning's
 }
-#: The rows of stage 3, in the order of the README's headline table; ``wm-ft`` is the fine-tuned model.
-METHODS = ("wm-ft={run}", "blind={run}", "warp", "oracle", "policy=shipped:gnm-tiny-apartments", "baseline")
+#: The goal network that proposes a path to every planner row (image goals) and drives the ``policy`` row.
+GOAL_NETWORK = "shipped:gnm-tiny-apartments"
+#: The rows of stage 3; ``wm-ft`` is the fine-tuned model. Every planner plans as the default image-goal planner
+#: does, with the goal network's proposal among its candidates (its ``follow`` term), so the controls stay paired.
+METHODS = ("wm-ft+policy={run}+policy={net}", "blind=blind:{run}+policy={net}", "warp+policy={net}",
+           "oracle+policy={net}", "policy={net}", "baseline")
 
 
 @dataclass
@@ -92,7 +96,7 @@ def evaluation(demo: Demo) -> Any:
 
     size, planning = demo.size, demo.cfg.planning
     return NavigationEval(
-        methods=[parse_method(m.format(run=demo.run_dir)) for m in METHODS], tasks=["image", "point", "language"],
+        methods=[parse_method(m.format(run=demo.run_dir, net=GOAL_NETWORK)) for m in METHODS], tasks=["image", "point", "language"],
         scenes=[demo.scene], episodes=size["episodes"], seed=1000, init=planning.init,
         scorers={"image": planning.image_scorer, "point": planning.point_scorer, "language": planning.text_scorer},
         wm_mean=planning.wm_mean, gifs=size["gifs"],

@@ -195,10 +195,13 @@ def test_demo_quick(tmp_path):
     assert (demo / "finetune" / "checkpoints" / "latest").exists()
     records = [json.loads(line) for line in (demo / "navigation" / "records.jsonl").read_text().splitlines()]
     assert sorted({(r["method"], r["task"]) for r in records}) == sorted(
-        [(m, t) for m in ("wm-ft", "blind", "warp", "oracle", "baseline") for t in ("image", "point", "language")]
+        [(m, t) for m in ("wm-ft+policy", "blind+policy", "warp+policy", "oracle+policy", "baseline")
+         for t in ("image", "point", "language")]
         + [("policy", "image")])  # the goal-network policy has image goals only
     report = json.loads((demo / "navigation" / "report.json").read_text())
-    assert report["methods"] == ["wm-ft", "blind", "warp", "oracle", "policy", "baseline"]  # the headline's order
+    assert report["methods"] == ["wm-ft+policy", "blind+policy", "warp+policy", "oracle+policy", "policy", "baseline"]
+    image = [r for r in records if r["task"] == "image" and r["method"].endswith("+policy")]
+    assert image and all("proposal_plans" in r for r in image)  # every planner had the goal network's proposal
     table = r.stdout[r.stdout.index("closed-loop navigation"):]
     assert "\u2026" not in table and "..." not in table  # nothing cut at 80 columns
     rows = [line.split() for line in table.splitlines() if line.split()[:1] in (["image"], ["point"], ["language"])]

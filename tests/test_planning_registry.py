@@ -27,7 +27,7 @@ def test_the_planning_section_is_the_measured_planner_and_the_one_source_of_it()
 
     p = Config().planning
     assert (p.samples, p.iterations, p.elites, p.init, p.execute_steps, p.wm_mean) == (16, 2, 4, "anchor", 4, True)
-    assert p.scorers == {"image": "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen",
+    assert p.scorers == {"image": "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen + 0.1*follow",
                          "text": "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen", "point": "point"}
     # the protocol writes its scorers out: the recipes it was defined with, whatever the defaults are now
     assert APARTMENTS_V1.scorers == {"image": "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen",

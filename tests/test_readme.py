@@ -34,6 +34,8 @@ RUN = (
     "navwm --help",
     "navwm plugins",
     "navwm plan --checkpoint shipped --image now.png --depth now.npy --goal-image goal.png --out out/plan",
+    "navwm plan --checkpoint shipped+policy=shipped:gnm-tiny-apartments --image now.png --depth now.npy "
+    "--goal-image goal.png --out out/plan",
     "navwm plan --checkpoint oracle --scene apartment-7 --pose 4.5,2,0 --goal-point 1.0,0.5 --out out/plan",
 )
 

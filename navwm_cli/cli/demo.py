@@ -50,8 +50,8 @@ def demo(
     nav = evaluation(d)
     total = episode_count(nav)
     out.print(f"[bold]3/4[/bold] closed-loop navigation: {total} episodes (image, point and language goals; "
-              "wm-ft: the fine-tuned world model, its blind control, warp, oracle, the shipped goal-network "
-              "policy on image goals, no-model baseline)")
+              "wm-ft: the fine-tuned world model, its blind control, warp, oracle, each with the goal network's "
+              "proposal; the shipped goal-network policy on image goals, no-model baseline)")
     with progress_bar(info=True) as bar:
         tid = bar.add_task("episodes", total=total, info="")
         run_navigation(nav, d.nav_dir, progress=lambda record, done, total: bar.update(
