@@ -8,7 +8,8 @@ per command) to the ``elites`` cheapest, from which the next iteration samples.
 Proposals (``plan(proposals=...)``, e.g. a goal-network policy's commands,
 :mod:`navwm_cli.planning.proposals`) join the first iteration next to the anchors (with random
 initialisation the first Gaussian is drawn around the first proposal) and every later iteration
-beside the samples, imagined and scored like any other candidate.
+beside the samples, imagined and scored like any other candidate. The scorer also gets the
+first proposal's path (``Imagination.proposal``), which the ``follow`` term keeps the search near.
 
 The plan returned is the cheapest candidate seen. Costs of different iterations are compared
 only when they are absolute: a scorer whose costs are relative to their own batch
