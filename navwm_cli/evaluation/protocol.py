@@ -30,8 +30,8 @@ and split they ran, and the report refuses to mix them.
   scorer, posterior means, one shortcut step. These were the planner's defaults when the protocol
   was defined (the `planning` section of :mod:`navwm_cli.config`); its scorers are written out here,
   so a later default changes no protocol: since 2026-12-24 the default image recipe reads
-  ``clearance:depth=map``, an ``apartments-v1`` row with its own ``image-scorer`` (docs/results.md,
-  "Speed"). A test pins them.
+  ``clearance:depth=map`` and ends in ``0.1*follow``, an ``apartments-v1`` row with its own
+  ``image-scorer`` (docs/results.md, "Speed" and "The goal network leads"). A test pins them.
 
 A protocol fixes the planner of its rows, not their model: ``wm=shipped`` plans with whatever
 ``shipped`` names (``shipped:NAME`` names one model for good). An ablation adds a row that changes one
