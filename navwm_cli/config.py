@@ -183,7 +183,7 @@ class PlanningSection:
     # (chosen among 0.1, 0.3 and 1 on 216 validation episodes, docs/results.md "The goal network leads")
     image_scorer: str = "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen + 0.1*follow"
     text_scorer: str = "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen"  # language goals (navwm's own encoder)
-    point_scorer: str = "point"  # point goals: endpoint distance plus the depth obstacle term
+    point_scorer: str = "point:felt=true"  # point goals: map distance, what stopped the robot mapped too
 
     def elites_for(self, samples: int, elites: int | None = None) -> int:
         """``elites`` when given, else this section's elites capped at ``samples``."""

@@ -188,7 +188,7 @@ def test_a_row_plans_every_task_with_its_own_scorer():
     assert (m.name, m.kind, m.search, m.scorer) == ("wm-critic", "world-model", "32x3", "critic:contact=0.5 + 0.05*revisit")
     runner = _Runner(NavigationEval(methods=[m, parse_method("warp")], tasks=["image", "point", "language"]))
     assert {runner.scorer_spec(t, m) for t in ("image", "point", "language")} == {m.scorer}
-    assert runner.scorer_spec("point", parse_method("warp")) == "point"
+    assert runner.scorer_spec("point", parse_method("warp")) == "point:felt=true"
     from navwm_cli.errors import ConfigError
 
     with pytest.raises(ConfigError, match="policy rows do not plan with a scorer"):

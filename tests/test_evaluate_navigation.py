@@ -165,7 +165,7 @@ def test_a_method_row_may_carry_its_own_image_scorer(tmp_path):
     run_navigation(cfg, tmp_path)
     got = {(r["method"], r["task"]): r["scorer"] for r in load_records(tmp_path)}
     assert got[("o2", "image")] == "latent-l2:pool=4" and got[("oracle", "image")] == cfg.scorers["image"]
-    assert got[("o2", "point")] == got[("oracle", "point")] == "point"  # other goals: the evaluation's scorer
+    assert got[("o2", "point")] == got[("oracle", "point")] == cfg.scorers["point"]  # other goals: the evaluation's
 
 
 def test_init_rows_plan_with_their_own_initialisation_and_say_so(tmp_path):
@@ -236,7 +236,7 @@ def test_run_records_every_pair_once_and_reports(tmp_path):
     # resuming into the same --out: other planner settings are refused, a subset of methods is fine
     with pytest.raises(ConfigError, match=r"other settings: cem .*iterations': 2.*iterations': 3.*another --out"):
         run_navigation(small_eval(cem=CEMConfig(samples=8, elites=2, iterations=3)), tmp_path)
-    with pytest.raises(ConfigError, match=r"the point scorer \('point' there, 'point:memory=false' now\)"):
+    with pytest.raises(ConfigError, match=r"the point scorer \('point:felt=true' there, 'point:memory=false' now\)"):
         run_navigation(small_eval(scorers={"point": "point:memory=false"}), tmp_path)
     run_navigation(small_eval(methods=[parse_method("baseline")]), tmp_path)
     described = json.loads((tmp_path / "evaluation.json").read_text())

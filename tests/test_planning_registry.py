@@ -28,10 +28,11 @@ def test_the_planning_section_is_the_measured_planner_and_the_one_source_of_it()
     p = Config().planning
     assert (p.samples, p.iterations, p.elites, p.init, p.execute_steps, p.wm_mean) == (16, 2, 4, "anchor", 4, True)
     assert p.scorers == {"image": "latent-l2:pool=8 + 0.4*clearance:depth=map + 0.05*revisit + avoid-seen + 0.1*follow",
-                         "text": "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen", "point": "point"}
+                         "text": "textimage:frames=min + 0.4*clearance + 0.05*revisit + avoid-seen",
+                         "point": "point:felt=true"}
     # the protocol writes its scorers out: the recipes it was defined with, whatever the defaults are now
     assert APARTMENTS_V1.scorers == {"image": "latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen",
-                                     "language": p.text_scorer, "point": p.point_scorer}
+                                     "language": p.text_scorer, "point": "point"}
     assert p == PLANNER and p.scorers == DEFAULT_SCORERS
     assert (str(WEIGHT_FREE_IMAGE_SCORER), str(WEIGHT_FREE_TEXT_SCORER)) == (p.image_scorer, p.text_scorer)
     c = APARTMENTS_V1.cem

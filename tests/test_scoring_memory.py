@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
+from navwm_cli.motion import integrate_unicycle
 from navwm_cli.planning import CEM, CEMConfig, MPCConfig, OracleModel, run_episode
+from navwm_cli.planning.cem import PlanResult
+from navwm_cli.planning.mpc import odometry_pose
+from navwm_cli.planning.session import PlanSession
 from navwm_cli.scoring.base import ScorerError
 from navwm_cli.scoring.combine import WeightedScorer
-from navwm_cli.scoring.memory import DepthMap
+from navwm_cli.scoring.memory import DepthMap, felt_obstacles
 from navwm_cli.scoring.point import PointScorer
 from navwm_cli.sim import make_env
 from navwm_cli.sim.env import NavEnv
@@ -256,3 +262,97 @@ def test_the_contact_term_reads_the_contacts_the_oracle_reports():
 
         CEM(CEMConfig(samples=4, iterations=1)).plan(oracle, obs.rgb, None, Spy())
         assert seen[0].shape == (4, 11) and seen[0].any()  # the CEM passes them on to its scorer
+
+
+class FixedPlan:
+    """A planner that always drives the same commands (a stand-in for the CEM)."""
+
+    def __init__(self, velocities: np.ndarray, dt: float) -> None:
+        self.velocities = np.asarray(velocities, dtype=np.float64)
+        self.waypoints = integrate_unicycle(self.velocities[None], dt)[0]
+
+    def plan(self, model, context, goal_state, scorer, pose=None, warm_start=None, seed=0, **_):
+        return PlanResult(velocities=self.velocities, waypoints=self.waypoints, cost=0.0, iterations=[],
+                          rgb=np.zeros((1, 8, 8, 3), np.uint8), depth=None)
+
+
+@pytest.mark.parametrize("felt", [True, False])
+def test_an_obstacle_that_stops_the_robot_is_mapped_where_it_stands_with_felt(felt):
+    with NavEnv(empty_room(4.0, 4.0)) as env:  # walls at x = 0 and 4
+        start = np.array([0.6, 2.0, np.pi])  # facing the wall at x = 0, 0.42 m of free floor ahead
+        env.set_pose(start)
+        scorer = PointScorer(felt=felt, obstacle_weight=0.0)
+        session = PlanSession(SimpleNamespace(context_frames=1), scorer, FixedPlan([[0.5, 0.0]] * 8, 1 / env.robot.fps), None, env.robot,
+                              execute_steps=4)
+        session.set_goal(np.array([3.0, 0.0]))
+        rgb = env.render().rgb
+        plan = session.plan(rgb, None, odometry_pose(start, env.pose))  # no depth: the map sees nothing
+        hit = [env.step(*command) for command in plan.velocities[:4]]
+        assert any(hit)  # 0.5 m commanded, stopped at the wall
+        session.plan(rgb, None, odometry_pose(start, env.pose))
+        cells = np.argwhere(scorer.map.occupied)
+        if not felt:
+            assert len(cells) == 0
+            return
+        odom = cells[:, ::-1] * scorer.map.resolution + np.asarray(scorer.map.origin)  # (K, 2) x forward, y left
+        world_x = start[0] - odom[:, 0]  # the start faces -x
+        reached = odometry_pose(start, env.pose)[:2]
+        assert len(cells) >= 3
+        assert np.all(np.hypot(*(odom - reached).T) <= 0.18 + 0.1 + 0.1)  # round the disk, beyond its edge
+        assert np.all(odom[:, 0] >= reached[0] + 0.1)  # on the side it drove to
+        assert np.all((world_x <= 0.05) & (world_x >= -0.2))  # at the wall's face or just behind it
+
+
+def test_felt_obstacles_only_where_the_robot_ended_short_of_its_plan():
+    waypoints = integrate_unicycle(np.array([[[0.5, 0.0]] * 4]), 0.25)[0]  # 0.5 m straight ahead
+    assert felt_obstacles([0, 0, 0], waypoints, 4, [0.5, 0.0, 0.0], 0.18).shape == (0, 2)  # it got there
+    points = felt_obstacles([1.0, 1.0, np.pi / 2], waypoints, 4, [1.0, 1.2, np.pi / 2], 0.18)  # stopped 0.3 m short
+    assert points.shape == (5, 2)
+    np.testing.assert_allclose(points[2], [1.0, 1.2 + 0.28], atol=1e-9)  # the way it was going, beyond its disk
+    np.testing.assert_allclose(np.hypot(*(points - [1.0, 1.2]).T), 0.28)
+    bearings = np.degrees(np.arctan2(*(points - [1.0, 1.2]).T[::-1]))
+    np.testing.assert_allclose(bearings, [60, 75, 90, 105, 120], atol=1e-9)  # 30 degrees either side
+    back = felt_obstacles([0, 0, 0], -waypoints * [1, 1, 0], 4, [-0.1, 0.0, 0.0], 0.18)  # reversing
+    np.testing.assert_allclose(back[2], [-0.38, 0.0], atol=1e-9)
+    turning = integrate_unicycle(np.array([[[0.5, -1.0]] * 4]), 0.25)[0]  # a right turn, stopped at once
+    ahead = felt_obstacles([0, 0, 0], turning, 4, [0, 0, 0], 0.18)[2]
+    assert ahead[1] < -0.05 and ahead[0] > 0.2  # ahead and to the right: where the turn was going
+
+
+def test_with_felt_a_robot_touching_a_wall_is_judged_to_stop_at_it_not_to_drive_through():
+    goal = np.array([2.0, 0.0])  # behind a seen wall at x = 1; the robot touches it, 0.88 m from the start
+    ends = np.array([[0.6, 0.0], [0.0, 0.0], [0.0, 0.6], [-0.4, 0.0]])  # on through it / turn / along it / away
+    scores = {}
+    for felt in (False, True):
+        scorer = PointScorer(obstacle_weight=0.0, felt=felt)
+        scorer.map = wall_map(1.0, 1.0)
+        imagination = imagination_ending_at(ends)
+        imagination.waypoints = np.linspace(0, 1, 7)[None, 1:, None] * np.concatenate([ends, np.zeros((4, 1))], 1)[:, None]
+        imagination.rgb, imagination.depth = imagination.rgb[:, :1].repeat(6, 1), imagination.depth[:, :1].repeat(6, 1)
+        imagination.pose = np.array([0.88, 0.0, 0.0])  # steps of 0.1 m, as the planner's are (0.125 m at full speed)
+        scores[felt] = scorer.score(imagination, goal)
+        stops = scorer.stopping_points(imagination)
+        if felt:
+            np.testing.assert_allclose(stops[0], [0.88, 0.0], atol=1e-9)  # pushing on: it stays where it is
+            np.testing.assert_allclose(stops[2], [0.88, 0.6], atol=1e-9)  # along the wall: it goes on
+        else:
+            np.testing.assert_allclose(stops[0], [1.48, 0.0], atol=1e-9)  # judged on the far side of the wall
+    assert np.argmin(scores[False]) == 0  # without felt the plan drives on into the wall
+    assert np.argmin(scores[True]) != 0
+    assert scores[True][0] > scores[True][1] + 0.5  # pushing costs what standing there costs, and every push
+
+
+@pytest.mark.parametrize("felt", [True, False])
+def test_avoid_seen_with_felt_maps_what_stopped_the_robot_through_a_weighted_scorer(felt):
+    from navwm_cli.scoring.terms import AvoidSeen
+
+    term = AvoidSeen(felt=felt)
+    scorer = WeightedScorer([(term, 1.0)])
+    scorer.feel(felt_obstacles([0, 0, 0], integrate_unicycle(np.array([[[0.5, 0.0]] * 4]), 0.25)[0], 4,
+                               [0.3, 0.0, 0.0], 0.18))  # stopped 0.2 m short, heading +x
+    assert term.map.occupied.any() == felt
+    im = imagination_ending_at(np.array([[0.4, 0.0], [0.0, -0.4]]))  # on into it / off to the right
+    im.pose = np.array([0.3, 0.0, 0.0])
+    costs = scorer.score(im, scorer.encode_goal(None))
+    assert costs[0] > 0 if felt else costs[0] == 0
+    assert costs[1] == 0

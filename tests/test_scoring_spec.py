@@ -48,7 +48,7 @@ def test_options_are_parsed_as_their_types_and_defaults_fill_the_rest():
     ("point:memory=maybe", "scorer 'point': option memory=maybe is not valid: expected true or false"),
     ("point:center=1.5", r"scorer 'point': option center=1.5 is not valid: expected a number in (0, 1]"),
     ("latent-l2 + revisit:radius=-1", "term 'revisit': option radius=-1 is not valid: expected a number > 0"),
-    ("latent-l2 + avoid-seen:weight=2", "term 'avoid-seen': unknown option weight=2; its options are: none"),
+    ("latent-l2 + avoid-seen:weight=2", "term 'avoid-seen': unknown option weight=2; its options are: felt"),
     ("latent-l2 + x*revisit", None),  # 'x*revisit' is no part: a weight must be a number
     ("latent-l2:pool", "option 'pool' of latent-l2 is not key=value"),
     ("nope", "'nope' is not registered; registered scorers and terms: "),
@@ -124,7 +124,7 @@ def test_navwm_plugins_prints_every_scorers_options(monkeypatch):
     pool = next(o for o in options["latent-l2"] if o["name"] == "pool")
     assert pool == {"name": "pool", "type": "int", "default": 1, "allowed": "an integer >= 1",
                     "help": "average-pool the latent maps pool x pool before comparing (a coarse layout match)"}
-    assert [o["name"] for o in options["revisit"]] == ["radius"] and options["avoid-seen"] == []
+    assert [o["name"] for o in options["revisit"]] == ["radius"] and [o["name"] for o in options["avoid-seen"]] == ["felt"]
     # render's consoles read COLUMNS once, when first imported (by whichever test came first): set the width.
     monkeypatch.setattr(render.out, "width", 250)
     table = CliRunner().invoke(app, ["plugins"])

@@ -54,7 +54,7 @@ def frame(env, size=64) -> np.ndarray:
 @pytest.mark.parametrize("task", ["point", "image"])
 def test_an_episode_through_the_server_equals_the_in_process_evaluation(env, task):
     episode = make_episodes(env.spec, task, 1, seed=2, min_geodesic=1.5, max_geodesic=3.0)[0]
-    scorer = resolve_scorer(WEIGHT_FREE_IMAGE_SCORER if task == "image" else "point", task)
+    scorer = resolve_scorer(WEIGHT_FREE_IMAGE_SCORER if task == "image" else PlanningSection().point_scorer, task)
     cem = CEM(CEMConfig(samples=8, elites=4, iterations=2))  # the server: min(4, samples) elites
     record, trajectory = run_episode(env, episode, geometric_model("warp", env.robot), scorer, cem,
                                      MPCConfig(execute_steps=4, max_steps=12), seed=5)
@@ -313,7 +313,7 @@ def test_a_plan_slower_than_the_timeout_answers_503(env):
 
 def test_info_names_each_goal_kinds_scorer_spec(client):
     scorers = client.get("/v1/info", headers=auth()).json()["scorers"]
-    assert scorers["point"] == "point" and "latent-l2" in scorers["image"] and "clearance" in scorers["image"]
+    assert scorers["point"] == "point:felt=true" and "latent-l2" in scorers["image"] and "clearance" in scorers["image"]
 
 
 # ---- A server a robot can leave running: bounded state, no 500s, close codes, admission first ----

@@ -41,7 +41,7 @@ def navigation(
     init: Annotated[Optional[str], typer.Option("--init", help=f"CEM initialisation: anchor or random (default: planning.init, {PLANNER.init}).", show_default=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode lists.")] = 0,
     image_scorer: Annotated[Optional[str], typer.Option("--image-scorer", help="Image-goal scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (navwm plugins lists the options; default: planning.image_scorer, the weight-free recipe).", show_default=False)] = None,
-    point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer; default: planning.point_scorer, point).", show_default=False)] = None,
+    point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec (as --image-scorer; default: planning.point_scorer, point:felt=true).", show_default=False)] = None,
     text_scorer: Annotated[Optional[str], typer.Option("--text-scorer", help="Language-goal scorer spec (as --image-scorer; default: planning.text_scorer, the weight-free textimage recipe).", show_default=False)] = None,
     samples: SamplesOpt = None,
     elites: ElitesOpt = None,

@@ -31,7 +31,7 @@ def plan(
     goal_image: Annotated[Optional[Path], typer.Option("--goal-image", help="Goal frame.", show_default=False)] = None,
     goal_text: Annotated[Optional[str], typer.Option("--goal-text", help="Goal instruction, e.g. 'go to the red sofa'.", show_default=False)] = None,
     goal_point: Annotated[Optional[str], typer.Option("--goal-point", help="Goal 'x,y' metres from the robot (x forward, y left).", show_default=False)] = None,
-    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default by goal kind: planning.image_scorer, the weight-free recipe 'latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen'; planning.text_scorer, the weight-free textimage recipe; planning.point_scorer, point; navwm plugins lists the options).", show_default=False)] = None,
+    scorer: Annotated[Optional[str], typer.Option("--scorer", help="Scorer spec: ID, ID:key=value,..., or a weighted sum such as 'latent-l2:pool=8 + 0.4*clearance' (default by goal kind: planning.image_scorer, the weight-free recipe 'latent-l2:pool=8 + 0.4*clearance + 0.05*revisit + avoid-seen'; planning.text_scorer, the weight-free textimage recipe; planning.point_scorer, point:felt=true; navwm plugins lists the options).", show_default=False)] = None,
     init: Annotated[Optional[str], typer.Option("--init", help=f"CEM initialisation: anchor or random (default: planning.init, {PLANNER.init}).", show_default=False)] = None,
     samples: SamplesOpt = None,
     iterations: IterationsOpt = None,

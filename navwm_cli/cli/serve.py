@@ -64,7 +64,7 @@ def serve(
                                                              "planning.text_scorer, the weight-free textimage "
                                                              "recipe).")] = None,
     point_scorer: Annotated[Optional[str], typer.Option("--point-scorer", help="Point-goal scorer spec "
-                                                              "(default: planning.point_scorer, point).")] = None,
+                                                              "(default: planning.point_scorer, point:felt=true).")] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     old_image: Annotated[Optional[str], typer.Option("--scorer-image", hidden=True)] = None,  # deprecated: --image-scorer

@@ -18,7 +18,9 @@ import numpy as np
 
 from navwm_cli.config import PlanningSection
 from navwm_cli.planning.cem import PlanResult
-from navwm_cli.scoring.base import observe_scorer, reset_scorer
+from navwm_cli.scoring.base import feel_scorer, observe_scorer, reset_scorer
+from navwm_cli.scoring.memory import felt_obstacles
+from navwm_cli.sim.robot import RobotConfig
 
 
 class PlanSession:
@@ -28,6 +30,8 @@ class PlanSession:
     ``model`` None is a no-model baseline (it gets the raw goal); ``robot`` is the RobotConfig the
     scorer's ``observe`` hook is given (camera field of view, radius). Plan ``i`` of the session uses
     seed ``seed * 100003 + i``; the warm start is the previous plan shifted by ``execute_steps``.
+    Before each plan the scorer ``feel``s where an obstacle stopped the robot: where it ended short
+    of the last plan's ``execute_steps``-th waypoint (:func:`~navwm_cli.scoring.memory.felt_obstacles`).
     The scorer is reset when the session starts; ``goal_state`` is an encoded goal, or None and
     then :meth:`set_goal` (encoding after the reset, as a scorer with episode memory expects).
     ``proposer`` (a :class:`~navwm_cli.planning.proposals.PolicyProposer`, CEM planners only) is given
@@ -45,6 +49,7 @@ class PlanSession:
         self.seed = int(seed)
         self.context_frames = 1 if model is None else int(model.context_frames)
         self.last_plan: PlanResult | None = None  # the warm start's source
+        self.last_pose: np.ndarray | None = None  # the odometry pose it was made at
         self.plan_count = 0  # plans made so far; seeds the next one
         self.history: list[np.ndarray] = []  # observed frames, newest last (at most Tc)
         self.depths: list[np.ndarray | None] = []
@@ -74,6 +79,9 @@ class PlanSession:
         if warm is None and self.warm_start and self.last_plan is not None:
             warm = self.last_plan.shifted(self.execute_steps)
         if self.scorer is not None:
+            if self.last_plan is not None and self.last_pose is not None:
+                feel_scorer(self.scorer, felt_obstacles(self.last_pose, self.last_plan.waypoints, self.execute_steps,
+                                                        pose, float(getattr(self.robot, "radius", RobotConfig.radius))))
             observe_scorer(self.scorer, current, current_depth, pose, self.robot)
         goal_state = self.goal_state
         if self.navigator is not None:
@@ -85,5 +93,5 @@ class PlanSession:
             extra["proposals"] = proposals
         plan = self.planner.plan(self.model, np.stack(self.history), goal_state, self.scorer, pose=pose,
                                  warm_start=warm, seed=self.seed * 100003 + self.plan_count, **extra)
-        self.last_plan, self.plan_count = plan, self.plan_count + 1
+        self.last_plan, self.last_pose, self.plan_count = plan, np.asarray(pose, dtype=np.float64), self.plan_count + 1
         return plan

@@ -21,7 +21,10 @@ A scorer that keeps per-episode state (the ``point`` scorer's map of what the ro
 also overrides ``reset()``, called at the start of every episode, and ``observe(rgb, depth, pose,
 robot)``, called with the robot's real camera frame before every plan step (rgb (H, W, 3) uint8,
 depth (H, W) metres or None, pose (3,) in the odometry frame, robot the ``RobotConfig`` with the
-camera's height and field of view). Both do nothing by default.
+camera's height and field of view), and optionally ``feel(points)``, called before ``observe``
+with (K, 2) odometry points of an obstacle that stopped the robot since the last plan (it ended
+short of where that plan's executed commands would have taken it: an obstacle beside it, outside
+the camera's view). All three do nothing by default.
 
 The planner calls ``score`` once per CEM iteration with all N candidates. A scorer must give each
 candidate the same cost whether it is scored alone or in a batch (the contract test checks that
@@ -146,6 +149,10 @@ class GoalScorer:
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         """The robot's real frame before a plan step (nothing by default; see the module docstring)."""
 
+    def feel(self, points: np.ndarray) -> None:
+        """(K, 2) odometry points of an obstacle that stopped the robot since the last plan, called
+        before ``observe`` (nothing by default; :func:`navwm_cli.scoring.memory.felt_obstacles`)."""
+
     def score(self, imagination: Imagination, goal_state: Any) -> np.ndarray:
         raise NotImplementedError
 
@@ -194,6 +201,14 @@ def observe_scorer(scorer: Any, rgb: np.ndarray, depth: np.ndarray | None, pose:
     hook = getattr(scorer, "observe", None)
     if hook is not None:
         hook(rgb, depth, pose, robot)
+
+
+def feel_scorer(scorer: Any, points: np.ndarray) -> None:
+    """Call ``scorer.feel(points)`` where it has one: (K, 2) odometry points of an obstacle that
+    stopped the robot since the last plan (optional, as :func:`reset_scorer`)."""
+    hook = getattr(scorer, "feel", None)
+    if hook is not None and len(points):
+        hook(points)
 
 
 def episode_copy(scorer: Any) -> Any:

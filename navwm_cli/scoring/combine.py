@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, observe_scorer, reset_scorer
+from navwm_cli.scoring.base import GoalScorer, Imagination, ScorerError, feel_scorer, observe_scorer, reset_scorer
 
 NORMALIZATIONS = ("none", "rank", "zscore")
 _ALIASES = {"z-score": "zscore", "z": "zscore", None: "none"}
@@ -143,6 +143,11 @@ class WeightedScorer(GoalScorer):
         """Pass the real frame to every term (see ``GoalScorer.observe``)."""
         for scorer, *_ in self.terms:
             observe_scorer(scorer, rgb, depth, pose, robot)
+
+    def feel(self, points: np.ndarray) -> None:
+        """Pass an obstacle the robot felt to every term (see ``GoalScorer.feel``)."""
+        for scorer, *_ in self.terms:
+            feel_scorer(scorer, points)
 
     def parts(self, imagination: Imagination, goal_state: Any = None) -> np.ndarray:
         """(K, N) raw costs of the K terms, before normalisation and weights (for logs and plots);

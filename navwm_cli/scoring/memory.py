@@ -13,6 +13,8 @@ way through.
   camera ``robot.camera_height`` m up with ``robot.fov_deg`` horizontal field of view. Points
   between ``min_height`` and ``max_height`` above the floor, nearer than ``max_range``, mark their
   cell occupied; nothing is ever marked free again (the scenes are static).
+- ``mark(xy)`` marks cells occupied from odometry points: what the robot felt rather than saw
+  (:func:`felt_obstacles`, an obstacle outside the camera's view that stopped it).
 - ``cost_to_go(goal)`` is the 16-connected shortest-path length (metres) from every cell to the
   goal's cell on the map inflated by the robot's radius plus ``margin``. Blocked cells are not
   walls to the search but cost ``blocked_cost`` times as much to cross, so the field is finite
@@ -101,8 +103,12 @@ class DepthMap:
         ``robot``: anything with ``fov_deg``, ``camera_height`` and ``radius`` (a ``RobotConfig``).
         """
         self.robot_radius = float(robot.radius)
-        xy = self.points(depth, pose, float(robot.fov_deg), float(robot.camera_height))
-        cells = self._index(xy)  # (M, 2) col, row
+        return self.mark(self.points(depth, pose, float(robot.fov_deg), float(robot.camera_height)))
+
+    def mark(self, xy: Any) -> int:
+        """Mark the cells holding odometry points ``xy`` (K, 2) occupied (obstacles the robot felt
+        rather than saw); returns how many cells turned occupied."""
+        cells = self._index(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
         n = self.occupied.shape[0]
         inside = (cells >= 0).all(axis=1) & (cells < n).all(axis=1)
         rows, cols = cells[inside, 1], cells[inside, 0]
@@ -123,12 +129,40 @@ class DepthMap:
             cache[margin] = self.grid.inflate(self.robot_radius + margin).occupied
         return cache[margin]
 
-    def entering(self, path: np.ndarray) -> np.ndarray:
+    def entering(self, path: np.ndarray, pushing: bool = False) -> np.ndarray:
         """(N, L) bool for odometry paths (N, L + 1, 2) that start at the robot: True where a waypoint
         drives into something seen (the map inflated by the robot's radius alone) from free space.
-        Waypoints that stay in contact from the current position on do not count."""
+        Waypoints that stay in contact from the current position on do not count, unless
+        ``pushing``: then a step that starts touching what is mapped and comes nearer to it counts
+        too (:meth:`pushing`). The simulator's robot does not slide, it stops: a plan that drives a
+        touching robot on into what it touches goes nowhere; one along a wall or away from it goes on."""
         contact = self.blocked(margin=0.0)[self.cells(path)]  # (N, L + 1)
-        return contact[:, 1:] & ~contact[:, :-1]
+        entering = contact[:, 1:] & ~contact[:, :-1]
+        if pushing and self.occupied.any():
+            entering |= self.pushing(path)
+        return entering
+
+    def pushing(self, path: np.ndarray, tolerance: float = 0.03) -> np.ndarray:
+        """(N, L) bool: step k of each odometry path (N, L + 1, 2) starts touching what is mapped (the
+        nearest occupied cell's centre within the robot's radius plus half a cell's diagonal) and ends
+        more than ``tolerance`` metres nearer to it: the robot would drive on into it. A step along a
+        wall keeps its distance (to within the cells' staircase, under ``tolerance``) and is free."""
+        near = self.nearest(path, reach=self.robot_radius + self.resolution)  # (N, L + 1) metres
+        touching = near[:, :-1] <= self.robot_radius + self.resolution * 0.71
+        return touching & (near[:, 1:] < near[:, :-1] - tolerance)
+
+    def nearest(self, xy: np.ndarray, reach: float = 0.6) -> np.ndarray:
+        """(...,) metres from each odometry point ``xy`` (..., 2) to the nearest occupied cell's centre
+        (``reach`` where none is nearer than that)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        flat = xy.reshape(-1, 2)
+        cells = np.argwhere(self.occupied)[:, ::-1] * self.resolution + np.asarray(self.origin)  # (P, 2) x, y
+        lo, hi = flat.min(axis=0) - reach, flat.max(axis=0) + reach
+        cells = cells[((cells >= lo) & (cells <= hi)).all(axis=1)]
+        if len(cells) == 0:
+            return np.full(xy.shape[:-1], float(reach))
+        d = np.sqrt(((flat[:, None, :] - cells[None]) ** 2).sum(-1)).min(axis=1)
+        return np.minimum(d, reach).reshape(xy.shape[:-1])
 
     def _index(self, xy: Any) -> np.ndarray:
         """(..., 2) integer (col, row) of the cells containing odometry points ``xy`` (..., 2), unclipped."""
@@ -232,3 +266,37 @@ class VisitMemory:
             return np.zeros(len(xy))
         d2 = ((xy[:, None, :] - visits[None]) ** 2).sum(axis=-1)  # (N, V)
         return np.exp(-d2 / (2 * self.radius**2)).sum(axis=1)
+
+
+def felt_obstacles(pose: Any, waypoints: Any, executed: int, reached: Any, radius: float,
+                   tolerance: float = 0.03, spread_deg: float = 30.0, gap: float = 0.1) -> np.ndarray:
+    """(5, 2) odometry points of an obstacle that stopped the robot, or (0, 2) if nothing did.
+
+    ``pose`` is the odometry pose (x, y, yaw) a plan was made at, ``waypoints`` (L, 3) that plan's
+    waypoints relative to it, ``executed`` how many of its commands the robot drove, and ``reached``
+    the odometry pose it is at now. Where the robot ends more than ``tolerance`` metres short of the
+    plan's ``executed``-th waypoint, something stopped it (the simulator, like a bumper, halts the
+    robot at the first contact). That something lies the way the robot was still to go: five points
+    ``gap`` beyond the disk's edge, in the direction from where it is to where the plan would have
+    taken it and up to ``spread_deg`` either side. Odometry does not say where on the disk it
+    touched (the pinned robots of apartments-v1's point goals touched at 12-80 degrees off their
+    heading), so a robot that tries another way and is stopped again adds that way too, until the
+    map closes the directions that are blocked and leaves the free one. ``gap`` puts the points just
+    inside the obstacle and a cell clear of the robot's own, which would otherwise count as already
+    touching them (:meth:`DepthMap.entering`). An obstacle in the camera's view is on the depth map
+    already; these put on it the ones outside that view.
+    """
+    waypoints = np.asarray(waypoints, dtype=np.float64)
+    if executed < 1 or len(waypoints) == 0:
+        return np.zeros((0, 2))
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = waypoints[min(executed, len(waypoints)) - 1, :2]
+    short = np.array([x + c * local[0] - s * local[1], y + s * local[0] + c * local[1]])
+    reached_xy = np.asarray(reached, dtype=np.float64).reshape(3)[:2]
+    short -= reached_xy  # how far it still had to go, and which way
+    if float(np.hypot(*short)) <= tolerance:
+        return np.zeros((0, 2))
+    angles = math.atan2(short[1], short[0]) + np.radians(np.linspace(-spread_deg, spread_deg, 5))
+    distance = float(radius) + float(gap)
+    return reached_xy + distance * np.stack([np.cos(angles), np.sin(angles)], axis=1)

@@ -13,7 +13,11 @@ goal, the map's path goes round what has been seen. A candidate whose imagined w
 into a mapped obstacle is measured from where it would stop, its last waypoint before it (a
 world model may imagine driving through a wall to the goal's side of it; the real robot stops
 there), and pays ``map_collision_weight`` times the fraction of its waypoints inside obstacles
-inflated by the robot's radius + 5 cm. Until a frame with an obstacle in it is observed (and in
+inflated by the robot's radius + 5 cm. With ``felt=true`` (the default of ``planning.point_scorer``)
+the map also holds where an obstacle stopped the robot (``feel``: one beside it, outside the
+camera's view), a robot touching what is mapped stops where a candidate drives on into it
+(``DepthMap.pushing``), and the collision share is counted as the robot would really drive, standing
+at its stopping point, plus every push from there (``felt_collisions``). Until a frame with an obstacle in it is observed (and in
 a one-off ``navwm plan``) the cost equals the straight-line one.
 
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
@@ -78,6 +82,9 @@ class PointScorer(GoalScorer):
                                     "(false: the paper's straight line)")
         map_resolution: float = option(0.1, "metres per map cell", above=0)
         map_collision_weight: float = option(1.0, "weight of the share of waypoints inside mapped obstacles", min=0)
+        felt: bool = option(False, "also map where an obstacle stopped the robot (one beside it, outside the "
+                                   "camera's view), and judge a touching robot that drives nearer to what it "
+                                   "touches as stopped there (memory=true only)")
 
     def __init__(self, options: ScorerOptions | None = None, *, depth_provider: Any = None, **values: Any) -> None:
         o = self.options = self.make_options(options, values)
@@ -95,6 +102,11 @@ class PointScorer(GoalScorer):
     def reset(self) -> None:
         if self.map is not None:
             self.map.reset()
+
+    def feel(self, points: np.ndarray) -> None:
+        """With ``felt=true``, mark where an obstacle stopped the robot on the map."""
+        if self.map is not None and self.options.felt:
+            self.map.mark(points)
 
     def observe(self, rgb: np.ndarray, depth: np.ndarray | None, pose: np.ndarray, robot: Any) -> None:
         """Add the real frame's obstacles to the map (``memory=true``).
@@ -167,13 +179,32 @@ class PointScorer(GoalScorer):
 
         A world model may imagine driving through a wall, and the far side of a wall is close to a
         goal behind it; the real robot stops at the wall, so that is where the candidate is judged.
-        Waypoints that stay in contact from the current position on do not count as driving in.
+        Waypoints that stay in contact from the current position on do not count as driving in,
+        unless ``felt=true`` and they head on into what the robot touches.
         """
+        path, stop = self._stops(imagination)
+        return path[np.arange(len(path)), stop]
+
+    def _stops(self, imagination: Imagination) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates' odometry paths (N, L + 1, 2) and the index into each of its stopping point."""
         assert self.map is not None
         path = imagination.path_odom()  # (N, L + 1, 2)
-        entering = self.map.entering(path)  # (N, L)
-        stop = np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)  # index into path
-        return path[np.arange(len(path)), stop]
+        entering = self.map.entering(path, pushing=self.options.felt)  # (N, L)
+        return path, np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)
+
+    def felt_collisions(self, imagination: Imagination) -> np.ndarray:
+        """(N,) with ``felt=true``: the share of each candidate's waypoints inside mapped obstacles
+        (inflated by radius + margin) as the robot would really drive it, standing at its stopping
+        point from there on, plus the share of its steps spent pressed against what stopped it. A
+        robot pinned in a corner then turns where it stands rather than pushing on: turning costs
+        what standing there costs, pushing costs that and every push."""
+        assert self.map is not None
+        path, stop = self._stops(imagination)
+        steps = np.arange(path.shape[1])[None]  # (1, L + 1)
+        driven = path[np.arange(len(path))[:, None], np.minimum(steps, stop[:, None])]  # (N, L + 1, 2)
+        inside = self.map.blocked()[self.map.cells(driven[:, 1:])].mean(axis=1)
+        pushes = (path.shape[1] - 1 - stop) / (path.shape[1] - 1)
+        return inside + pushes
 
     def obstacle_term(self, imagination: Imagination) -> np.ndarray:
         """(N,) mean over frames of relu(min_clearance - mean central depth), metres; 0 where ``auto`` finds no
@@ -194,7 +225,9 @@ class PointScorer(GoalScorer):
             distance = self.map.lookup(self.map.cost_to_go(goal_state), self.stopping_points(imagination))
         cost = self.distance_weight * distance
         if self.map is not None and self.map_collision_weight > 0:
-            cost = cost + self.map_collision_weight * self.map_collisions(imagination)
+            collisions = self.felt_collisions(imagination) if self.options.felt and self.map.occupied.any() \
+                else self.map_collisions(imagination)
+            cost = cost + self.map_collision_weight * collisions
         if self.obstacle_weight > 0:
             cost = cost + self.obstacle_weight * self.obstacle_term(imagination)
         return cost.astype(np.float64)

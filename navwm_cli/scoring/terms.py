@@ -282,12 +282,17 @@ class AvoidSeen(EpisodeTerm):
 
     @dataclass(frozen=True)
     class Options(ScorerOptions):
-        pass
+        felt: bool = option(False, "also map where an obstacle stopped the robot, and count a touching robot that "
+                                   "drives on into what it touches (as the point scorer's felt=true)")
 
     def __init__(self, options: ScorerOptions | None = None, **values: Any) -> None:
         super().__init__(options, **values)
         self.map = DepthMap()
         self.saw_depth = False  # a real depth frame was observed this episode
+
+    def feel(self, points: np.ndarray) -> None:
+        if self.options.felt:
+            self.map.mark(points)
 
     def forget(self) -> None:
         self.map.reset()
@@ -305,7 +310,7 @@ class AvoidSeen(EpisodeTerm):
                                     "changes no plan")
         if not self.map.occupied.any():
             return np.zeros(len(imagination))
-        return share_from_first(self.map.entering(imagination.path_odom()))
+        return share_from_first(self.map.entering(imagination.path_odom(), pushing=self.options.felt))
 
 
 class Contact(EpisodeTerm):
