@@ -17,8 +17,8 @@ inflated by the robot's radius + 5 cm. With ``felt=true`` (the default of ``plan
 the map also holds where an obstacle stopped the robot (``feel``: one beside it, outside the
 camera's view), a robot touching what is mapped stops where a candidate drives on into it
 (``DepthMap.pushing``), and the collision share is counted as the robot would really drive, standing
-at its stopping point, plus every push from there (``felt_collisions``). Until a frame with an obstacle in it is observed (and in
-a one-off ``navwm plan``) the cost equals the straight-line one.
+at its stopping point, plus every push from there (``felt_collisions``). Until a frame with an
+obstacle in it is observed (and in a one-off ``navwm plan``) the cost equals the straight-line one.
 
 ``end_xy`` is ``Imagination.endpoints_odom()`` (the last waypoint moved into the odometry frame);
 ``centre_depth_t`` is the mean metric depth of the central ``center`` fraction (height and width)
@@ -192,14 +192,15 @@ class PointScorer(GoalScorer):
         entering = self.map.entering(path, pushing=self.options.felt)  # (N, L)
         return path, np.where(entering.any(axis=1), entering.argmax(axis=1), path.shape[1] - 1)
 
-    def felt_collisions(self, imagination: Imagination) -> np.ndarray:
+    def felt_collisions(self, imagination: Imagination,
+                        stops: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """(N,) with ``felt=true``: the share of each candidate's waypoints inside mapped obstacles
         (inflated by radius + margin) as the robot would really drive it, standing at its stopping
         point from there on, plus the share of its steps spent pressed against what stopped it. A
         robot pinned in a corner then turns where it stands rather than pushing on: turning costs
         what standing there costs, pushing costs that and every push."""
         assert self.map is not None
-        path, stop = self._stops(imagination)
+        path, stop = self._stops(imagination) if stops is None else stops  # ``stops``: what score found already
         steps = np.arange(path.shape[1])[None]  # (1, L + 1)
         driven = path[np.arange(len(path))[:, None], np.minimum(steps, stop[:, None])]  # (N, L + 1, 2)
         inside = self.map.blocked()[self.map.cells(driven[:, 1:])].mean(axis=1)
@@ -218,14 +219,16 @@ class PointScorer(GoalScorer):
         return clearance_penalty(depth, self.min_clearance, self.center)
 
     def score(self, imagination: Imagination, goal_state: np.ndarray) -> np.ndarray:
-        end = imagination.endpoints_odom()  # (N, 2)
-        if self.map is None or not self.map.occupied.any():  # nothing seen (yet): the straight line
-            distance = np.linalg.norm(end - goal_state[None], axis=1)
+        mapped = self.map is not None and self.map.occupied.any()
+        stops = None
+        if not mapped:  # nothing seen (yet): the straight line
+            distance = np.linalg.norm(imagination.endpoints_odom() - goal_state[None], axis=1)
         else:
-            distance = self.map.lookup(self.map.cost_to_go(goal_state), self.stopping_points(imagination))
+            path, stop = stops = self._stops(imagination)  # walked once, for the distance and the collisions
+            distance = self.map.lookup(self.map.cost_to_go(goal_state), path[np.arange(len(path)), stop])
         cost = self.distance_weight * distance
         if self.map is not None and self.map_collision_weight > 0:
-            collisions = self.felt_collisions(imagination) if self.options.felt and self.map.occupied.any() \
+            collisions = self.felt_collisions(imagination, stops) if self.options.felt and mapped \
                 else self.map_collisions(imagination)
             cost = cost + self.map_collision_weight * collisions
         if self.obstacle_weight > 0:
